@@ -1,0 +1,29 @@
+//! Hardware abstraction layer for vsgrasp.
+//!
+//! The controller talks only to the traits here; the simulated world (`sim_hal`) and the real
+//! Panda / D415 backends implement them. Types are plain data with units in their names so that
+//! no backend type leaks through.
+//!
+//! Frame naming: `a_T_b` is the pose of frame `b` expressed in frame `a`; twists name the frame
+//! their components are expressed in (`base_twist`, `cam_twist`).
+
+#![allow(non_snake_case)] // `base_T_ee` style names are the project's convention for poses.
+
+pub mod arm;
+pub mod camera;
+pub mod clock;
+pub mod error;
+pub mod gripper;
+pub mod image;
+pub mod intrinsics;
+pub mod panda;
+pub mod twist;
+
+pub use arm::{Arm, ArmFault, ArmState};
+pub use camera::{RgbdCamera, RgbdFrame};
+pub use clock::Ticker;
+pub use error::HalError;
+pub use gripper::{Gripper, GripperState};
+pub use image::{DepthImage, RgbImage};
+pub use intrinsics::Intrinsics;
+pub use twist::Twist;
