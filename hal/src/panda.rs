@@ -17,6 +17,17 @@ pub const DDQ_MAX_RAD_S2: [f64; DOF] = [15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0]
 /// Joint jerk limits (rad/s³).
 pub const DDDQ_MAX_RAD_S3: [f64; DOF] = [7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0];
 
+/// Franka's "ready" configuration: flange pointing straight down above the table.
+pub const Q_READY_RAD: [f64; DOF] = [
+    0.0,
+    -std::f64::consts::FRAC_PI_4,
+    0.0,
+    -3.0 * std::f64::consts::FRAC_PI_4,
+    0.0,
+    std::f64::consts::FRAC_PI_2,
+    std::f64::consts::FRAC_PI_4,
+];
+
 /// Cartesian limits of the end-effector (Franka's FCI limit sheet).
 pub const EE_LINEAR_VEL_MAX_M_S: f64 = 1.7;
 pub const EE_LINEAR_ACC_MAX_M_S2: f64 = 13.0;
@@ -113,6 +124,34 @@ pub fn resolve_twist_dls(
         dq.copy_from_slice(v.as_slice());
     }
     dq
+}
+
+/// Pose error of `current` towards `target`, both base frame: (translation, rotation vector).
+pub fn pose_error(current: &Isometry3<f64>, target: &Isometry3<f64>) -> SVector<f64, 6> {
+    let dp = target.translation.vector - current.translation.vector;
+    let dr = (target.rotation * current.rotation.inverse()).scaled_axis();
+    SVector::<f64, 6>::from([dp.x, dp.y, dp.z, dr.x, dr.y, dr.z])
+}
+
+/// Joint positions placing the TCP at `base_T_ee_target`, by damped Newton iterations from
+/// `q_seed`, kept inside the joint limits. `None` if it does not converge to 0.1 mm / 0.01° —
+/// the pose is out of reach or the seed is on the wrong side of a singularity.
+pub fn inverse_kinematics(
+    base_T_ee_target: &Isometry3<f64>,
+    q_seed: &[f64; DOF],
+) -> Option<[f64; DOF]> {
+    let mut q = *q_seed;
+    for _ in 0..500 {
+        let e = pose_error(&base_T_ee(&q), base_T_ee_target);
+        if e.fixed_rows::<3>(0).norm() < 1e-4 && e.fixed_rows::<3>(3).norm() < 1.7e-4 {
+            return within_joint_limits(&q, 0.0).then_some(q);
+        }
+        let dq = resolve_twist_dls(&q, &e, 0.05);
+        for i in 0..DOF {
+            q[i] = (q[i] + dq[i]).clamp(Q_MIN_RAD[i], Q_MAX_RAD[i]);
+        }
+    }
+    None
 }
 
 /// Manipulability sqrt(det(J Jᵀ)); near zero at singular configurations.
@@ -212,6 +251,17 @@ mod tests {
         let dq = resolve_twist_dls(&READY, &nu, 1e-3);
         let achieved = geometric_jacobian(&READY) * SVector::<f64, DOF>::from(dq);
         assert!((achieved - nu).norm() < 1e-4, "{achieved}");
+    }
+
+    #[test]
+    fn ik_recovers_a_reachable_pose() {
+        let q_true = [0.2, -0.5, 0.1, -2.2, 0.1, 1.8, 0.9];
+        let target = base_T_ee(&q_true);
+        let q = inverse_kinematics(&target, &READY).expect("reachable");
+        let e = pose_error(&base_T_ee(&q), &target);
+        assert!(e.norm() < 2e-4, "{e}");
+        let far = Isometry3::translation(2.0, 0.0, 0.5);
+        assert!(inverse_kinematics(&far, &READY).is_none());
     }
 
     #[test]

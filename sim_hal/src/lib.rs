@@ -1,1 +1,28 @@
+//! Deterministic kinematic world for vsgrasp: a simulated Panda, Franka Hand and wrist D415
+//! seeing textured household objects on a table, stepped in lockstep at 1 kHz.
+//!
+//! - [`SimWorld`] implements every `hal` trait (`Arm`, `Gripper`, `RgbdCamera`, `Ticker`).
+//! - [`render`] ray-casts RGB + aligned depth; [`objects`] and [`targets`] hold the scene's
+//!   things; [`motion`] moves the object; [`gripper`] decides grasp outcomes.
+//! - Ground truth (object pose, true projections, grasp verdicts, limit statistics) is read from
+//!   `SimWorld` methods, never through `hal`, so the controller cannot see it.
+//!
+//! Determinism: every random choice comes from ChaCha8 streams seeded by `SimConfig::seed`
+//! (scene, textures, motion, per-frame noise keyed by frame index), and the renderer is a pure
+//! function of the scene and pose, so the same seed gives bit-identical frames, joint
+//! trajectories and outcomes, however the caller schedules threads.
 #![allow(non_snake_case)]
+
+pub mod config;
+pub mod gripper;
+pub mod motion;
+pub mod objects;
+pub mod render;
+pub mod targets;
+pub mod texture;
+pub mod world;
+
+pub use config::{default_ee_T_cam, FaultConfig, PoseConfig, SimConfig};
+pub use gripper::GraspVerdict;
+pub use motion::MotionConfig;
+pub use world::SimWorld;

@@ -1,0 +1,136 @@
+//! The Franka Hand in the sim, and the rule that decides whether a grasp holds.
+//!
+//! Grasp outcome criteria, evaluated when a closing finger first touches the object (the object
+//! keeps moving while the fingers travel, so contact is checked every tick):
+//! 1. the hand points down (closing axis within 20° of horizontal);
+//! 2. the fingertips are within the object's height range: TCP at least 3 mm above the table
+//!    and at least 8 mm below the object's top, so the pads overlap its side;
+//! 3. the closing line (through the TCP along the hand's y axis) crosses the object, with the
+//!    chord no wider than the opening at that moment (else a finger came down on top of it);
+//! 4. the closing line passes within the object's lateral tolerance of its centre (off-centre
+//!    contacts on a cylinder or near a box end twist out of the fingers);
+//! 5. no finger touched the object before the grasp (it would have been knocked away).
+//!
+//! When all hold, the fingers stop at the chord width and the object is rigidly attached to the
+//! hand (re-centred between the fingers); otherwise the fingers close on nothing (width → 0).
+
+use crate::objects::Placed;
+use nalgebra::{Isometry3, Point3, Translation3, Vector3};
+
+/// Why a grasp did or did not hold.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub enum GraspVerdict {
+    Held,
+    HandTilted,
+    TooHigh,
+    TooLow,
+    WiderThanOpening,
+    OffCentre,
+    KnockedBefore,
+    NotGraspable,
+    ClosedOnNothing,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) enum Mode {
+    Idle,
+    Moving { target_m: f64 },
+    Grasping { target_m: f64, epsilon_m: f64 },
+}
+
+#[derive(Debug, Clone)]
+pub(crate) struct GripperSim {
+    pub width_m: f64,
+    pub speed_m_s: f64,
+    pub mode: Mode,
+    pub is_grasped: bool,
+    pub stuck: bool,
+    /// Set when a grasp attempt ends.
+    pub verdict: Option<GraspVerdict>,
+}
+
+pub(crate) const FINGER_PAD_OVERLAP_M: f64 = 0.008;
+pub(crate) const TABLE_CLEARANCE_M: f64 = 0.003;
+const MAX_TILT_COS: f64 = 0.9397; // cos 20°
+
+/// Outcome of a contact test for one tick.
+pub(crate) enum Contact {
+    /// The fingers have not reached the object yet.
+    None,
+    /// Contact: the object holds at `width_m` with `ee_T_obj`, or slips for the given reason.
+    Held {
+        width_m: f64,
+        ee_T_obj: Isometry3<f64>,
+    },
+    Slipped(GraspVerdict),
+}
+
+/// Check the closing fingers of width `width_m` against `placed` for the hand at `world_T_ee`.
+pub(crate) fn contact(
+    world_T_ee: &Isometry3<f64>,
+    width_m: f64,
+    placed: &Placed,
+    knocked: bool,
+) -> Contact {
+    let obj_T_ee = placed.world_T_obj.inverse() * world_T_ee;
+    let tcp = Point3::from(obj_T_ee.translation.vector);
+    let close_axis = obj_T_ee.rotation * Vector3::y();
+    let horiz = Vector3::new(close_axis.x, close_axis.y, 0.0);
+    let Some(dir) = horiz.try_normalize(1e-9) else {
+        return Contact::None;
+    };
+    let Some((s0, s1)) = placed.object.shape.horizontal_chord(&tcp, &dir) else {
+        return Contact::None;
+    };
+    if s0.abs().max(s1.abs()) < width_m * 0.5 {
+        return Contact::None;
+    }
+    let approach = world_T_ee.rotation * Vector3::z();
+    // Distance from the object's centre axis to the closing line.
+    let chord_mid = tcp.coords + dir * ((s0 + s1) * 0.5);
+    let off_centre_m = chord_mid.x.hypot(chord_mid.y);
+    let verdict = if !placed.object.graspable {
+        GraspVerdict::NotGraspable
+    } else if -approach.z < MAX_TILT_COS {
+        GraspVerdict::HandTilted
+    } else if tcp.z > placed.object.shape.height_m() - FINGER_PAD_OVERLAP_M {
+        GraspVerdict::TooHigh
+    } else if tcp.z < TABLE_CLEARANCE_M {
+        GraspVerdict::TooLow
+    } else if s1 - s0 > width_m + 1e-9 {
+        GraspVerdict::WiderThanOpening
+    } else if off_centre_m > placed.object.lateral_tolerance_m {
+        GraspVerdict::OffCentre
+    } else if knocked {
+        GraspVerdict::KnockedBefore
+    } else {
+        GraspVerdict::Held
+    };
+    if verdict != GraspVerdict::Held {
+        return Contact::Slipped(verdict);
+    }
+    // Fingers push the object to the middle: shift it along the closing axis so the chord is
+    // centred on the TCP, then it rides with the hand.
+    let mid = (s0 + s1) * 0.5;
+    let world_shift = placed.world_T_obj.rotation * (dir * mid);
+    let world_T_obj = Translation3::from(-world_shift) * placed.world_T_obj;
+    Contact::Held {
+        width_m: s1 - s0,
+        ee_T_obj: world_T_ee.inverse() * world_T_obj,
+    }
+}
+
+/// Whether an open finger is inside the object: the outer fingertip points and the points 2 cm
+/// up the fingers, on both sides of the TCP.
+pub(crate) fn finger_inside(world_T_ee: &Isometry3<f64>, width_m: f64, placed: &Placed) -> bool {
+    let obj_T_ee = placed.world_T_obj.inverse() * world_T_ee;
+    let half = width_m * 0.5 + 0.004;
+    [(half, 0.0), (-half, 0.0), (half, -0.02), (-half, -0.02)]
+        .iter()
+        .any(|(y, z)| {
+            placed
+                .object
+                .shape
+                .contains(&(obj_T_ee * Point3::new(0.0, *y, *z)))
+        })
+}

@@ -1,0 +1,352 @@
+//! Ray-cast renderer: a textured table plane and textured solids, Lambertian shading, trilinear
+//! texture filtering, anti-aliasing on silhouette pixels, and depth as Z along the optical axis.
+//!
+//! Rays are cast as `origin + t · d` with `d` the pixel ray scaled to unit z in the camera frame,
+//! so the hit parameter `t` *is* the depth Z that an RGB-D camera reports.
+
+use crate::objects::{Placed, Shape};
+use crate::texture::Texture;
+use hal::{DepthImage, Intrinsics, RgbImage};
+use nalgebra::{Isometry3, Matrix3, Point3, Vector3};
+
+/// The table: a horizontal plane at `height_m`. Its texture covers a square of the texture's
+/// size with its top-left corner (−x, +y) at `texture_origin_m`; beyond it the edge texels
+/// repeat.
+#[derive(Debug, Clone)]
+pub struct Table {
+    pub height_m: f64,
+    pub texture: Texture,
+    pub texture_origin_m: [f64; 2],
+    /// Half-extent of the table top around the world origin's x–y (beyond it: floor, far away).
+    pub half_extent_m: f64,
+}
+
+/// Everything the camera can see.
+#[derive(Debug, Clone)]
+pub struct Scene {
+    pub table: Table,
+    pub objects: Vec<Placed>,
+    /// Unit vector towards the light, world frame.
+    pub light_dir: Vector3<f64>,
+    pub ambient: f32,
+    pub diffuse: f32,
+}
+
+/// Per-frame render settings.
+#[derive(Debug, Clone, Copy)]
+pub struct RenderOptions {
+    pub min_range_m: f64,
+    pub max_range_m: f64,
+    /// Multiplies the shaded colour (illumination change).
+    pub brightness_gain: f32,
+    /// Supersample silhouette pixels.
+    pub antialias: bool,
+}
+
+/// What a pixel's centre ray hit, for masks and tests.
+pub type SurfaceId = u16;
+pub const SURFACE_BACKGROUND: SurfaceId = 0;
+pub const SURFACE_TABLE: SurfaceId = 1;
+
+/// Surface id of face `face` of object `obj` (index into `Scene::objects`).
+pub fn object_surface_id(obj: usize, face: usize) -> SurfaceId {
+    (2 + obj * 8 + face) as SurfaceId
+}
+
+/// Object index a surface id belongs to, if any.
+pub fn surface_object(id: SurfaceId) -> Option<usize> {
+    (id >= 2).then(|| (id as usize - 2) / 8)
+}
+
+/// Output of one render. Reused between frames to avoid reallocating.
+#[derive(Debug, Clone)]
+pub struct RenderBuffers {
+    pub color: RgbImage,
+    pub depth: DepthImage,
+    pub surface: Vec<SurfaceId>,
+}
+
+impl RenderBuffers {
+    pub fn new(intrinsics: &Intrinsics) -> Self {
+        let (w, h) = (intrinsics.width_px, intrinsics.height_px);
+        Self {
+            color: RgbImage::new(w, h),
+            depth: DepthImage::new(w, h),
+            surface: vec![0; (w * h) as usize],
+        }
+    }
+}
+
+const BACKGROUND_RGB: [f32; 3] = [0.18, 0.18, 0.2];
+
+/// An object prepared for one frame: the camera expressed in its frame.
+struct Prepared<'a> {
+    placed: &'a Placed,
+    obj_R_cam: Matrix3<f64>,
+    obj_origin: Vector3<f64>,
+    world_R_obj: Matrix3<f64>,
+}
+
+struct Hit {
+    t: f64,
+    surface: SurfaceId,
+    /// Texture coordinates on the face (m) and the face normal in the world frame.
+    s_m: f64,
+    t_m: f64,
+    world_normal: Vector3<f64>,
+    /// Index of the texture: `None` for the table.
+    texture: Option<(usize, usize)>,
+}
+
+/// Ray / solid intersection in the object frame; returns the nearest entry hit with `t > 0`.
+fn intersect_shape(
+    shape: &Shape,
+    o: &Vector3<f64>,
+    d: &Vector3<f64>,
+) -> Option<(f64, usize, Vector3<f64>, f64, f64)> {
+    match *shape {
+        Shape::Box { size_m } => {
+            let h = Vector3::new(size_m[0] * 0.5, size_m[1] * 0.5, size_m[2] * 0.5);
+            let c = Vector3::new(0.0, 0.0, h.z);
+            let mut t_near = f64::NEG_INFINITY;
+            let mut t_far = f64::INFINITY;
+            let mut axis = 0;
+            let mut sign = 1.0;
+            for k in 0..3 {
+                let ok = o[k] - c[k];
+                if d[k].abs() < 1e-15 {
+                    if ok.abs() > h[k] {
+                        return None;
+                    }
+                    continue;
+                }
+                let inv = 1.0 / d[k];
+                let (mut t0, mut t1) = ((-h[k] - ok) * inv, (h[k] - ok) * inv);
+                let mut s = -1.0;
+                if t0 > t1 {
+                    std::mem::swap(&mut t0, &mut t1);
+                    s = 1.0;
+                }
+                if t0 > t_near {
+                    t_near = t0;
+                    axis = k;
+                    sign = s;
+                }
+                t_far = t_far.min(t1);
+            }
+            if t_near > t_far || t_near <= 0.0 {
+                return None;
+            }
+            let p = o + d * t_near;
+            let (face, s_m, t_m) = match (axis, sign > 0.0) {
+                (2, true) => (0, p.x + h.x, h.y - p.y),
+                (0, true) => (1, p.y + h.y, size_m[2] - p.z),
+                (0, false) => (2, h.y - p.y, size_m[2] - p.z),
+                (1, true) => (3, h.x - p.x, size_m[2] - p.z),
+                (1, false) => (4, p.x + h.x, size_m[2] - p.z),
+                _ => return None, // the bottom face rests on the table
+            };
+            let mut n = Vector3::zeros();
+            n[axis] = sign;
+            Some((t_near, face, n, s_m, t_m))
+        }
+        Shape::Cylinder { radius_m, height_m } => {
+            let mut best: Option<(f64, usize, Vector3<f64>, f64, f64)> = None;
+            // Top cap.
+            if d.z.abs() > 1e-15 {
+                let t = (height_m - o.z) / d.z;
+                if t > 0.0 {
+                    let p = o + d * t;
+                    if p.x * p.x + p.y * p.y <= radius_m * radius_m {
+                        best = Some((t, 0, Vector3::z(), p.x + radius_m, radius_m - p.y));
+                    }
+                }
+            }
+            // Side.
+            let a = d.x * d.x + d.y * d.y;
+            if a > 1e-15 {
+                let b = 2.0 * (o.x * d.x + o.y * d.y);
+                let c = o.x * o.x + o.y * o.y - radius_m * radius_m;
+                let disc = b * b - 4.0 * a * c;
+                if disc >= 0.0 {
+                    let t = (-b - disc.sqrt()) / (2.0 * a);
+                    if t > 0.0 && best.is_none_or(|bh| t < bh.0) {
+                        let p = o + d * t;
+                        if p.z >= 0.0 && p.z <= height_m {
+                            let ang = p.y.atan2(p.x).rem_euclid(std::f64::consts::TAU);
+                            let n = Vector3::new(p.x, p.y, 0.0) / radius_m;
+                            best = Some((t, 1, n, ang * radius_m, height_m - p.z));
+                        }
+                    }
+                }
+            }
+            best
+        }
+    }
+}
+
+fn cast(
+    scene: &Scene,
+    prepared: &[Prepared],
+    world_origin: &Vector3<f64>,
+    world_R_cam: &Matrix3<f64>,
+    cam_dir: &Vector3<f64>,
+) -> Option<Hit> {
+    let mut best: Option<Hit> = None;
+    for (i, pr) in prepared.iter().enumerate() {
+        let d = pr.obj_R_cam * cam_dir;
+        if let Some((t, face, n, s_m, t_m)) =
+            intersect_shape(&pr.placed.object.shape, &pr.obj_origin, &d)
+        {
+            if best.as_ref().is_none_or(|b| t < b.t) {
+                best = Some(Hit {
+                    t,
+                    surface: object_surface_id(i, face),
+                    s_m,
+                    t_m,
+                    world_normal: pr.world_R_obj * n,
+                    texture: Some((i, face)),
+                });
+            }
+        }
+    }
+    let wd = world_R_cam * cam_dir;
+    if wd.z.abs() > 1e-12 {
+        let t = (scene.table.height_m - world_origin.z) / wd.z;
+        if t > 0.0 && best.as_ref().is_none_or(|b| t < b.t) {
+            let p = world_origin + wd * t;
+            let e = scene.table.half_extent_m;
+            if p.x.abs() <= e && p.y.abs() <= e {
+                best = Some(Hit {
+                    t,
+                    surface: SURFACE_TABLE,
+                    s_m: p.x - scene.table.texture_origin_m[0],
+                    t_m: scene.table.texture_origin_m[1] - p.y,
+                    world_normal: Vector3::z(),
+                    texture: None,
+                });
+            }
+        }
+    }
+    best
+}
+
+fn shade(scene: &Scene, hit: &Hit, footprint_m: f64, gain: f32) -> [f32; 3] {
+    let albedo = match hit.texture {
+        Some((obj, face)) => {
+            scene.objects[obj].object.faces[face].sample(hit.s_m, hit.t_m, footprint_m)
+        }
+        None => scene.table.texture.sample(hit.s_m, hit.t_m, footprint_m),
+    };
+    let lambert = hit.world_normal.dot(&scene.light_dir).max(0.0) as f32;
+    let k = (scene.ambient + scene.diffuse * lambert) * gain;
+    [albedo[0] * k, albedo[1] * k, albedo[2] * k]
+}
+
+/// Render `scene` seen from `world_T_cam` into `out`.
+pub fn render(
+    scene: &Scene,
+    world_T_cam: &Isometry3<f64>,
+    intr: &Intrinsics,
+    opts: &RenderOptions,
+    out: &mut RenderBuffers,
+) {
+    let (w, h) = (intr.width_px as usize, intr.height_px as usize);
+    let world_R_cam = world_T_cam.rotation.to_rotation_matrix().into_inner();
+    let world_origin = world_T_cam.translation.vector;
+    let prepared: Vec<Prepared> = scene
+        .objects
+        .iter()
+        .map(|p| {
+            let obj_T_cam = p.world_T_obj.inverse() * world_T_cam;
+            Prepared {
+                placed: p,
+                obj_R_cam: obj_T_cam.rotation.to_rotation_matrix().into_inner(),
+                obj_origin: obj_T_cam.translation.vector,
+                world_R_obj: p.world_T_obj.rotation.to_rotation_matrix().into_inner(),
+            }
+        })
+        .collect();
+    let inv_f = 1.0 / intr.fx_px.min(intr.fy_px);
+    let sample = |u: f64, v: f64| -> (Option<Hit>, [f32; 3]) {
+        let dir = intr.pixel_ray(u, v);
+        match cast(scene, &prepared, &world_origin, &world_R_cam, &dir) {
+            Some(hit) => {
+                let world_dir = world_R_cam * dir;
+                let cos_inc = (hit.world_normal.dot(&world_dir).abs() / world_dir.norm()).max(0.15);
+                // Pixel footprint on the surface: ray length per pixel over the incidence.
+                let footprint = hit.t * world_dir.norm() * inv_f / cos_inc;
+                let c = shade(scene, &hit, footprint, opts.brightness_gain);
+                (Some(hit), c)
+            }
+            None => (None, BACKGROUND_RGB),
+        }
+    };
+    let mut linear = vec![[0f32; 3]; w * h];
+    for v in 0..h {
+        for u in 0..w {
+            let i = v * w + u;
+            let (hit, c) = sample(u as f64, v as f64);
+            linear[i] = c;
+            match hit {
+                Some(hit) => {
+                    out.surface[i] = hit.surface;
+                    let z = hit.t;
+                    out.depth.data_m[i] = if z >= opts.min_range_m && z <= opts.max_range_m {
+                        z as f32
+                    } else {
+                        f32::NAN
+                    };
+                }
+                None => {
+                    out.surface[i] = SURFACE_BACKGROUND;
+                    out.depth.data_m[i] = f32::NAN;
+                }
+            }
+        }
+    }
+    if opts.antialias {
+        // Rotated-grid 4× supersampling on pixels whose surface differs from a neighbour's.
+        const OFFS: [(f64, f64); 4] = [
+            (-0.375, -0.125),
+            (0.125, -0.375),
+            (0.375, 0.125),
+            (-0.125, 0.375),
+        ];
+        for v in 0..h {
+            for u in 0..w {
+                let i = v * w + u;
+                let s = out.surface[i];
+                let edge = (u + 1 < w && out.surface[i + 1] != s)
+                    || (u > 0 && out.surface[i - 1] != s)
+                    || (v + 1 < h && out.surface[i + w] != s)
+                    || (v > 0 && out.surface[i - w] != s);
+                if !edge {
+                    continue;
+                }
+                let mut acc = linear[i];
+                for (du, dv) in OFFS {
+                    let (_, c) = sample(u as f64 + du, v as f64 + dv);
+                    for k in 0..3 {
+                        acc[k] += c[k];
+                    }
+                }
+                linear[i] = [acc[0] / 5.0, acc[1] / 5.0, acc[2] / 5.0];
+            }
+        }
+    }
+    for (px, c) in out.color.data.chunks_exact_mut(3).zip(linear.iter()) {
+        for k in 0..3 {
+            px[k] = (c[k] * 255.0 + 0.5).clamp(0.0, 255.0) as u8;
+        }
+    }
+}
+
+/// Where a point on an object projects, by the same camera model the renderer uses.
+pub fn project_world_point(
+    world_T_cam: &Isometry3<f64>,
+    intr: &Intrinsics,
+    world_p: &Point3<f64>,
+) -> Option<nalgebra::Point2<f64>> {
+    intr.project(&(world_T_cam.inverse() * world_p))
+}
