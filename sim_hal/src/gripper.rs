@@ -65,9 +65,11 @@ pub(crate) enum Contact {
     Slipped(GraspVerdict),
 }
 
-/// Check the closing fingers of width `width_m` against `placed` for the hand at `world_T_ee`.
+/// Check fingers closing from `opening_m` to `width_m` this tick against `placed`, for the hand
+/// at `world_T_ee`.
 pub(crate) fn contact(
     world_T_ee: &Isometry3<f64>,
+    opening_m: f64,
     width_m: f64,
     placed: &Placed,
     knocked: bool,
@@ -79,6 +81,10 @@ pub(crate) fn contact(
     let Some(dir) = horiz.try_normalize(1e-9) else {
         return Contact::None;
     };
+    // Fingertips entirely above the object: they close over it without touching.
+    if tcp.z >= placed.object.shape.height_m() {
+        return Contact::None;
+    }
     let Some((s0, s1)) = placed.object.shape.horizontal_chord(&tcp, &dir) else {
         return Contact::None;
     };
@@ -87,8 +93,8 @@ pub(crate) fn contact(
     }
     let approach = world_T_ee.rotation * Vector3::z();
     // Distance from the object's centre axis to the closing line.
-    let chord_mid = tcp.coords + dir * ((s0 + s1) * 0.5);
-    let off_centre_m = chord_mid.x.hypot(chord_mid.y);
+    let tcp_xy = Vector3::new(tcp.x, tcp.y, 0.0);
+    let off_centre_m = (tcp_xy - dir * tcp_xy.dot(&dir)).norm();
     let verdict = if !placed.object.graspable {
         GraspVerdict::NotGraspable
     } else if -approach.z < MAX_TILT_COS {
@@ -97,7 +103,7 @@ pub(crate) fn contact(
         GraspVerdict::TooHigh
     } else if tcp.z < TABLE_CLEARANCE_M {
         GraspVerdict::TooLow
-    } else if s1 - s0 > width_m + 1e-9 {
+    } else if s1 - s0 > opening_m + 1e-9 {
         GraspVerdict::WiderThanOpening
     } else if off_centre_m > placed.object.lateral_tolerance_m {
         GraspVerdict::OffCentre

@@ -467,7 +467,13 @@ impl SimWorld {
                 epsilon_m,
             } => {
                 let next = (hand.width_m - step).max(0.0);
-                match gripper::contact(&world_T_ee, next, &self.scene.objects[0], self.knocked) {
+                match gripper::contact(
+                    &world_T_ee,
+                    hand.width_m,
+                    next,
+                    &self.scene.objects[0],
+                    self.knocked,
+                ) {
                     Contact::None => {
                         hand.width_m = next;
                         if next == 0.0 {
@@ -488,15 +494,9 @@ impl SimWorld {
                         // The object slips out; the fingers carry on closing on nothing.
                         hand.verdict = Some(v);
                         hand.width_m = next;
-                        hand.mode = Mode::Grasping {
-                            target_m,
-                            epsilon_m,
-                        };
+                        hand.mode = Mode::Moving { target_m: 0.0 };
+                        hand.is_grasped = false;
                         self.knocked = true;
-                        if next == 0.0 {
-                            hand.mode = Mode::Idle;
-                            hand.is_grasped = false;
-                        }
                     }
                 }
             }

@@ -1,0 +1,333 @@
+//! Behaviour of the lockstep world: determinism, grasp outcomes, the camera mount, the start
+//! pose, the arm's limit checks and the fault hooks.
+
+use hal::arm::ArmCommand;
+use hal::{panda, Arm, ArmFault, Gripper, RgbdCamera, Ticker, Twist};
+use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use sim_hal::{FaultConfig, GraspVerdict, MotionConfig, SimConfig, SimWorld};
+
+fn config(object: &str, seed: u64) -> SimConfig {
+    SimConfig {
+        seed,
+        object: object.into(),
+        ..SimConfig::default()
+    }
+}
+
+/// Hand pointing down with its closing axis (y) at `yaw` in the base frame.
+fn down_rotation(yaw: f64) -> UnitQuaternion<f64> {
+    let z = Vector3::new(0.0, 0.0, -1.0);
+    let y = Vector3::new(yaw.cos(), yaw.sin(), 0.0);
+    let x = y.cross(&z);
+    UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(Matrix3::from_columns(
+        &[x, y, z],
+    )))
+}
+
+/// Teleport the hand to `tcp` with closing axis at `yaw` (or `yaw ± π`, the same grasp, picking
+/// the joint solution furthest from the limits).
+fn place_hand(w: &mut SimWorld, tcp: Point3<f64>, yaw: f64) {
+    let pi = std::f64::consts::PI;
+    let margin = |q: &[f64; 7]| {
+        (0..7)
+            .map(|i| (q[i] - panda::Q_MIN_RAD[i]).min(panda::Q_MAX_RAD[i] - q[i]))
+            .fold(f64::INFINITY, f64::min)
+    };
+    let q = [yaw, yaw - pi, yaw + pi]
+        .iter()
+        .filter_map(|y| {
+            let target = Isometry3::from_parts(Translation3::from(tcp.coords), down_rotation(*y));
+            panda::inverse_kinematics(&target, &panda::Q_READY_RAD)
+        })
+        .max_by(|a, b| margin(a).total_cmp(&margin(b)))
+        .expect("reachable");
+    w.set_joint_positions(&q).unwrap();
+}
+
+/// Close the hand on a static object and report the verdict and whether it is held.
+fn grasp_at(offset_along_x: f64, yaw_extra: f64, height: f64) -> (GraspVerdict, bool) {
+    let mut w = SimWorld::new(config("tea_box", 1)).unwrap();
+    w.set_object_pose(0.45, 0.0, 0.2);
+    let obj = w.object_pose();
+    let tcp = obj * Point3::new(offset_along_x, 0.0, height);
+    // Object y axis is its short (6.5 cm) side: close across it.
+    place_hand(&mut w, tcp, 0.2 + std::f64::consts::FRAC_PI_2 + yaw_extra);
+    w.grasp(0.065, 0.1, 20.0, 0.01).unwrap();
+    for _ in 0..2000 {
+        w.tick().unwrap();
+        if !Gripper::state(&w).is_moving {
+            break;
+        }
+    }
+    (w.grasp_verdict().unwrap(), Gripper::state(&w).is_grasped)
+}
+
+#[test]
+fn centred_aligned_grasp_holds_and_the_object_rides_with_the_hand() {
+    let mut w = SimWorld::new(config("tea_box", 1)).unwrap();
+    w.set_object_pose(0.45, 0.0, 0.2);
+    let tcp = w.object_pose() * Point3::new(0.0, 0.0, 0.04);
+    place_hand(&mut w, tcp, 0.2 + std::f64::consts::FRAC_PI_2);
+    w.grasp(0.065, 0.1, 20.0, 0.01).unwrap();
+    for _ in 0..1000 {
+        w.tick().unwrap();
+    }
+    assert_eq!(w.grasp_verdict(), Some(GraspVerdict::Held));
+    let g = Gripper::state(&w);
+    assert!(g.is_grasped && (g.width_m - 0.065).abs() < 1e-6, "{g:?}");
+    // Lift 5 cm with a smooth velocity profile; the object comes along.
+    let z0 = w.object_pose().translation.z;
+    for k in 0..1000 {
+        let s = (std::f64::consts::PI * k as f64 / 1000.0).sin();
+        let v = 0.05 * s * s;
+        if let Err(e) = w.command(&ArmCommand::EeTwist(Twist::new(
+            Vector3::new(0.0, 0.0, 2.0 * v),
+            Vector3::zeros(),
+        ))) {
+            panic!("{e}: {:?}", w.stats().first_violation);
+        }
+        w.tick().unwrap();
+    }
+    assert_eq!(
+        w.stats().limit_violations,
+        0,
+        "{:?}",
+        w.stats().first_violation
+    );
+    let lifted = w.object_pose().translation.z - z0;
+    assert!((lifted - 0.05).abs() < 0.003, "lifted {lifted}");
+    assert_eq!(
+        w.stats().limit_violations,
+        0,
+        "{:?}",
+        w.stats().first_violation
+    );
+}
+
+#[test]
+fn grasp_outcome_rule_rejects_bad_grasps() {
+    assert_eq!(grasp_at(0.0, 0.0, 0.04), (GraspVerdict::Held, true));
+    // Beyond the lateral tolerance (3 cm) along the box's long axis.
+    assert_eq!(grasp_at(0.045, 0.0, 0.04).0, GraspVerdict::OffCentre);
+    // Long side (14 cm) across the fingers.
+    assert_eq!(
+        grasp_at(0.0, std::f64::consts::FRAC_PI_2, 0.04).0,
+        GraspVerdict::WiderThanOpening
+    );
+    // TCP only 5 mm below the 7 cm top: pads do not overlap enough.
+    assert_eq!(grasp_at(0.0, 0.0, 0.065).0, GraspVerdict::TooHigh);
+    // Above the object entirely: the fingers close on nothing.
+    assert_eq!(
+        grasp_at(0.0, 0.0, 0.10),
+        (GraspVerdict::ClosedOnNothing, false)
+    );
+}
+
+#[test]
+fn camera_mount_sees_the_grasp_point_from_a_few_centimetres() {
+    let w = SimWorld::new(config("tea_box", 0)).unwrap();
+    let ee_T_cam = w.ee_T_cam();
+    let intr = w.config().intrinsics;
+    // TCP 2 cm below a top face: where does the top-surface point above the TCP appear?
+    let top_in_ee = Point3::new(0.0, 0.0, -0.02);
+    let cam_p = ee_T_cam.inverse() * top_in_ee;
+    let uv = intr.project(&cam_p).unwrap();
+    assert!(intr.contains(&uv), "{uv}");
+    assert!(
+        (0.05..=0.08).contains(&cam_p.z),
+        "camera {} m from the top",
+        cam_p.z
+    );
+    println!(
+        "grasp point at the goal: ({:.1}, {:.1}) px, {:.3} m in front of the camera",
+        uv.x, uv.y, cam_p.z
+    );
+}
+
+#[test]
+fn start_pose_has_the_camera_40cm_above_looking_at_the_zone() {
+    let w = SimWorld::new(config("tea_box", 0)).unwrap();
+    let cam = w.base_T_cam();
+    assert!(
+        (cam.translation.z - 0.40).abs() < 1e-3,
+        "{}",
+        cam.translation.z
+    );
+    let axis = cam.rotation * Vector3::z();
+    let t = -cam.translation.z / axis.z;
+    let hit = cam.translation.vector + axis * t;
+    let zone = MotionConfig::default().zone_centre_m;
+    assert!(
+        (hit.x - zone[0]).abs() < 1e-3 && (hit.y - zone[1]).abs() < 1e-3,
+        "{hit}"
+    );
+    // The hand points down.
+    let ee_z = Arm::state(&w).base_T_ee.rotation * Vector3::z();
+    assert!(ee_z.z < -0.999);
+}
+
+/// A scripted run: smooth twist, then a grasp; returns a digest of every frame and state.
+fn scripted_run(seed: u64) -> (Vec<u64>, Vec<[f64; 7]>, Option<GraspVerdict>) {
+    let mut cfg = config("soup_can", seed);
+    cfg.motion.max_speed_m_s = 0.05;
+    cfg.motion.max_yaw_rate_rad_s = 0.2;
+    cfg.depth_noise_per_m = 0.005;
+    let mut w = SimWorld::new(cfg).unwrap();
+    let mut digests = Vec::new();
+    let mut qs = Vec::new();
+    for k in 0..400 {
+        let s = (std::f64::consts::PI * k as f64 / 400.0).sin();
+        let v = 0.04 * s * s;
+        w.command(&ArmCommand::EeTwist(Twist::new(
+            Vector3::new(v, -v * 0.5, -v),
+            Vector3::new(0.0, 0.0, v),
+        )))
+        .unwrap();
+        if k == 200 {
+            w.grasp(0.03, 0.1, 20.0, 0.01).unwrap();
+        }
+        w.tick().unwrap();
+        if let Some(f) = w.poll_frame().unwrap() {
+            let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+            for b in f.color.data.iter().copied().chain(
+                f.depth
+                    .data_m
+                    .iter()
+                    .flat_map(|d| d.to_bits().to_le_bytes()),
+            ) {
+                h = (h ^ b as u64).wrapping_mul(0x100_0000_01b3);
+            }
+            digests.push(h ^ f.frame_index);
+        }
+        qs.push(Arm::state(&w).q_rad);
+    }
+    (digests, qs, w.grasp_verdict())
+}
+
+#[test]
+fn same_seed_is_bit_identical_other_seed_differs() {
+    let a = scripted_run(5);
+    let b = scripted_run(5);
+    let c = scripted_run(6);
+    assert_eq!(a.0.len(), 13, "13 frames in 400 ms at 30 Hz");
+    assert_eq!(a.0, b.0, "frames differ between identical runs");
+    let bits = |q: &Vec<[f64; 7]>| q.iter().flatten().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(&a.1), bits(&b.1), "joint trajectories differ");
+    assert_eq!(a.2, b.2);
+    assert_ne!(a.0, c.0, "another seed gave the same frames");
+}
+
+#[test]
+fn a_velocity_step_faults_the_arm_and_silence_while_moving_too() {
+    let mut w = SimWorld::new(config("cube", 0)).unwrap();
+    w.command(&ArmCommand::EeTwist(Twist::new(
+        Vector3::new(0.1, 0.0, 0.0),
+        Vector3::zeros(),
+    )))
+    .unwrap();
+    w.tick().unwrap();
+    assert_eq!(Arm::state(&w).fault, Some(ArmFault::MotionLimit));
+    assert!(w
+        .stats()
+        .first_violation
+        .as_deref()
+        .unwrap()
+        .contains("acceleration"));
+    assert!(w.command(&ArmCommand::JointVelocity([0.0; 7])).is_err());
+
+    let mut w = SimWorld::new(config("cube", 0)).unwrap();
+    for k in 0..50 {
+        let v = 1e-3 * k as f64 * 0.001 * 1000.0; // 1 m/s² ramp
+        w.command(&ArmCommand::EeTwist(Twist::new(
+            Vector3::new(0.0, 0.0, -v * 0.01),
+            Vector3::zeros(),
+        )))
+        .unwrap();
+        w.tick().unwrap();
+    }
+    assert_eq!(
+        Arm::state(&w).fault,
+        None,
+        "{:?}",
+        w.stats().first_violation
+    );
+    for _ in 0..25 {
+        w.tick().unwrap();
+    }
+    assert_eq!(Arm::state(&w).fault, Some(ArmFault::CommunicationLost));
+}
+
+#[test]
+fn fault_hooks_drop_delay_stop_and_break() {
+    let count_frames = |faults: FaultConfig, ticks: u32| {
+        let mut cfg = config("cube", 3);
+        cfg.faults = faults;
+        let mut w = SimWorld::new(cfg).unwrap();
+        let mut got = Vec::new();
+        for _ in 0..ticks {
+            w.tick().unwrap();
+            if let Some(f) = w.poll_frame().unwrap() {
+                got.push((f.frame_index, f.capture_time_s, w.time_s(), f.color));
+            }
+        }
+        (got, w)
+    };
+    let (base, _) = count_frames(FaultConfig::default(), 1000);
+    assert_eq!(base.len(), 31, "frames at 0, 1/30, …, 1 s");
+    let (dropped, _) = count_frames(
+        FaultConfig {
+            drop_frame_prob: 0.5,
+            ..Default::default()
+        },
+        1000,
+    );
+    assert!(
+        (8..=22).contains(&dropped.len()),
+        "{} of 30 delivered",
+        dropped.len()
+    );
+    let (late, _) = count_frames(
+        FaultConfig {
+            frame_delay_s: 0.1,
+            ..Default::default()
+        },
+        1000,
+    );
+    assert!(late.iter().all(|(_, cap, now, _)| now - cap >= 0.0995));
+    let (stopped, _) = count_frames(
+        FaultConfig {
+            camera_stops_at_s: Some(0.5),
+            ..Default::default()
+        },
+        1000,
+    );
+    assert!(stopped.iter().all(|(_, cap, _, _)| *cap < 0.5) && stopped.len() == 15);
+    let (dim, _) = count_frames(
+        FaultConfig {
+            brightness_change_at_s: Some(0.0),
+            brightness_gain: 0.5,
+            ..Default::default()
+        },
+        40,
+    );
+    let mean = |img: &hal::RgbImage| {
+        img.data.iter().map(|v| *v as f64).sum::<f64>() / img.data.len() as f64
+    };
+    assert!(mean(&dim[0].3) < 0.6 * mean(&base[0].3));
+    let (_, w) = count_frames(
+        FaultConfig {
+            arm_reflex_at_s: Some(0.2),
+            ..Default::default()
+        },
+        300,
+    );
+    assert_eq!(Arm::state(&w).fault, Some(ArmFault::Reflex));
+    let mut cfg = config("cube", 3);
+    cfg.faults.gripper_stuck = true;
+    let mut w = SimWorld::new(cfg).unwrap();
+    w.grasp(0.05, 0.1, 20.0, 0.01).unwrap();
+    for _ in 0..500 {
+        w.tick().unwrap();
+    }
+    assert_eq!(Gripper::state(&w).width_m, panda::HAND_MAX_WIDTH_M);
+}
