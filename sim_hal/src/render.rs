@@ -85,6 +85,32 @@ struct Prepared<'a> {
     obj_R_cam: Matrix3<f64>,
     obj_origin: Vector3<f64>,
     world_R_obj: Matrix3<f64>,
+    /// Image rectangle (u0, v0, u1, v1) outside which no ray can hit the object.
+    screen_bounds: [f64; 4],
+}
+
+/// Image-space bounds of a shape's bounding box, padded by a pixel; the whole plane when a
+/// corner is behind the camera.
+fn screen_bounds(shape: &Shape, cam_T_obj: &Isometry3<f64>, intr: &Intrinsics) -> [f64; 4] {
+    let (hx, hy, hz) = match *shape {
+        Shape::Box { size_m } => (size_m[0] * 0.5, size_m[1] * 0.5, size_m[2]),
+        Shape::Cylinder { radius_m, height_m } => (radius_m, radius_m, height_m),
+    };
+    let mut b = [f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY];
+    for k in 0..8 {
+        let p = Point3::new(
+            if k & 1 == 0 { -hx } else { hx },
+            if k & 2 == 0 { -hy } else { hy },
+            if k & 4 == 0 { 0.0 } else { hz },
+        );
+        match intr.project(&(cam_T_obj * p)) {
+            Some(uv) => {
+                b = [b[0].min(uv.x), b[1].min(uv.y), b[2].max(uv.x), b[3].max(uv.y)];
+            }
+            None => return [f64::NEG_INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::INFINITY],
+        }
+    }
+    [b[0] - 1.0, b[1] - 1.0, b[2] + 1.0, b[3] + 1.0]
 }
 
 struct Hit {
@@ -191,9 +217,14 @@ fn cast(
     world_origin: &Vector3<f64>,
     world_R_cam: &Matrix3<f64>,
     cam_dir: &Vector3<f64>,
+    uv: (f64, f64),
 ) -> Option<Hit> {
     let mut best: Option<Hit> = None;
     for (i, pr) in prepared.iter().enumerate() {
+        let b = &pr.screen_bounds;
+        if uv.0 < b[0] || uv.0 > b[2] || uv.1 < b[1] || uv.1 > b[3] {
+            continue;
+        }
         let d = pr.obj_R_cam * cam_dir;
         if let Some((t, face, n, s_m, t_m)) =
             intersect_shape(&pr.placed.object.shape, &pr.obj_origin, &d)
@@ -264,13 +295,14 @@ pub fn render(
                 obj_R_cam: obj_T_cam.rotation.to_rotation_matrix().into_inner(),
                 obj_origin: obj_T_cam.translation.vector,
                 world_R_obj: p.world_T_obj.rotation.to_rotation_matrix().into_inner(),
+                screen_bounds: screen_bounds(&p.object.shape, &obj_T_cam.inverse(), intr),
             }
         })
         .collect();
     let inv_f = 1.0 / intr.fx_px.min(intr.fy_px);
     let sample = |u: f64, v: f64| -> (Option<Hit>, [f32; 3]) {
         let dir = intr.pixel_ray(u, v);
-        match cast(scene, &prepared, &world_origin, &world_R_cam, &dir) {
+        match cast(scene, &prepared, &world_origin, &world_R_cam, &dir, (u, v)) {
             Some(hit) => {
                 let world_dir = world_R_cam * dir;
                 let cos_inc = (hit.world_normal.dot(&world_dir).abs() / world_dir.norm()).max(0.15);

@@ -1,0 +1,46 @@
+//! One 640×480 RGB + depth render on one core (the renderer is single-threaded), and one full
+//! camera frame as the controller receives it (render + noise), from the start height and from
+//! the Handover distance.
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use hal::{RgbdCamera, Ticker};
+use sim_hal::render::{render, RenderBuffers, RenderOptions};
+use sim_hal::{SimConfig, SimWorld};
+
+fn bench_render(c: &mut Criterion) {
+    let world = SimWorld::new(SimConfig {
+        object: "tea_box".into(),
+        ..SimConfig::default()
+    })
+    .unwrap();
+    let intr = world.config().intrinsics;
+    let opts = RenderOptions {
+        min_range_m: 0.16,
+        max_range_m: 3.0,
+        brightness_gain: 1.0,
+        antialias: true,
+    };
+    let mut out = RenderBuffers::new(&intr);
+    for height in [0.40, 0.25] {
+        let cam = world.camera_above_object(height);
+        c.bench_function(&format!("render_640x480_rgbd_from_{height:.2}m"), |b| {
+            b.iter(|| render(world.scene(), &cam, &intr, &opts, &mut out))
+        });
+    }
+    let mut live = SimWorld::new(SimConfig::default()).unwrap();
+    c.bench_function("camera_frame_640x480_with_noise", |b| {
+        b.iter(|| loop {
+            live.tick().unwrap();
+            if let Some(f) = live.poll_frame().unwrap() {
+                break f;
+            }
+        })
+    });
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default().sample_size(30);
+    targets = bench_render
+}
+criterion_main!(benches);
