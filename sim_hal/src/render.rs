@@ -96,7 +96,12 @@ fn screen_bounds(shape: &Shape, cam_T_obj: &Isometry3<f64>, intr: &Intrinsics) -
         Shape::Box { size_m } => (size_m[0] * 0.5, size_m[1] * 0.5, size_m[2]),
         Shape::Cylinder { radius_m, height_m } => (radius_m, radius_m, height_m),
     };
-    let mut b = [f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY];
+    let mut b = [
+        f64::INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::NEG_INFINITY,
+    ];
     for k in 0..8 {
         let p = Point3::new(
             if k & 1 == 0 { -hx } else { hx },
@@ -105,9 +110,21 @@ fn screen_bounds(shape: &Shape, cam_T_obj: &Isometry3<f64>, intr: &Intrinsics) -
         );
         match intr.project(&(cam_T_obj * p)) {
             Some(uv) => {
-                b = [b[0].min(uv.x), b[1].min(uv.y), b[2].max(uv.x), b[3].max(uv.y)];
+                b = [
+                    b[0].min(uv.x),
+                    b[1].min(uv.y),
+                    b[2].max(uv.x),
+                    b[3].max(uv.y),
+                ];
             }
-            None => return [f64::NEG_INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::INFINITY],
+            None => {
+                return [
+                    f64::NEG_INFINITY,
+                    f64::NEG_INFINITY,
+                    f64::INFINITY,
+                    f64::INFINITY,
+                ]
+            }
         }
     }
     [b[0] - 1.0, b[1] - 1.0, b[2] + 1.0, b[3] + 1.0]

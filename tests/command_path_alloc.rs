@@ -1,0 +1,86 @@
+//! The 1 kHz command path allocates nothing: a counting global allocator watches every tick of
+//! the shaper (Cartesian and joint-velocity modes, watchdog and barriers included) while the
+//! 30 Hz side publishes targets through the mailbox.
+
+use hal::arm::ArmState;
+use hal::{panda, Twist};
+use nalgebra::{Isometry3, Vector3};
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use vsgrasp::command::mailbox::split;
+use vsgrasp::command::{CommandShaper, Mailbox, ShaperConfig, TimedTwist};
+
+struct Counting;
+static COUNTING: AtomicBool = AtomicBool::new(false);
+static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if COUNTING.load(Ordering::Relaxed) {
+            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if COUNTING.load(Ordering::Relaxed) {
+            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn command_ticks_allocate_nothing() {
+    for joint_mode in [false, true] {
+        let cfg = ShaperConfig {
+            joint_velocity_mode: joint_mode,
+            ..ShaperConfig::default()
+        };
+        let mut shaper = CommandShaper::new(cfg).unwrap();
+        let mut mailbox = Mailbox::new();
+        let (mut tx, mut rx) = split(&mut mailbox);
+        let mut arm = ArmState {
+            time_s: 0.0,
+            q_rad: panda::Q_READY_RAD,
+            dq_rad_s: [0.0; 7],
+            base_T_ee: Isometry3::translation(0.45, 0.0, 0.3),
+            fault: None,
+        };
+        let mut sum = 0.0;
+        COUNTING.store(true, Ordering::SeqCst);
+        for k in 0..6000u32 {
+            let now = k as f64 * 0.001;
+            // Targets for 3 s, then silence (watchdog), near the floor at the end (barrier).
+            if k < 3000 && k % 33 == 0 {
+                let w = (k as f64 * 0.01).sin();
+                tx.send(TimedTwist {
+                    base_twist: Twist::new(
+                        Vector3::new(0.1 * w, -0.05, -0.1),
+                        Vector3::new(0.0, 0.0, 0.3 * w),
+                    ),
+                    issued_s: now,
+                })
+                .unwrap();
+            }
+            if k == 4500 {
+                arm.base_T_ee = Isometry3::translation(0.45, 0.0, 0.01);
+            }
+            let (cmd, status) = shaper.tick(now, 0.001, &arm, &mut rx);
+            sum += status.base_twist.linear_m_s.norm();
+            std::hint::black_box(cmd);
+        }
+        COUNTING.store(false, Ordering::SeqCst);
+        assert!(sum > 0.0);
+        assert_eq!(
+            ALLOCS.load(Ordering::SeqCst),
+            0,
+            "joint mode {joint_mode}: the command path allocated"
+        );
+    }
+}
