@@ -1,0 +1,760 @@
+//! Feature extraction, paper eq. (eq:features): `Θ = ((p₁, d₁, z₁), …, (pₙ, dₙ, zₙ))`, the `n`
+//! strongest keypoints on the object with their descriptors and, where depth is valid, their
+//! depth.
+//!
+//! The detector is behind [`FeatureDetector`] (SIFT as in the paper, ORB and AKAZE for
+//! comparison). The object mask comes from the depth image ([`MaskRule`]). Because the camera at
+//! the grasp pose sees only a small patch around the grasp point, a selection quota keeps at least
+//! `min_in_goal_view` features inside the goal view's footprint in this image (see
+//! `control::goal_prediction::goal_footprint`).
+//!
+//! Speed: detection can be restricted to a region of interest and run on a down-scaled image
+//! (a pyramid level); keypoint coordinates are always reported in full-resolution pixels.
+
+use std::time::Instant;
+
+use hal::{DepthImage, Intrinsics, RgbImage};
+use nalgebra::{Point2, Unit, Vector3};
+use opencv::core::{KeyPoint, Mat, Rect, Scalar, Size, Vector, CV_8U};
+use opencv::features2d::{self, AKAZE, ORB, SIFT};
+use opencv::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::PerceptionError;
+
+/// Which detector/descriptor produced a feature set; sets of different kinds cannot be matched.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum DetectorKind {
+    Sift,
+    Orb,
+    Akaze,
+}
+
+/// Descriptor rows of a feature set, stored contiguously (row `i` belongs to feature `i`).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Descriptors {
+    /// Real-valued descriptors compared with the L2 norm (SIFT: `dim = 128`).
+    Float { dim: usize, data: Vec<f32> },
+    /// Binary descriptors compared with the Hamming distance (ORB: 32 bytes, AKAZE MLDB: 61).
+    Binary { bytes: usize, data: Vec<u8> },
+}
+
+impl Descriptors {
+    pub fn len(&self) -> usize {
+        match self {
+            Descriptors::Float { dim, data } => data.len().checked_div(*dim).unwrap_or(0),
+            Descriptors::Binary { bytes, data } => data.len().checked_div(*bytes).unwrap_or(0),
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Length of one descriptor in its element type (floats or bytes).
+    pub fn width(&self) -> usize {
+        match self {
+            Descriptors::Float { dim, .. } => *dim,
+            Descriptors::Binary { bytes, .. } => *bytes,
+        }
+    }
+
+    /// The rows as an OpenCV matrix (CV_32F or CV_8U), for distance computations.
+    pub fn to_mat(&self) -> Result<Mat, PerceptionError> {
+        let rows = self.len() as i32;
+        let mat = match self {
+            Descriptors::Float { dim, data } => {
+                Mat::new_rows_cols_with_data(rows, *dim as i32, data)?.try_clone()?
+            }
+            Descriptors::Binary { bytes, data } => {
+                Mat::new_rows_cols_with_data(rows, *bytes as i32, data)?.try_clone()?
+            }
+        };
+        Ok(mat)
+    }
+
+    fn from_mat(mat: &Mat, rows: &[usize]) -> Result<Self, PerceptionError> {
+        let width = mat.cols().max(0) as usize;
+        match mat.depth() {
+            opencv::core::CV_32F => {
+                let mut data = Vec::with_capacity(rows.len() * width);
+                for &r in rows {
+                    data.extend_from_slice(mat.at_row::<f32>(r as i32)?);
+                }
+                Ok(Descriptors::Float { dim: width, data })
+            }
+            opencv::core::CV_8U => {
+                let mut data = Vec::with_capacity(rows.len() * width);
+                for &r in rows {
+                    data.extend_from_slice(mat.at_row::<u8>(r as i32)?);
+                }
+                Ok(Descriptors::Binary { bytes: width, data })
+            }
+            d => Err(PerceptionError::InvalidInput(format!(
+                "unsupported descriptor depth {d}"
+            ))),
+        }
+    }
+
+    fn empty_like(kind: DetectorKind) -> Self {
+        match kind {
+            DetectorKind::Sift => Descriptors::Float {
+                dim: 128,
+                data: Vec::new(),
+            },
+            DetectorKind::Orb => Descriptors::Binary {
+                bytes: 32,
+                data: Vec::new(),
+            },
+            DetectorKind::Akaze => Descriptors::Binary {
+                bytes: 61,
+                data: Vec::new(),
+            },
+        }
+    }
+}
+
+/// One element `(pᵢ, dᵢ, zᵢ)` of Θ without its descriptor row (held in [`Theta::descriptors`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Feature {
+    /// `pᵢ`, full-resolution pixel coordinates (pixel centres at integers).
+    pub p_px: Point2<f64>,
+    /// `zᵢ`, depth along the optical axis where the depth image is valid around `pᵢ`.
+    pub z_m: Option<f64>,
+    /// Detector response (strength); larger is stronger.
+    pub response: f32,
+    /// Keypoint diameter in full-resolution pixels.
+    pub size_px: f32,
+    pub angle_deg: f32,
+}
+
+/// Θ of eq. (eq:features): the features of one image, strongest first.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Theta {
+    pub kind: DetectorKind,
+    pub features: Vec<Feature>,
+    /// `dᵢ`, row `i` for `features[i]`.
+    pub descriptors: Descriptors,
+    /// Size of the image the features come from, for the matching grid.
+    pub image_width_px: u32,
+    pub image_height_px: u32,
+}
+
+impl Theta {
+    pub fn len(&self) -> usize {
+        self.features.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.features.is_empty()
+    }
+}
+
+/// SIFT parameters (OpenCV names). `n_octave_layers = 3`, `contrast_threshold = 0.04`,
+/// `edge_threshold = 10`, `sigma = 1.6` are Lowe's values.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SiftConfig {
+    pub n_octave_layers: i32,
+    pub contrast_threshold: f64,
+    pub edge_threshold: f64,
+    pub sigma: f64,
+}
+
+impl Default for SiftConfig {
+    fn default() -> Self {
+        Self {
+            n_octave_layers: 3,
+            contrast_threshold: 0.04,
+            edge_threshold: 10.0,
+            sigma: 1.6,
+        }
+    }
+}
+
+/// ORB parameters (OpenCV names). `max_features` bounds detection (ORB needs a cap up front).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct OrbConfig {
+    pub max_features: i32,
+    pub scale_factor: f32,
+    pub n_levels: i32,
+    pub fast_threshold: i32,
+}
+
+impl Default for OrbConfig {
+    fn default() -> Self {
+        Self {
+            max_features: 2000,
+            scale_factor: 1.2,
+            n_levels: 8,
+            fast_threshold: 20,
+        }
+    }
+}
+
+/// AKAZE parameters (OpenCV names), MLDB descriptor.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct AkazeConfig {
+    pub threshold: f32,
+    pub n_octaves: i32,
+    pub n_octave_layers: i32,
+}
+
+impl Default for AkazeConfig {
+    fn default() -> Self {
+        Self {
+            threshold: 0.001,
+            n_octaves: 4,
+            n_octave_layers: 4,
+        }
+    }
+}
+
+/// Detector choice and parameters; SIFT is the default, as in the paper.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum DetectorConfig {
+    Sift(SiftConfig),
+    Orb(OrbConfig),
+    Akaze(AkazeConfig),
+}
+
+impl Default for DetectorConfig {
+    fn default() -> Self {
+        DetectorConfig::Sift(SiftConfig::default())
+    }
+}
+
+/// A keypoint detector + descriptor extractor on 8-bit grey images.
+pub trait FeatureDetector {
+    fn kind(&self) -> DetectorKind;
+    /// Keypoints and their descriptor rows (same order), restricted to the non-zero pixels of
+    /// `mask` (an empty `Mat` means the whole image).
+    fn detect_and_compute(
+        &mut self,
+        gray: &Mat,
+        mask: &Mat,
+    ) -> Result<(Vector<KeyPoint>, Mat), PerceptionError>;
+}
+
+/// Any OpenCV `Feature2D` behind [`FeatureDetector`].
+pub struct OpenCvDetector<P> {
+    kind: DetectorKind,
+    inner: P,
+}
+
+impl<P: features2d::Feature2DTrait> FeatureDetector for OpenCvDetector<P> {
+    fn kind(&self) -> DetectorKind {
+        self.kind
+    }
+
+    fn detect_and_compute(
+        &mut self,
+        gray: &Mat,
+        mask: &Mat,
+    ) -> Result<(Vector<KeyPoint>, Mat), PerceptionError> {
+        let mut keypoints = Vector::<KeyPoint>::new();
+        let mut descriptors = Mat::default();
+        self.inner
+            .detect_and_compute(gray, mask, &mut keypoints, &mut descriptors, false)?;
+        Ok((keypoints, descriptors))
+    }
+}
+
+/// Builds the configured detector.
+pub fn make_detector(config: &DetectorConfig) -> Result<Box<dyn FeatureDetector>, PerceptionError> {
+    Ok(match *config {
+        DetectorConfig::Sift(c) => Box::new(OpenCvDetector {
+            kind: DetectorKind::Sift,
+            inner: SIFT::create(
+                0,
+                c.n_octave_layers,
+                c.contrast_threshold,
+                c.edge_threshold,
+                c.sigma,
+            )?,
+        }),
+        DetectorConfig::Orb(c) => Box::new(OpenCvDetector {
+            kind: DetectorKind::Orb,
+            inner: ORB::create(
+                c.max_features,
+                c.scale_factor,
+                c.n_levels,
+                31,
+                0,
+                2,
+                features2d::ORB_ScoreType::HARRIS_SCORE,
+                31,
+                c.fast_threshold,
+            )?,
+        }),
+        DetectorConfig::Akaze(c) => Box::new(OpenCvDetector {
+            kind: DetectorKind::Akaze,
+            inner: AKAZE::create(
+                features2d::AKAZE_DescriptorType::DESCRIPTOR_MLDB,
+                0,
+                3,
+                c.threshold,
+                c.n_octaves,
+                c.n_octave_layers,
+                features2d::KAZE_DiffusivityType::DIFF_PM_G2,
+            )?,
+        }),
+    })
+}
+
+/// Which pixels belong to the object (built per frame from the current geometry).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum MaskRule {
+    /// Every pixel (of the region of interest).
+    Everything,
+    /// Pixels whose depth back-projects to a point more than `min_height_m` above the table
+    /// plane `{P : n·P = offset_m}` (camera frame, `n` pointing away from the table, towards the
+    /// camera). Pixels without valid depth are excluded.
+    AboveTable {
+        cam_normal: Unit<Vector3<f64>>,
+        offset_m: f64,
+        min_height_m: f64,
+    },
+    /// A disc around the current grasp point.
+    AroundPixel {
+        center_px: Point2<f64>,
+        radius_px: f64,
+    },
+}
+
+/// Extraction parameters (configuration).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ExtractionConfig {
+    /// `n`: how many of the strongest features to keep.
+    pub n_features: usize,
+    /// Of the `n`, at least this many (when available) are taken inside the goal-view footprint.
+    pub min_in_goal_view: usize,
+    /// Depth of a feature: median of the valid depths within this radius (pixels) of `pᵢ`.
+    pub depth_radius_px: u32,
+    /// Discard keypoints whose diameter exceeds this (full-resolution pixels): the centre of a
+    /// large-scale blob is poorly localised (2–5 px errors on exact views for diameters of
+    /// 30–60 px), too coarse for the 2 px the servo needs.
+    pub max_size_px: Option<f32>,
+    pub detector: DetectorConfig,
+}
+
+impl Default for ExtractionConfig {
+    fn default() -> Self {
+        Self {
+            n_features: 300,
+            min_in_goal_view: 100,
+            depth_radius_px: 1,
+            max_size_px: Some(24.0),
+            detector: DetectorConfig::default(),
+        }
+    }
+}
+
+/// A rectangle in full-resolution pixels (`x`, `y` of the top-left pixel, size in pixels).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RoiPx {
+    pub x: u32,
+    pub y: u32,
+    pub width: u32,
+    pub height: u32,
+}
+
+impl RoiPx {
+    pub fn full(width: u32, height: u32) -> Self {
+        Self {
+            x: 0,
+            y: 0,
+            width,
+            height,
+        }
+    }
+
+    /// Bounding box of `points` grown by `margin_px`, clipped to a `width × height` image; `None`
+    /// when no finite point is given or the box misses the image.
+    pub fn around(
+        points: impl IntoIterator<Item = Point2<f64>>,
+        margin_px: f64,
+        width: u32,
+        height: u32,
+    ) -> Option<Self> {
+        let (mut lo_x, mut lo_y, mut hi_x, mut hi_y) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+        for p in points
+            .into_iter()
+            .filter(|p| p.x.is_finite() && p.y.is_finite())
+        {
+            lo_x = lo_x.min(p.x);
+            lo_y = lo_y.min(p.y);
+            hi_x = hi_x.max(p.x);
+            hi_y = hi_y.max(p.y);
+        }
+        if lo_x > hi_x {
+            return None;
+        }
+        let x0 = (lo_x - margin_px).floor().max(0.0);
+        let y0 = (lo_y - margin_px).floor().max(0.0);
+        let x1 = (hi_x + margin_px).ceil().min(width as f64 - 1.0);
+        let y1 = (hi_y + margin_px).ceil().min(height as f64 - 1.0);
+        if x1 < x0 || y1 < y0 {
+            return None;
+        }
+        Some(Self {
+            x: x0 as u32,
+            y: y0 as u32,
+            width: (x1 - x0) as u32 + 1,
+            height: (y1 - y0) as u32 + 1,
+        })
+    }
+}
+
+/// Per-frame inputs besides the configuration.
+#[derive(Debug, Clone, Copy)]
+pub struct ExtractionInput<'a> {
+    pub image: &'a RgbImage,
+    /// Depth registered to `image`; features get `z_m` from it when present.
+    pub depth: Option<&'a DepthImage>,
+    pub intrinsics: &'a Intrinsics,
+    pub mask: MaskRule,
+    /// Detect only inside this rectangle (whole image when `None`).
+    pub roi: Option<RoiPx>,
+    /// Detection runs on the region resized by this factor (`1` full resolution, `0.5` one
+    /// pyramid level down). Must be in `(0, 1]`.
+    pub scale: f64,
+    /// The goal view's footprint in this image (a convex polygon), for the selection quota.
+    pub goal_footprint: Option<&'a [Point2<f64>]>,
+}
+
+/// Counts and per-stage times of one extraction.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ExtractionDiagnostics {
+    /// Mask pixels (in the detection image).
+    pub n_mask_px: usize,
+    pub n_detected: usize,
+    /// Detections discarded by `max_size_px`.
+    pub n_too_large: usize,
+    pub n_detected_in_goal_view: usize,
+    pub n_selected: usize,
+    pub n_selected_in_goal_view: usize,
+    pub n_with_depth: usize,
+    pub t_prepare_ms: f64,
+    pub t_detect_ms: f64,
+    pub t_select_ms: f64,
+    pub t_total_ms: f64,
+}
+
+fn ms_since(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+/// Extracts Θ (eq. eq:features) from one image: detect on the masked (ROI, scaled) image, keep
+/// the `n` strongest with the goal-view quota, attach depth. An empty Θ (with the reason visible
+/// in the diagnostics counts) is a valid result, e.g. for a texture-less or fully masked image.
+pub fn extract_features(
+    detector: &mut dyn FeatureDetector,
+    config: &ExtractionConfig,
+    input: &ExtractionInput<'_>,
+) -> Result<(Theta, ExtractionDiagnostics), PerceptionError> {
+    let t0 = Instant::now();
+    let mut diag = ExtractionDiagnostics::default();
+    let (w, h) = (input.image.width, input.image.height);
+    if input.image.data.len() != (w * h * 3) as usize || w == 0 || h == 0 {
+        return Err(PerceptionError::InvalidInput(format!(
+            "RGB buffer of {} bytes does not match {w}x{h}",
+            input.image.data.len()
+        )));
+    }
+    if let Some(d) = input.depth {
+        if d.width != w || d.height != h || d.data_m.len() != (w * h) as usize {
+            return Err(PerceptionError::InvalidInput(format!(
+                "depth image {}x{} does not match colour image {w}x{h}",
+                d.width, d.height
+            )));
+        }
+    }
+    if !(input.scale > 0.0 && input.scale <= 1.0) {
+        return Err(PerceptionError::InvalidInput(format!(
+            "detection scale must be in (0, 1], got {}",
+            input.scale
+        )));
+    }
+    let roi = input.roi.unwrap_or(RoiPx::full(w, h));
+    if roi.width == 0 || roi.height == 0 || roi.x + roi.width > w || roi.y + roi.height > h {
+        return Err(PerceptionError::InvalidInput(format!(
+            "ROI {roi:?} is empty or outside the {w}x{h} image"
+        )));
+    }
+    let kind = detector.kind();
+    let empty = |diag: ExtractionDiagnostics| {
+        let theta = Theta {
+            kind,
+            features: Vec::new(),
+            descriptors: Descriptors::empty_like(kind),
+            image_width_px: w,
+            image_height_px: h,
+        };
+        (theta, diag)
+    };
+
+    // Grey image of the ROI, then the pyramid level.
+    let gray_full = input.image.to_gray();
+    let gray = Mat::new_rows_cols_with_data(h as i32, w as i32, &gray_full)?;
+    let rect = Rect::new(
+        roi.x as i32,
+        roi.y as i32,
+        roi.width as i32,
+        roi.height as i32,
+    );
+    let gray_roi = Mat::roi(&gray, rect)?.try_clone()?;
+    let (det_w, det_h) = (
+        ((roi.width as f64 * input.scale).round() as i32).max(1),
+        ((roi.height as f64 * input.scale).round() as i32).max(1),
+    );
+    let sx = det_w as f64 / roi.width as f64;
+    let sy = det_h as f64 / roi.height as f64;
+    let det_img = if det_w == roi.width as i32 && det_h == roi.height as i32 {
+        gray_roi
+    } else {
+        let mut out = Mat::default();
+        opencv::imgproc::resize(
+            &gray_roi,
+            &mut out,
+            Size::new(det_w, det_h),
+            0.0,
+            0.0,
+            opencv::imgproc::INTER_AREA,
+        )?;
+        out
+    };
+    // Detection-image pixel -> full-resolution pixel (pixel centres at integers).
+    let to_full = |x: f64, y: f64| {
+        Point2::new(
+            roi.x as f64 + (x + 0.5) / sx - 0.5,
+            roi.y as f64 + (y + 0.5) / sy - 0.5,
+        )
+    };
+    let mask = build_mask(input, det_w, det_h, &to_full)?;
+    diag.n_mask_px = match &mask {
+        Some(m) => opencv::core::count_non_zero(m)? as usize,
+        None => (det_w * det_h) as usize,
+    };
+    diag.t_prepare_ms = ms_since(t0);
+    if diag.n_mask_px == 0 {
+        diag.t_total_ms = ms_since(t0);
+        return Ok(empty(diag));
+    }
+
+    let t1 = Instant::now();
+    let no_mask = Mat::default();
+    let (keypoints, descriptors) =
+        detector.detect_and_compute(&det_img, mask.as_ref().unwrap_or(&no_mask))?;
+    diag.t_detect_ms = ms_since(t1);
+    diag.n_detected = keypoints.len();
+
+    let t2 = Instant::now();
+    let max_size_det = config.max_size_px.map(|m| m as f64 * sx);
+    let candidates: Vec<(usize, KeyPoint, Point2<f64>)> = keypoints
+        .iter()
+        .enumerate()
+        .filter(|(_, kp)| max_size_det.is_none_or(|m| kp.size() as f64 <= m))
+        .map(|(i, kp)| {
+            let p = to_full(kp.pt().x as f64, kp.pt().y as f64);
+            (i, kp, p)
+        })
+        .collect();
+    diag.n_too_large = diag.n_detected - candidates.len();
+    let in_view: Vec<bool> = candidates
+        .iter()
+        .map(|(_, _, p)| {
+            input
+                .goal_footprint
+                .is_some_and(|poly| point_in_convex(poly, p))
+        })
+        .collect();
+    diag.n_detected_in_goal_view = in_view.iter().filter(|b| **b).count();
+    let responses: Vec<f32> = candidates.iter().map(|(_, kp, _)| kp.response()).collect();
+    let chosen = select_strongest(
+        &responses,
+        &in_view,
+        config.n_features,
+        config.min_in_goal_view,
+    );
+    let mut features = Vec::with_capacity(chosen.len());
+    for &c in &chosen {
+        let (_, kp, p) = &candidates[c];
+        let z_m = input
+            .depth
+            .and_then(|d| depth_at(d, p, config.depth_radius_px));
+        features.push(Feature {
+            p_px: *p,
+            z_m,
+            response: kp.response(),
+            size_px: (kp.size() as f64 / sx) as f32,
+            angle_deg: kp.angle(),
+        });
+    }
+    diag.n_selected = features.len();
+    diag.n_selected_in_goal_view = chosen.iter().filter(|&&c| in_view[c]).count();
+    diag.n_with_depth = features.iter().filter(|f| f.z_m.is_some()).count();
+    let rows: Vec<usize> = chosen.iter().map(|&c| candidates[c].0).collect();
+    let descriptors = if rows.is_empty() {
+        Descriptors::empty_like(detector.kind())
+    } else {
+        Descriptors::from_mat(&descriptors, &rows)?
+    };
+    diag.t_select_ms = ms_since(t2);
+    diag.t_total_ms = ms_since(t0);
+    Ok((
+        Theta {
+            kind: detector.kind(),
+            features,
+            descriptors,
+            image_width_px: w,
+            image_height_px: h,
+        },
+        diag,
+    ))
+}
+
+/// Indices of the `n` strongest candidates (by `responses`, descending; ties by index), of which
+/// at least `min_in_view` (when that many exist) have `in_view` set. Returned strongest first.
+pub fn select_strongest(
+    responses: &[f32],
+    in_view: &[bool],
+    n: usize,
+    min_in_view: usize,
+) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..responses.len()).collect();
+    order.sort_by(|&a, &b| responses[b].total_cmp(&responses[a]).then(a.cmp(&b)));
+    let mut taken = vec![false; responses.len()];
+    let mut chosen = Vec::with_capacity(n.min(responses.len()));
+    for &i in order
+        .iter()
+        .filter(|&&i| in_view[i])
+        .take(min_in_view.min(n))
+    {
+        taken[i] = true;
+        chosen.push(i);
+    }
+    for &i in &order {
+        if chosen.len() >= n {
+            break;
+        }
+        if !taken[i] {
+            taken[i] = true;
+            chosen.push(i);
+        }
+    }
+    chosen.sort_by(|&a, &b| responses[b].total_cmp(&responses[a]).then(a.cmp(&b)));
+    chosen
+}
+
+/// Median of the valid depths within `radius_px` of `p` (nearest pixel centre), `None` if none.
+pub fn depth_at(depth: &DepthImage, p: &Point2<f64>, radius_px: u32) -> Option<f64> {
+    if !(p.x.is_finite() && p.y.is_finite()) {
+        return None;
+    }
+    let (cu, cv) = (p.x.round() as i64, p.y.round() as i64);
+    let r = radius_px as i64;
+    let mut vals: Vec<f32> = Vec::with_capacity(((2 * r + 1) * (2 * r + 1)) as usize);
+    for v in (cv - r)..=(cv + r) {
+        for u in (cu - r)..=(cu + r) {
+            if u < 0 || v < 0 || u >= depth.width as i64 || v >= depth.height as i64 {
+                continue;
+            }
+            let d = depth.at(u as u32, v as u32);
+            if d.is_finite() && d > 0.0 {
+                vals.push(d);
+            }
+        }
+    }
+    if vals.is_empty() {
+        return None;
+    }
+    vals.sort_by(f32::total_cmp);
+    Some(vals[vals.len() / 2] as f64)
+}
+
+/// Whether `p` is inside (or on) the convex polygon `poly` (either winding).
+pub fn point_in_convex(poly: &[Point2<f64>], p: &Point2<f64>) -> bool {
+    if poly.len() < 3 {
+        return false;
+    }
+    let mut sign = 0.0f64;
+    for i in 0..poly.len() {
+        let a = poly[i];
+        let b = poly[(i + 1) % poly.len()];
+        let cross = (b - a).perp(&(p - a));
+        if cross.abs() < 1e-12 {
+            continue;
+        }
+        if sign == 0.0 {
+            sign = cross.signum();
+        } else if cross.signum() != sign {
+            return false;
+        }
+    }
+    true
+}
+
+/// The object mask in detection-image pixels, `None` for "everything".
+fn build_mask(
+    input: &ExtractionInput<'_>,
+    det_w: i32,
+    det_h: i32,
+    to_full: &dyn Fn(f64, f64) -> Point2<f64>,
+) -> Result<Option<Mat>, PerceptionError> {
+    let mut mask = Mat::new_rows_cols_with_default(det_h, det_w, CV_8U, Scalar::all(0.0))?;
+    match input.mask {
+        MaskRule::Everything => return Ok(None),
+        MaskRule::AroundPixel {
+            center_px,
+            radius_px,
+        } => {
+            if !(center_px.x.is_finite() && center_px.y.is_finite() && radius_px.is_finite()) {
+                return Err(PerceptionError::InvalidInput(
+                    "mask centre or radius is not finite".into(),
+                ));
+            }
+            for y in 0..det_h {
+                let row = mask.at_row_mut::<u8>(y)?;
+                for (x, m) in row.iter_mut().enumerate() {
+                    let p = to_full(x as f64, y as f64);
+                    if (p - center_px).norm() <= radius_px {
+                        *m = 255;
+                    }
+                }
+            }
+        }
+        MaskRule::AboveTable {
+            cam_normal,
+            offset_m,
+            min_height_m,
+        } => {
+            let depth = input.depth.ok_or_else(|| {
+                PerceptionError::InvalidInput("the above-table mask needs a depth image".into())
+            })?;
+            if !(offset_m.is_finite() && min_height_m.is_finite()) {
+                return Err(PerceptionError::InvalidInput(
+                    "table plane is not finite".into(),
+                ));
+            }
+            for y in 0..det_h {
+                let row = mask.at_row_mut::<u8>(y)?;
+                for (x, m) in row.iter_mut().enumerate() {
+                    let p = to_full(x as f64, y as f64);
+                    let (u, v) = (p.x.round(), p.y.round());
+                    if u < 0.0 || v < 0.0 || u >= depth.width as f64 || v >= depth.height as f64 {
+                        continue;
+                    }
+                    let z = depth.at(u as u32, v as u32);
+                    if !(z.is_finite() && z > 0.0) {
+                        continue;
+                    }
+                    let cam_p = input.intrinsics.pixel_ray(p.x, p.y) * z as f64;
+                    if cam_normal.dot(&cam_p) - offset_m > min_height_m {
+                        *m = 255;
+                    }
+                }
+            }
+        }
+    }
+    Ok(Some(mask))
+}
