@@ -7,3 +7,5 @@
 pub mod control;
 pub mod geometry;
 pub mod perception;
+pub mod sim_view;
+pub mod viz;
