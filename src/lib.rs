@@ -5,5 +5,8 @@
 #![allow(non_snake_case)]
 
 pub mod command;
+pub mod control;
+pub mod geometry;
+pub mod perception;
 pub mod sim_view;
 pub mod viz;
