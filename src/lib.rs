@@ -3,3 +3,5 @@
 //! PBVS on GG-CNN grasps while depth is valid, then IBVS on goal features predicted from the
 //! last valid depth frame. The controller talks only to `hal`'s traits.
 #![allow(non_snake_case)]
+
+pub mod grasp;

@@ -1,0 +1,808 @@
+//! GG-CNN (Morrison, Corke, Leitner, RSS 2018) run exactly as TensorFlow runs the published
+//! Keras model: 3 strided convolutions, 3 transposed convolutions, 4 linear 2×2 heads, every
+//! layer with TensorFlow's `padding='same'`.
+//!
+//! Implementation: planar (channel, row, column) f32 tensors; each convolution is an im2col
+//! copy followed by one single-threaded SGEMM from `matrixmultiply`; each transposed
+//! convolution is split into its stride² sub-pixel phases, each of which is an ordinary
+//! stride-1 convolution with a sub-kernel (no multiply by inserted zeros).
+//!
+//! Weights come from a safetensors file in the layout of the Keras HDF5 file (names
+//! `<layer>/<layer>/kernel` and `.../bias`, kernels H,W,in,out for convolutions and H,W,out,in
+//! for transposed convolutions); `docs/ggcnn.md` describes it and `tools/ggcnn_to_safetensors.py`
+//! writes it from the published Keras or PyTorch files.
+
+use super::postprocess::{postprocess, PostprocessConfig};
+use super::preprocess::{preprocess, PreprocessConfig, Preprocessed};
+use super::{validate_frame, GraspError, GraspMaps, GraspSynthesizer};
+use hal::{DepthImage, Intrinsics};
+use safetensors::{Dtype, SafeTensors};
+use std::path::Path;
+
+/// The network's input and output side length.
+pub const INPUT_SIZE: usize = 300;
+
+/// TensorFlow's `padding='same'` for one spatial axis of a convolution with kernel `k` and
+/// stride `s` on `in_len` samples: the output has `ceil(in_len / s)` samples and the padding
+/// needed, `max((out − 1) s + k − in_len, 0)`, is split with the odd pixel at the end.
+/// Returns `(out_len, pad_before)`.
+pub fn tf_same_padding(in_len: usize, k: usize, s: usize) -> (usize, usize) {
+    let out_len = in_len.div_ceil(s);
+    let pad_total = ((out_len - 1) * s + k).saturating_sub(in_len);
+    (out_len, pad_total / 2)
+}
+
+/// One convolution layer; weights rearranged to `[out][in][kh][kw]`, a row-major GEMM LHS.
+#[derive(Debug, Clone)]
+struct Conv {
+    cin: usize,
+    cout: usize,
+    k: usize,
+    s: usize,
+    w: Vec<f32>,
+    b: Vec<f32>,
+}
+
+/// One sub-pixel phase of a transposed convolution: the output pixels o with
+/// `(o + pad) mod s = r` receive only the kernel taps `r, r + s, r + 2s, …`.
+#[derive(Debug, Clone)]
+struct Phase {
+    ry: usize,
+    rx: usize,
+    jy: usize,
+    jx: usize,
+    /// `[out][in][jy][jx]`, tap (jy, jx) is kernel element (ry + jy s, rx + jx s).
+    w: Vec<f32>,
+}
+
+/// One transposed-convolution layer.
+#[derive(Debug, Clone)]
+struct ConvT {
+    cin: usize,
+    cout: usize,
+    k: usize,
+    s: usize,
+    phases: Vec<Phase>,
+    b: Vec<f32>,
+}
+
+/// A planar tensor `[c][h][w]`.
+#[derive(Debug, Clone, Default)]
+struct Tensor {
+    c: usize,
+    h: usize,
+    w: usize,
+    data: Vec<f32>,
+}
+
+/// The four raw head outputs, 300×300 each, row-major, before any post-processing.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct RawOutputs {
+    pub pos: Vec<f32>,
+    pub cos: Vec<f32>,
+    pub sin: Vec<f32>,
+    pub width: Vec<f32>,
+}
+
+/// GG-CNN with loaded weights and reusable scratch buffers.
+#[derive(Debug, Clone)]
+pub struct GgCnn {
+    conv1: Conv,
+    conv2: Conv,
+    conv3: Conv,
+    convt1: ConvT,
+    convt2: ConvT,
+    convt3: ConvT,
+    /// The four 2×2 heads stacked as one 4-output convolution: pos, cos, sin, width.
+    heads: Conv,
+    cols: Vec<f32>,
+    phase_out: Vec<f32>,
+    acts: [Tensor; 7],
+}
+
+/// The 10 layers: (name, kind, filters, kernel, stride) from the published architecture.
+const CONV_LAYERS: [(&str, usize, usize, usize, usize); 3] = [
+    ("conv2d_1", 1, 32, 9, 3),
+    ("conv2d_2", 32, 16, 5, 2),
+    ("conv2d_3", 16, 8, 3, 2),
+];
+const CONVT_LAYERS: [(&str, usize, usize, usize, usize); 3] = [
+    ("conv2d_transpose_1", 8, 8, 3, 2),
+    ("conv2d_transpose_2", 8, 16, 5, 2),
+    ("conv2d_transpose_3", 16, 32, 9, 3),
+];
+const HEADS: [&str; 4] = ["pos_out", "cos_out", "sin_out", "width_out"];
+const HEAD_CIN: usize = 32;
+const HEAD_K: usize = 2;
+
+/// Reads tensor `name` as f32, checking dtype and shape.
+fn read_tensor(st: &SafeTensors, name: &str, shape: &[usize]) -> Result<Vec<f32>, GraspError> {
+    let view = st.tensor(name).map_err(|_| GraspError::MissingTensor {
+        name: name.to_string(),
+    })?;
+    if view.dtype() != Dtype::F32 || view.shape() != shape {
+        return Err(GraspError::WrongShape {
+            name: name.to_string(),
+            expected: shape.to_vec(),
+            got: view.shape().to_vec(),
+            dtype: format!("{:?}", view.dtype()),
+        });
+    }
+    Ok(view
+        .data()
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect())
+}
+
+/// Keras Conv2D kernel `[kh][kw][in][out]` → GEMM LHS `[out][in][kh][kw]`.
+fn conv_from_hwio(hwio: &[f32], cin: usize, cout: usize, k: usize) -> Vec<f32> {
+    let mut w = vec![0.0; cout * cin * k * k];
+    for kh in 0..k {
+        for kw in 0..k {
+            for ci in 0..cin {
+                for co in 0..cout {
+                    w[((co * cin + ci) * k + kh) * k + kw] =
+                        hwio[((kh * k + kw) * cin + ci) * cout + co];
+                }
+            }
+        }
+    }
+    w
+}
+
+/// Keras Conv2DTranspose kernel `[kh][kw][out][in]` → one `[out][in][jy][jx]` sub-kernel per
+/// sub-pixel phase (ry, rx) ∈ [0, s)².
+fn phases_from_hwoi(hwoi: &[f32], cin: usize, cout: usize, k: usize, s: usize) -> Vec<Phase> {
+    let mut phases = Vec::with_capacity(s * s);
+    for ry in 0..s {
+        for rx in 0..s {
+            let jy = (k - ry).div_ceil(s);
+            let jx = (k - rx).div_ceil(s);
+            let mut w = vec![0.0; cout * cin * jy * jx];
+            for co in 0..cout {
+                for ci in 0..cin {
+                    for a in 0..jy {
+                        for b in 0..jx {
+                            let (kh, kw) = (ry + a * s, rx + b * s);
+                            w[((co * cin + ci) * jy + a) * jx + b] =
+                                hwoi[((kh * k + kw) * cout + co) * cin + ci];
+                        }
+                    }
+                }
+            }
+            phases.push(Phase { ry, rx, jy, jx, w });
+        }
+    }
+    phases
+}
+
+/// `C[m×n] = A[m×k] · B[k×n]` (+ `C` when `accumulate`), all row-major with the given row
+/// strides; one thread.
+#[allow(clippy::too_many_arguments)]
+fn sgemm(m: usize, k: usize, n: usize, a: &[f32], b: &[f32], c: &mut [f32], ldc: usize) {
+    assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= (m - 1) * ldc + n);
+    // SAFETY: the assertion above keeps every index the kernel touches inside the slices.
+    unsafe {
+        matrixmultiply::sgemm(
+            m,
+            k,
+            n,
+            1.0,
+            a.as_ptr(),
+            k as isize,
+            1,
+            b.as_ptr(),
+            n as isize,
+            1,
+            0.0,
+            c.as_mut_ptr(),
+            ldc as isize,
+            1,
+        );
+    }
+}
+
+/// Convolution with TensorFlow 'same' padding: im2col of the padded input windows into
+/// `cols[(in, kh, kw)][(oy, ox)]`, then `out = W · cols`, plus bias and optional ReLU.
+fn conv2d_same(x: &Tensor, conv: &Conv, relu: bool, cols: &mut Vec<f32>, out: &mut Tensor) {
+    let (ho, pad_y) = tf_same_padding(x.h, conv.k, conv.s);
+    let (wo, pad_x) = tf_same_padding(x.w, conv.k, conv.s);
+    let (k, s) = (conv.k, conv.s);
+    let kdim = conv.cin * k * k;
+    // Tile over output rows so the im2col buffer stays about 4 MB.
+    let rows_per_tile = (1 << 20) / (kdim * wo).max(1);
+    let rows_per_tile = rows_per_tile.clamp(1, ho);
+    out.c = conv.cout;
+    out.h = ho;
+    out.w = wo;
+    out.data.resize(conv.cout * ho * wo, 0.0);
+    cols.resize(kdim * rows_per_tile * wo, 0.0);
+    let mut oy0 = 0;
+    while oy0 < ho {
+        let oy1 = (oy0 + rows_per_tile).min(ho);
+        let n = (oy1 - oy0) * wo;
+        for ci in 0..conv.cin {
+            let plane = &x.data[ci * x.h * x.w..(ci + 1) * x.h * x.w];
+            for kh in 0..k {
+                for kw in 0..k {
+                    let row = &mut cols[((ci * k + kh) * k + kw) * n..][..n];
+                    for oy in oy0..oy1 {
+                        let dst = &mut row[(oy - oy0) * wo..][..wo];
+                        let iy = (oy * s + kh) as isize - pad_y as isize;
+                        if iy < 0 || iy >= x.h as isize {
+                            dst.fill(0.0);
+                            continue;
+                        }
+                        let src = &plane[iy as usize * x.w..][..x.w];
+                        for (ox, d) in dst.iter_mut().enumerate() {
+                            let ix = (ox * s + kw) as isize - pad_x as isize;
+                            *d = if ix >= 0 && (ix as usize) < x.w {
+                                src[ix as usize]
+                            } else {
+                                0.0
+                            };
+                        }
+                    }
+                }
+            }
+        }
+        sgemm(
+            conv.cout,
+            kdim,
+            n,
+            &conv.w,
+            &cols[..kdim * n],
+            &mut out.data[oy0 * wo..],
+            ho * wo,
+        );
+        oy0 = oy1;
+    }
+    bias_activation(out, &conv.b, relu);
+}
+
+/// Adds the per-channel bias and applies ReLU if asked.
+fn bias_activation(t: &mut Tensor, bias: &[f32], relu: bool) {
+    let plane = t.h * t.w;
+    for (c, b) in bias.iter().enumerate() {
+        for v in &mut t.data[c * plane..(c + 1) * plane] {
+            let y = *v + b;
+            *v = if relu { y.max(0.0) } else { y };
+        }
+    }
+}
+
+/// Transposed convolution with TensorFlow 'same' padding (the gradient of a 'same' convolution
+/// from `in·s` samples to `in`): output `in·s`, and output o collects input i through kernel tap
+/// `kk = o + pad − i s`, where `pad` is the forward convolution's leading padding. Grouping the
+/// outputs by phase `r = (o + pad) mod s`, each group is a stride-1 correlation of the input
+/// with taps `r + j s`, at input `q − j` for `q = (o + pad) div s`.
+fn conv2d_transpose_same(
+    x: &Tensor,
+    layer: &ConvT,
+    cols: &mut Vec<f32>,
+    phase_out: &mut Vec<f32>,
+    out: &mut Tensor,
+) {
+    let (s, k) = (layer.s, layer.k);
+    let (ho, wo) = (x.h * s, x.w * s);
+    let (_, pad_y) = tf_same_padding(ho, k, s);
+    let (_, pad_x) = tf_same_padding(wo, k, s);
+    out.c = layer.cout;
+    out.h = ho;
+    out.w = wo;
+    out.data.resize(layer.cout * ho * wo, 0.0);
+    for ph in &layer.phases {
+        // Output coordinates of this phase: o = q s + r − pad for the q that land in [0, out).
+        let qs = |r: usize, pad: usize, len: usize| -> (usize, usize) {
+            let q0 = pad.saturating_sub(r).div_ceil(s);
+            let q1 = (len - 1 + pad - r) / s; // inclusive; r ≤ pad + len − 1 always here
+            (q0, q1 + 1)
+        };
+        let (qy0, qy1) = qs(ph.ry, pad_y, ho);
+        let (qx0, qx1) = qs(ph.rx, pad_x, wo);
+        let (ny, nx) = (qy1 - qy0, qx1 - qx0);
+        let n = ny * nx;
+        let kdim = layer.cin * ph.jy * ph.jx;
+        cols.resize(kdim * n, 0.0);
+        for ci in 0..layer.cin {
+            let plane = &x.data[ci * x.h * x.w..(ci + 1) * x.h * x.w];
+            for a in 0..ph.jy {
+                for b in 0..ph.jx {
+                    let row = &mut cols[((ci * ph.jy + a) * ph.jx + b) * n..][..n];
+                    for (yi, qy) in (qy0..qy1).enumerate() {
+                        let dst = &mut row[yi * nx..][..nx];
+                        let iy = qy as isize - a as isize;
+                        if iy < 0 || iy >= x.h as isize {
+                            dst.fill(0.0);
+                            continue;
+                        }
+                        let src = &plane[iy as usize * x.w..][..x.w];
+                        for (xi, d) in dst.iter_mut().enumerate() {
+                            let ix = (qx0 + xi) as isize - b as isize;
+                            *d = if ix >= 0 && (ix as usize) < x.w {
+                                src[ix as usize]
+                            } else {
+                                0.0
+                            };
+                        }
+                    }
+                }
+            }
+        }
+        phase_out.resize(layer.cout * n, 0.0);
+        sgemm(layer.cout, kdim, n, &ph.w, &cols[..kdim * n], phase_out, n);
+        for co in 0..layer.cout {
+            let bias = layer.b[co];
+            let src = &phase_out[co * n..(co + 1) * n];
+            let dst = &mut out.data[co * ho * wo..(co + 1) * ho * wo];
+            for yi in 0..ny {
+                let oy = (qy0 + yi) * s + ph.ry - pad_y;
+                let drow = &mut dst[oy * wo..(oy + 1) * wo];
+                for xi in 0..nx {
+                    let ox = (qx0 + xi) * s + ph.rx - pad_x;
+                    drow[ox] = (src[yi * nx + xi] + bias).max(0.0);
+                }
+            }
+        }
+    }
+}
+
+impl GgCnn {
+    /// Loads the weights from a safetensors file (see the module doc for the layout).
+    pub fn load(path: &Path) -> Result<Self, GraspError> {
+        let bytes = std::fs::read(path).map_err(|e| GraspError::WeightsFile {
+            path: path.display().to_string(),
+            detail: e.to_string(),
+        })?;
+        Self::from_safetensors(&bytes).map_err(|e| match e {
+            GraspError::WeightsFile { detail, .. } => GraspError::WeightsFile {
+                path: path.display().to_string(),
+                detail,
+            },
+            other => other,
+        })
+    }
+
+    /// Builds the network from the bytes of a safetensors file.
+    pub fn from_safetensors(bytes: &[u8]) -> Result<Self, GraspError> {
+        let st = SafeTensors::deserialize(bytes).map_err(|e| GraspError::WeightsFile {
+            path: "<bytes>".into(),
+            detail: format!("not a safetensors file: {e}"),
+        })?;
+        let kernel = |n: &str| format!("{n}/{n}/kernel");
+        let bias = |n: &str| format!("{n}/{n}/bias");
+        let conv = |(name, cin, cout, k, s): (&str, usize, usize, usize, usize)| {
+            let hwio = read_tensor(&st, &kernel(name), &[k, k, cin, cout])?;
+            Ok::<_, GraspError>(Conv {
+                cin,
+                cout,
+                k,
+                s,
+                w: conv_from_hwio(&hwio, cin, cout, k),
+                b: read_tensor(&st, &bias(name), &[cout])?,
+            })
+        };
+        let convt = |(name, cin, cout, k, s): (&str, usize, usize, usize, usize)| {
+            let hwoi = read_tensor(&st, &kernel(name), &[k, k, cout, cin])?;
+            Ok::<_, GraspError>(ConvT {
+                cin,
+                cout,
+                k,
+                s,
+                phases: phases_from_hwoi(&hwoi, cin, cout, k, s),
+                b: read_tensor(&st, &bias(name), &[cout])?,
+            })
+        };
+        let mut head_w = Vec::with_capacity(4 * HEAD_CIN * HEAD_K * HEAD_K);
+        let mut head_b = Vec::with_capacity(4);
+        for name in HEADS {
+            let hwio = read_tensor(&st, &kernel(name), &[HEAD_K, HEAD_K, HEAD_CIN, 1])?;
+            head_w.extend(conv_from_hwio(&hwio, HEAD_CIN, 1, HEAD_K));
+            head_b.extend(read_tensor(&st, &bias(name), &[1])?);
+        }
+        Ok(Self {
+            conv1: conv(CONV_LAYERS[0])?,
+            conv2: conv(CONV_LAYERS[1])?,
+            conv3: conv(CONV_LAYERS[2])?,
+            convt1: convt(CONVT_LAYERS[0])?,
+            convt2: convt(CONVT_LAYERS[1])?,
+            convt3: convt(CONVT_LAYERS[2])?,
+            heads: Conv {
+                cin: HEAD_CIN,
+                cout: 4,
+                k: HEAD_K,
+                s: 1,
+                w: head_w,
+                b: head_b,
+            },
+            cols: Vec::new(),
+            phase_out: Vec::new(),
+            acts: Default::default(),
+        })
+    }
+
+    /// Runs the network on one pre-processed 300×300 input (row-major) and returns the raw
+    /// head outputs.
+    pub fn forward(&mut self, input: &[f32]) -> Result<RawOutputs, GraspError> {
+        let mut raw = RawOutputs::default();
+        self.forward_into(input, &mut raw)?;
+        Ok(raw)
+    }
+
+    /// [`GgCnn::forward`] writing into `raw`, reusing its buffers.
+    pub fn forward_into(&mut self, input: &[f32], raw: &mut RawOutputs) -> Result<(), GraspError> {
+        if input.len() != INPUT_SIZE * INPUT_SIZE {
+            return Err(GraspError::InvalidInput(format!(
+                "GG-CNN input must be {INPUT_SIZE}x{INPUT_SIZE} = {} values, got {}",
+                INPUT_SIZE * INPUT_SIZE,
+                input.len()
+            )));
+        }
+        if let Some(i) = input.iter().position(|v| !v.is_finite()) {
+            return Err(GraspError::InvalidInput(format!(
+                "GG-CNN input has a non-finite value at row {}, column {} (pre-process first)",
+                i / INPUT_SIZE,
+                i % INPUT_SIZE
+            )));
+        }
+        let [a0, a1, a2, a3, a4, a5, a6] = &mut self.acts;
+        a0.c = 1;
+        a0.h = INPUT_SIZE;
+        a0.w = INPUT_SIZE;
+        a0.data.clear();
+        a0.data.extend_from_slice(input);
+        let (cols, ph) = (&mut self.cols, &mut self.phase_out);
+        conv2d_same(a0, &self.conv1, true, cols, a1);
+        conv2d_same(a1, &self.conv2, true, cols, a2);
+        conv2d_same(a2, &self.conv3, true, cols, a3);
+        conv2d_transpose_same(a3, &self.convt1, cols, ph, a4);
+        conv2d_transpose_same(a4, &self.convt2, cols, ph, a5);
+        conv2d_transpose_same(a5, &self.convt3, cols, ph, a6);
+        // Heads: reuse a1 as the 4-channel output buffer.
+        conv2d_same(a6, &self.heads, false, cols, a1);
+        let plane = INPUT_SIZE * INPUT_SIZE;
+        for (i, dst) in [&mut raw.pos, &mut raw.cos, &mut raw.sin, &mut raw.width]
+            .into_iter()
+            .enumerate()
+        {
+            dst.clear();
+            dst.extend_from_slice(&a1.data[i * plane..(i + 1) * plane]);
+        }
+        Ok(())
+    }
+}
+
+/// GG-CNN with the authors' pre- and post-processing, as a [`GraspSynthesizer`].
+#[derive(Debug, Clone)]
+pub struct GgCnnSynthesizer {
+    pub net: GgCnn,
+    pub preprocess: PreprocessConfig,
+    pub postprocess: PostprocessConfig,
+    raw: RawOutputs,
+}
+
+impl GgCnnSynthesizer {
+    pub fn new(net: GgCnn) -> Self {
+        Self {
+            net,
+            preprocess: PreprocessConfig::default(),
+            postprocess: PostprocessConfig::default(),
+            raw: RawOutputs::default(),
+        }
+    }
+
+    /// Loads weights from `path` with the default (authors') processing.
+    pub fn load(path: &Path) -> Result<Self, GraspError> {
+        Ok(Self::new(GgCnn::load(path)?))
+    }
+
+    /// The raw head outputs of the last [`GraspSynthesizer::grasp_maps`] call.
+    pub fn last_raw(&self) -> &RawOutputs {
+        &self.raw
+    }
+
+    /// Pre-processing, inference and post-processing on a pre-processed frame.
+    pub fn maps_from_preprocessed(&mut self, pre: &Preprocessed) -> Result<GraspMaps, GraspError> {
+        self.net.forward_into(&pre.input, &mut self.raw)?;
+        postprocess(&self.raw, pre, &self.postprocess)
+    }
+}
+
+impl GraspSynthesizer for GgCnnSynthesizer {
+    fn grasp_maps(
+        &mut self,
+        depth: &DepthImage,
+        intrinsics: &Intrinsics,
+    ) -> Result<GraspMaps, GraspError> {
+        validate_frame(depth, intrinsics)?;
+        let pre = preprocess(depth, &self.preprocess)?;
+        self.maps_from_preprocessed(&pre)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn same_padding_matches_tensorflow_rule() {
+        // The GG-CNN sizes: 300 -> 100 -> 50 -> 25, and the transposed layers' forward views.
+        assert_eq!(tf_same_padding(300, 9, 3), (100, 3));
+        assert_eq!(tf_same_padding(100, 5, 2), (50, 1)); // total 3: 1 before, 2 after
+        assert_eq!(tf_same_padding(50, 3, 2), (25, 0)); // total 1: all after
+        assert_eq!(tf_same_padding(300, 2, 1), (300, 0)); // total 1: all after
+        assert_eq!(tf_same_padding(7, 3, 2), (4, 1));
+        assert_eq!(tf_same_padding(5, 1, 3), (2, 0));
+    }
+
+    /// Direct (textbook) convolution on zero-padded input, for checking the im2col path.
+    fn direct_conv(
+        x: &Tensor,
+        hwio: &[f32],
+        bias: &[f32],
+        cout: usize,
+        k: usize,
+        s: usize,
+    ) -> Tensor {
+        let (ho, py) = tf_same_padding(x.h, k, s);
+        let (wo, px) = tf_same_padding(x.w, k, s);
+        let mut out = vec![0.0f32; cout * ho * wo];
+        for co in 0..cout {
+            for oy in 0..ho {
+                for ox in 0..wo {
+                    let mut acc = bias[co] as f64;
+                    for kh in 0..k {
+                        for kw in 0..k {
+                            let iy = (oy * s + kh) as isize - py as isize;
+                            let ix = (ox * s + kw) as isize - px as isize;
+                            if iy < 0 || ix < 0 || iy >= x.h as isize || ix >= x.w as isize {
+                                continue;
+                            }
+                            for ci in 0..x.c {
+                                acc += (x.data[(ci * x.h + iy as usize) * x.w + ix as usize]
+                                    * hwio[((kh * k + kw) * x.c + ci) * cout + co])
+                                    as f64;
+                            }
+                        }
+                    }
+                    out[(co * ho + oy) * wo + ox] = acc as f32;
+                }
+            }
+        }
+        Tensor {
+            c: cout,
+            h: ho,
+            w: wo,
+            data: out,
+        }
+    }
+
+    /// Transposed convolution by scattering every input pixel through the whole kernel into a
+    /// zero-padded output, then cropping TensorFlow's leading padding — the definition, not
+    /// the phase decomposition.
+    fn scatter_convt(
+        x: &Tensor,
+        hwoi: &[f32],
+        bias: &[f32],
+        cout: usize,
+        k: usize,
+        s: usize,
+    ) -> Tensor {
+        let (ho, wo) = (x.h * s, x.w * s);
+        let (_, py) = tf_same_padding(ho, k, s);
+        let (_, px) = tf_same_padding(wo, k, s);
+        let (fh, fw) = ((x.h - 1) * s + k, (x.w - 1) * s + k);
+        let mut full = vec![0.0f64; cout * fh * fw];
+        for ci in 0..x.c {
+            for iy in 0..x.h {
+                for ix in 0..x.w {
+                    let v = x.data[(ci * x.h + iy) * x.w + ix] as f64;
+                    for kh in 0..k {
+                        for kw in 0..k {
+                            for co in 0..cout {
+                                full[(co * fh + iy * s + kh) * fw + ix * s + kw] +=
+                                    v * hwoi[((kh * k + kw) * cout + co) * x.c + ci] as f64;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        let mut out = vec![0.0f32; cout * ho * wo];
+        for co in 0..cout {
+            for oy in 0..ho {
+                for ox in 0..wo {
+                    let y = full[(co * fh + oy + py) * fw + ox + px] + bias[co] as f64;
+                    out[(co * ho + oy) * wo + ox] = y.max(0.0) as f32;
+                }
+            }
+        }
+        Tensor {
+            c: cout,
+            h: ho,
+            w: wo,
+            data: out,
+        }
+    }
+
+    fn pseudo_random(n: usize, seed: u32) -> Vec<f32> {
+        let mut st = seed.wrapping_mul(2654435761).wrapping_add(1);
+        (0..n)
+            .map(|_| {
+                st ^= st << 13;
+                st ^= st >> 17;
+                st ^= st << 5;
+                (st as f32 / u32::MAX as f32) * 2.0 - 1.0
+            })
+            .collect()
+    }
+
+    fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
+        assert_eq!(a.len(), b.len());
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f32::max)
+    }
+
+    #[test]
+    fn im2col_conv_matches_direct_convolution() {
+        for &(cin, cout, k, s, h, w) in &[
+            (1, 4, 9, 3, 20, 17),
+            (3, 5, 5, 2, 11, 12),
+            (2, 3, 2, 1, 6, 7),
+        ] {
+            let x = Tensor {
+                c: cin,
+                h,
+                w,
+                data: pseudo_random(cin * h * w, 1),
+            };
+            let hwio = pseudo_random(k * k * cin * cout, 2);
+            let bias = pseudo_random(cout, 3);
+            let conv = Conv {
+                cin,
+                cout,
+                k,
+                s,
+                w: conv_from_hwio(&hwio, cin, cout, k),
+                b: bias.clone(),
+            };
+            let (mut cols, mut out) = (Vec::new(), Tensor::default());
+            conv2d_same(&x, &conv, false, &mut cols, &mut out);
+            let want = direct_conv(&x, &hwio, &bias, cout, k, s);
+            assert_eq!((out.h, out.w), (want.h, want.w));
+            assert!(max_abs_diff(&out.data, &want.data) < 1e-5, "k{k} s{s}");
+        }
+    }
+
+    #[test]
+    fn phase_transposed_conv_matches_scatter_definition() {
+        for &(cin, cout, k, s, h, w) in
+            &[(2, 3, 3, 2, 5, 6), (3, 2, 5, 2, 4, 7), (2, 4, 9, 3, 6, 5)]
+        {
+            let x = Tensor {
+                c: cin,
+                h,
+                w,
+                data: pseudo_random(cin * h * w, 4),
+            };
+            let hwoi = pseudo_random(k * k * cout * cin, 5);
+            let bias = pseudo_random(cout, 6);
+            let layer = ConvT {
+                cin,
+                cout,
+                k,
+                s,
+                phases: phases_from_hwoi(&hwoi, cin, cout, k, s),
+                b: bias.clone(),
+            };
+            let (mut cols, mut ph, mut out) = (Vec::new(), Vec::new(), Tensor::default());
+            conv2d_transpose_same(&x, &layer, &mut cols, &mut ph, &mut out);
+            let want = scatter_convt(&x, &hwoi, &bias, cout, k, s);
+            assert_eq!((out.h, out.w), (want.h, want.w));
+            assert!(max_abs_diff(&out.data, &want.data) < 1e-5, "k{k} s{s}");
+        }
+    }
+
+    /// Every tensor the loader needs, zero-filled, with `edit` applied to the (name, shape) list.
+    fn synthetic_weights(edit: impl Fn(&mut Vec<(String, Vec<usize>)>)) -> Vec<u8> {
+        let mut specs: Vec<(String, Vec<usize>)> = Vec::new();
+        for (n, cin, cout, k, _) in CONV_LAYERS {
+            specs.push((format!("{n}/{n}/kernel"), vec![k, k, cin, cout]));
+            specs.push((format!("{n}/{n}/bias"), vec![cout]));
+        }
+        for (n, cin, cout, k, _) in CONVT_LAYERS {
+            specs.push((format!("{n}/{n}/kernel"), vec![k, k, cout, cin]));
+            specs.push((format!("{n}/{n}/bias"), vec![cout]));
+        }
+        for n in HEADS {
+            specs.push((format!("{n}/{n}/kernel"), vec![2, 2, 32, 1]));
+            specs.push((format!("{n}/{n}/bias"), vec![1]));
+        }
+        edit(&mut specs);
+        let bufs: Vec<(String, Vec<usize>, Vec<u8>)> = specs
+            .into_iter()
+            .map(|(n, s)| {
+                let len = s.iter().product::<usize>() * 4;
+                (n, s, vec![0u8; len])
+            })
+            .collect();
+        let views = bufs.iter().map(|(n, s, b)| {
+            (
+                n.clone(),
+                safetensors::tensor::TensorView::new(Dtype::F32, s.clone(), b).unwrap(),
+            )
+        });
+        safetensors::serialize(views, &None).unwrap()
+    }
+
+    #[test]
+    fn loader_accepts_complete_weights_and_runs() {
+        let mut net = GgCnn::from_safetensors(&synthetic_weights(|_| {})).unwrap();
+        // Zero weights and biases: every output is exactly 0.
+        let raw = net.forward(&vec![0.3; INPUT_SIZE * INPUT_SIZE]).unwrap();
+        assert!(raw.pos.iter().chain(&raw.width).all(|&v| v == 0.0));
+        assert_eq!(raw.cos.len(), INPUT_SIZE * INPUT_SIZE);
+    }
+
+    #[test]
+    fn loader_names_a_missing_tensor() {
+        let bytes = synthetic_weights(|s| {
+            s.retain(|(n, _)| n != "conv2d_transpose_2/conv2d_transpose_2/bias")
+        });
+        match GgCnn::from_safetensors(&bytes) {
+            Err(GraspError::MissingTensor { name }) => {
+                assert_eq!(name, "conv2d_transpose_2/conv2d_transpose_2/bias")
+            }
+            other => panic!("expected MissingTensor, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn loader_names_a_wrong_shape() {
+        // A transposed kernel stored as H,W,in,out instead of H,W,out,in.
+        let bytes = synthetic_weights(|s| {
+            for (n, shape) in s.iter_mut() {
+                if n == "conv2d_transpose_2/conv2d_transpose_2/kernel" {
+                    *shape = vec![5, 5, 8, 16];
+                }
+            }
+        });
+        let err = GgCnn::from_safetensors(&bytes).unwrap_err();
+        let msg = err.to_string();
+        assert!(matches!(err, GraspError::WrongShape { .. }), "{msg}");
+        assert!(
+            msg.contains("conv2d_transpose_2/conv2d_transpose_2/kernel")
+                && msg.contains("[5, 5, 16, 8]"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn loader_reports_missing_file_and_garbage() {
+        let err = GgCnn::load(Path::new("/nonexistent/ggcnn.safetensors")).unwrap_err();
+        assert!(
+            err.to_string().contains("/nonexistent/ggcnn.safetensors"),
+            "{err}"
+        );
+        assert!(matches!(
+            GgCnn::from_safetensors(b"not a model"),
+            Err(GraspError::WeightsFile { .. })
+        ));
+    }
+
+    #[test]
+    fn forward_rejects_wrong_size_and_nan_input() {
+        let mut net = GgCnn::from_safetensors(&synthetic_weights(|_| {})).unwrap();
+        assert!(matches!(
+            net.forward(&[0.0; 100]),
+            Err(GraspError::InvalidInput(_))
+        ));
+        let mut x = vec![0.0; INPUT_SIZE * INPUT_SIZE];
+        x[301] = f32::NAN;
+        let msg = net.forward(&x).unwrap_err().to_string();
+        assert!(msg.contains("row 1, column 1"), "{msg}");
+    }
+}

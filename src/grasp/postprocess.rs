@@ -1,0 +1,202 @@
+//! GG-CNN post-processing as the authors ran it: quality zeroed where depth was invalid,
+//! Φ = atan2(sin, cos)/2, width in pixels = 150 × output, Gaussian smoothing (σ 2 on Q, 1 on
+//! Φ and W, `skimage.filters.gaussian` semantics), Q clipped to [0, 1 − 10⁻³].
+
+use super::ggcnn::RawOutputs;
+use super::preprocess::{mat_from_f32, mat_to_vec, Preprocessed};
+use super::{GraspError, GraspMaps};
+use opencv::core::{Mat, Size, BORDER_REPLICATE};
+use opencv::imgproc;
+
+/// Post-processing parameters; the defaults are the authors'.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PostprocessConfig {
+    /// Map pixels per unit of the width head (the training data divided widths by 150).
+    pub width_scale_px: f32,
+    pub sigma_quality_px: f64,
+    pub sigma_angle_px: f64,
+    pub sigma_width_px: f64,
+    /// Upper clip of Q (so that downstream code never sees exactly 1).
+    pub quality_max: f32,
+}
+
+impl Default for PostprocessConfig {
+    fn default() -> Self {
+        Self {
+            width_scale_px: 150.0,
+            sigma_quality_px: 2.0,
+            sigma_angle_px: 1.0,
+            sigma_width_px: 1.0,
+            quality_max: 1.0 - 1e-3,
+        }
+    }
+}
+
+/// Q with the pixels under the invalid-depth mask set to 0 (the network saw inpainted guesses
+/// there, not measurements).
+pub fn mask_quality(pos: &[f32], invalid_mask: &[u8]) -> Vec<f32> {
+    pos.iter()
+        .zip(invalid_mask)
+        .map(|(&q, &m)| if m != 0 { 0.0 } else { q })
+        .collect()
+}
+
+/// Φ = atan2(sin 2Φ, cos 2Φ) / 2: the network regresses the doubled angle so that the
+/// symmetric grasps Φ and Φ + π get one target. Result in (−π/2, π/2].
+pub fn angle_from_cos_sin(cos: &[f32], sin: &[f32]) -> Vec<f32> {
+    cos.iter()
+        .zip(sin)
+        .map(|(&c, &s)| s.atan2(c) / 2.0)
+        .collect()
+}
+
+/// W in map pixels: the width head's output × 150.
+pub fn width_px_from_output(width: &[f32], scale_px: f32) -> Vec<f32> {
+    width.iter().map(|&w| w * scale_px).collect()
+}
+
+/// Gaussian smoothing with `skimage.filters.gaussian`'s defaults as the authors called it:
+/// kernel truncated at 4σ (radius `round(4σ)`), borders replicated (scipy mode 'nearest').
+pub fn gaussian_smooth(map: &[f32], size: usize, sigma_px: f64) -> Result<Vec<f32>, GraspError> {
+    if sigma_px <= 0.0 {
+        return Ok(map.to_vec());
+    }
+    let radius = (4.0 * sigma_px + 0.5) as i32;
+    let src = mat_from_f32(size, size, map)?;
+    let mut out = Mat::default();
+    imgproc::gaussian_blur(
+        &src,
+        &mut out,
+        Size::new(2 * radius + 1, 2 * radius + 1),
+        sigma_px,
+        sigma_px,
+        BORDER_REPLICATE,
+    )
+    .map_err(GraspError::opencv("GaussianBlur"))?;
+    mat_to_vec(&out)
+}
+
+/// Q clipped to [0, max].
+pub fn clip_quality(q: &mut [f32], max: f32) {
+    q.iter_mut().for_each(|v| *v = v.clamp(0.0, max));
+}
+
+/// All of post-processing: raw head outputs → grasp maps.
+pub fn postprocess(
+    raw: &RawOutputs,
+    pre: &Preprocessed,
+    cfg: &PostprocessConfig,
+) -> Result<GraspMaps, GraspError> {
+    let size = pre.crop.out_size_px as usize;
+    let n = size * size;
+    for (name, v) in [
+        ("pos", &raw.pos),
+        ("cos", &raw.cos),
+        ("sin", &raw.sin),
+        ("width", &raw.width),
+    ] {
+        if v.len() != n {
+            return Err(GraspError::InvalidInput(format!(
+                "raw output `{name}` has {} values, the {size}x{size} maps need {n}",
+                v.len()
+            )));
+        }
+    }
+    if pre.invalid_mask.len() != n || pre.depth_m.len() != n {
+        return Err(GraspError::InvalidInput(
+            "pre-processed mask/depth size mismatch".into(),
+        ));
+    }
+    let q = mask_quality(&raw.pos, &pre.invalid_mask);
+    let angle = angle_from_cos_sin(&raw.cos, &raw.sin);
+    let width = width_px_from_output(&raw.width, cfg.width_scale_px);
+    let mut quality = gaussian_smooth(&q, size, cfg.sigma_quality_px)?;
+    clip_quality(&mut quality, cfg.quality_max);
+    Ok(GraspMaps {
+        size,
+        crop: pre.crop,
+        quality,
+        angle_rad: gaussian_smooth(&angle, size, cfg.sigma_angle_px)?,
+        width_px: gaussian_smooth(&width, size, cfg.sigma_width_px)?,
+        depth_m: pre.depth_m.clone(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn angle_formula_recovers_the_encoded_angle() {
+        for i in -44..=45 {
+            let a = i as f32 * std::f32::consts::FRAC_PI_2 / 45.0; // (-π/2, π/2]
+            let got = angle_from_cos_sin(&[(2.0 * a).cos()], &[(2.0 * a).sin()])[0];
+            assert!(
+                got > -std::f32::consts::FRAC_PI_2 - 1e-6 && got <= std::f32::consts::FRAC_PI_2
+            );
+            // Equal modulo π (at ±π/2 rounding may pick either end).
+            let d = (got - a).rem_euclid(std::f32::consts::PI);
+            assert!(d.min(std::f32::consts::PI - d) < 1e-5, "{a} -> {got}");
+        }
+        // The network output need not be on the unit circle.
+        assert!((angle_from_cos_sin(&[0.0], &[3.0])[0] - std::f32::consts::FRAC_PI_4).abs() < 1e-6);
+    }
+
+    #[test]
+    fn mask_zeroes_quality_and_width_scales() {
+        assert_eq!(
+            mask_quality(&[0.3, 0.7, 0.9], &[0, 1, 0]),
+            vec![0.3, 0.0, 0.9]
+        );
+        assert_eq!(width_px_from_output(&[0.2, 0.5], 150.0), vec![30.0, 75.0]);
+        let mut q = vec![-0.2, 0.5, 1.2];
+        clip_quality(&mut q, 0.999);
+        assert_eq!(q, vec![0.0, 0.5, 0.999]);
+    }
+
+    /// Separable Gaussian with truncate 4σ and 'nearest' borders, written out in f64.
+    fn reference_gaussian(map: &[f32], n: usize, sigma: f64) -> Vec<f32> {
+        let r = (4.0 * sigma + 0.5) as i64;
+        let mut k: Vec<f64> = (-r..=r)
+            .map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp())
+            .collect();
+        let s: f64 = k.iter().sum();
+        k.iter_mut().for_each(|v| *v /= s);
+        let clamp = |i: i64| i.clamp(0, n as i64 - 1) as usize;
+        let mut tmp = vec![0.0f64; n * n];
+        for y in 0..n {
+            for x in 0..n {
+                tmp[y * n + x] = (-r..=r)
+                    .map(|d| k[(d + r) as usize] * map[y * n + clamp(x as i64 + d)] as f64)
+                    .sum();
+            }
+        }
+        let mut out = vec![0.0f32; n * n];
+        for y in 0..n {
+            for x in 0..n {
+                out[y * n + x] = (-r..=r)
+                    .map(|d| k[(d + r) as usize] * tmp[clamp(y as i64 + d) * n + x])
+                    .sum::<f64>() as f32;
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn gaussian_matches_skimage_semantics() {
+        let n = 23;
+        let map: Vec<f32> = (0..n * n)
+            .map(|i| ((i * 7919) % 101) as f32 / 101.0)
+            .collect();
+        for sigma in [1.0, 2.0] {
+            let got = gaussian_smooth(&map, n, sigma).unwrap();
+            let want = reference_gaussian(&map, n, sigma);
+            let d = got
+                .iter()
+                .zip(&want)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f32::max);
+            assert!(d < 1e-5, "sigma {sigma}: {d}");
+        }
+    }
+}

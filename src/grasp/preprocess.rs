@@ -1,0 +1,399 @@
+//! GG-CNN pre-processing as the authors ran it on their Panda: crop a square window, mark the
+//! invalid pixels, dilate that mask by 3×3, fill it with OpenCV's Navier–Stokes inpainting
+//! (radius 1, on depth scaled into [−1, 1]), resize to the network size, subtract the mean and
+//! clip to [−1, 1].
+
+use super::ggcnn::INPUT_SIZE;
+use super::GraspError;
+use hal::DepthImage;
+use opencv::core::{self, Mat, Point, Scalar, Size, BORDER_CONSTANT, BORDER_REFLECT_101, CV_8U};
+use opencv::prelude::*;
+use opencv::{imgproc, photo};
+
+/// Where the square working window sits in the full image, and the map size it is resized to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub struct CropWindow {
+    /// Left column of the window in the image.
+    pub x0_px: u32,
+    /// Top row of the window in the image.
+    pub y0_px: u32,
+    /// Side of the window in image pixels.
+    pub size_px: u32,
+    /// Side of the maps (network input) in map pixels.
+    pub out_size_px: u32,
+}
+
+impl CropWindow {
+    /// Image pixels per map pixel.
+    pub fn image_px_per_map_px(&self) -> f64 {
+        self.size_px as f64 / self.out_size_px as f64
+    }
+
+    /// Image coordinates of the centre of map pixel (c, r) (pixel centres at integers).
+    pub fn map_to_image(&self, c: f64, r: f64) -> nalgebra::Point2<f64> {
+        let s = self.image_px_per_map_px();
+        nalgebra::Point2::new(
+            self.x0_px as f64 + (c + 0.5) * s - 0.5,
+            self.y0_px as f64 + (r + 0.5) * s - 0.5,
+        )
+    }
+}
+
+/// Pre-processing parameters; the defaults are the authors'.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PreprocessConfig {
+    /// Side of the square crop in image pixels (300).
+    pub crop_size_px: u32,
+    /// Shift of the crop from the image centre, (right, down) in pixels. The authors used
+    /// (0, −40): 40 px up, to centre the crop on the gripper in their camera mount.
+    pub crop_offset_px: (i32, i32),
+    /// Side of the network input (300).
+    pub out_size_px: u32,
+    /// Inpainting radius in pixels (1).
+    pub inpaint_radius_px: f64,
+}
+
+impl Default for PreprocessConfig {
+    fn default() -> Self {
+        Self {
+            crop_size_px: INPUT_SIZE as u32,
+            crop_offset_px: (0, -40),
+            out_size_px: INPUT_SIZE as u32,
+            inpaint_radius_px: 1.0,
+        }
+    }
+}
+
+/// The network input and what post-processing needs from the frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Preprocessed {
+    pub crop: CropWindow,
+    /// `out_size²` values in [−1, 1]: inpainted depth minus its mean, clipped.
+    pub input: Vec<f32>,
+    /// 1 where the (dilated) invalid-depth mask is set, resized to the maps.
+    pub invalid_mask: Vec<u8>,
+    /// Inpainted depth in metres, resized to the maps.
+    pub depth_m: Vec<f32>,
+}
+
+/// The crop window for an image, shifted by the offset and kept inside the image (a window
+/// larger than the image shrinks to the image's short side).
+pub fn crop_window(width_px: u32, height_px: u32, cfg: &PreprocessConfig) -> CropWindow {
+    let size = cfg.crop_size_px.min(width_px).min(height_px);
+    let place = |len: u32, off: i32| -> u32 {
+        let start = (len as i64 - size as i64) / 2 + off as i64;
+        start.clamp(0, (len - size) as i64) as u32
+    };
+    CropWindow {
+        x0_px: place(width_px, cfg.crop_offset_px.0),
+        y0_px: place(height_px, cfg.crop_offset_px.1),
+        size_px: size,
+        out_size_px: cfg.out_size_px,
+    }
+}
+
+/// A sensor value counts as depth only when finite and positive.
+pub fn is_valid_depth(d: f32) -> bool {
+    d.is_finite() && d > 0.0
+}
+
+/// Copies a `rows × cols` row-major f32 buffer into an owned single-channel Mat.
+pub(crate) fn mat_from_f32(rows: usize, cols: usize, data: &[f32]) -> Result<Mat, GraspError> {
+    let m = Mat::new_rows_cols_with_data(rows as i32, cols as i32, data)
+        .map_err(GraspError::opencv("wrapping a buffer"))?;
+    m.try_clone()
+        .map_err(GraspError::opencv("copying a buffer"))
+}
+
+/// Copies a `rows × cols` row-major u8 buffer into an owned single-channel Mat.
+pub(crate) fn mat_from_u8(rows: usize, cols: usize, data: &[u8]) -> Result<Mat, GraspError> {
+    let m = Mat::new_rows_cols_with_data(rows as i32, cols as i32, data)
+        .map_err(GraspError::opencv("wrapping a buffer"))?;
+    m.try_clone()
+        .map_err(GraspError::opencv("copying a buffer"))
+}
+
+/// The contents of a continuous single-channel Mat.
+pub(crate) fn mat_to_vec<T: opencv::core::DataType + Copy>(m: &Mat) -> Result<Vec<T>, GraspError> {
+    Ok(m.data_typed::<T>()
+        .map_err(GraspError::opencv("reading a buffer"))?
+        .to_vec())
+}
+
+/// Step 1: the crop, with a one-pixel mirrored border (OpenCV's default, as the authors added
+/// before inpainting so that holes on the window edge are filled from inside the window).
+pub fn crop_with_border(depth: &DepthImage, crop: &CropWindow) -> Result<Mat, GraspError> {
+    let n = crop.size_px as usize;
+    let mut buf = Vec::with_capacity(n * n);
+    for r in 0..n {
+        let row0 = (crop.y0_px as usize + r) * depth.width as usize + crop.x0_px as usize;
+        buf.extend_from_slice(&depth.data_m[row0..row0 + n]);
+    }
+    let m = mat_from_f32(n, n, &buf)?;
+    let mut out = Mat::default();
+    core::copy_make_border(
+        &m,
+        &mut out,
+        1,
+        1,
+        1,
+        1,
+        BORDER_REFLECT_101,
+        Scalar::default(),
+    )
+    .map_err(GraspError::opencv("copyMakeBorder"))?;
+    Ok(out)
+}
+
+/// Step 2: 1 where the depth is NaN, infinite or non-positive.
+pub fn invalid_mask(depth: &[f32]) -> Vec<u8> {
+    depth
+        .iter()
+        .map(|&d| u8::from(!is_valid_depth(d)))
+        .collect()
+}
+
+/// Step 3: dilate the invalid mask by a 3×3 square, so the unreliable pixels at hole edges
+/// are re-estimated too.
+pub fn dilate_3x3(mask: &Mat) -> Result<Mat, GraspError> {
+    let kernel = Mat::new_rows_cols_with_default(3, 3, CV_8U, Scalar::all(1.0))
+        .map_err(GraspError::opencv("dilate kernel"))?;
+    let mut out = Mat::default();
+    imgproc::dilate(
+        mask,
+        &mut out,
+        &kernel,
+        Point::new(-1, -1),
+        1,
+        BORDER_CONSTANT,
+        imgproc::morphology_default_border_value().map_err(GraspError::opencv("dilate"))?,
+    )
+    .map_err(GraspError::opencv("dilate"))?;
+    Ok(out)
+}
+
+/// Step 4: fill the masked pixels with OpenCV's Navier–Stokes inpainting. The masked depth is
+/// set to 0 and the image divided by its largest magnitude first (OpenCV inpaints in that
+/// scale, as the authors ran it), then scaled back to metres.
+pub fn inpaint_ns(depth: &Mat, mask: &Mat, radius_px: f64) -> Result<Mat, GraspError> {
+    let mut d: Vec<f32> = mat_to_vec(depth)?;
+    let m: Vec<u8> = mat_to_vec(mask)?;
+    if d.len() != m.len() {
+        return Err(GraspError::InvalidInput(
+            "inpaint mask and depth differ in size".into(),
+        ));
+    }
+    for (v, &k) in d.iter_mut().zip(&m) {
+        if k != 0 || !v.is_finite() {
+            *v = 0.0;
+        }
+    }
+    let scale = d.iter().fold(0.0f32, |a, v| a.max(v.abs()));
+    if scale == 0.0 {
+        return Err(GraspError::NoValidDepth);
+    }
+    d.iter_mut().for_each(|v| *v /= scale);
+    let (rows, cols) = (depth.rows() as usize, depth.cols() as usize);
+    let src = mat_from_f32(rows, cols, &d)?;
+    let mut out = Mat::default();
+    photo::inpaint(&src, mask, &mut out, radius_px, photo::INPAINT_NS)
+        .map_err(GraspError::opencv("inpaint"))?;
+    let mut back = Mat::default();
+    out.convert_to(&mut back, core::CV_32F, scale as f64, 0.0)
+        .map_err(GraspError::opencv("rescaling inpainted depth"))?;
+    Ok(back)
+}
+
+/// Step 5: resize to the network size by pixel-area averaging (a no-op for a 300 px crop).
+pub fn resize_area(m: &Mat, out_size_px: u32) -> Result<Mat, GraspError> {
+    if m.rows() == out_size_px as i32 && m.cols() == out_size_px as i32 {
+        return m.try_clone().map_err(GraspError::opencv("copy"));
+    }
+    let mut out = Mat::default();
+    let size = Size::new(out_size_px as i32, out_size_px as i32);
+    imgproc::resize(m, &mut out, size, 0.0, 0.0, imgproc::INTER_AREA)
+        .map_err(GraspError::opencv("resize"))?;
+    Ok(out)
+}
+
+/// Step 6: the network input, `clip(depth − mean(depth), −1, 1)` (the network sees depth
+/// relative to the scene's mean, so the camera height drops out).
+pub fn normalise_input(depth_m: &[f32]) -> Vec<f32> {
+    let mean = (depth_m.iter().map(|&v| v as f64).sum::<f64>() / depth_m.len() as f64) as f32;
+    depth_m
+        .iter()
+        .map(|&v| (v - mean).clamp(-1.0, 1.0))
+        .collect()
+}
+
+/// Removes the one-pixel border added by [`crop_with_border`].
+fn strip_border(m: &Mat) -> Result<Mat, GraspError> {
+    let roi = core::Rect::new(1, 1, m.cols() - 2, m.rows() - 2);
+    let view = Mat::roi(m, roi).map_err(GraspError::opencv("strip border"))?;
+    view.try_clone().map_err(GraspError::opencv("strip border"))
+}
+
+/// All of pre-processing: depth frame → network input (see the module doc).
+pub fn preprocess(depth: &DepthImage, cfg: &PreprocessConfig) -> Result<Preprocessed, GraspError> {
+    if cfg.crop_size_px == 0 || cfg.out_size_px == 0 {
+        return Err(GraspError::InvalidInput(
+            "crop and output sizes must be positive".into(),
+        ));
+    }
+    if depth.data_m.len() != depth.width as usize * depth.height as usize || depth.data_m.is_empty()
+    {
+        return Err(GraspError::InvalidInput(format!(
+            "depth buffer holds {} values for a {}x{} image",
+            depth.data_m.len(),
+            depth.width,
+            depth.height
+        )));
+    }
+    let crop = crop_window(depth.width, depth.height, cfg);
+    let bordered = crop_with_border(depth, &crop)?;
+    let n = bordered.rows() as usize;
+    let mask = mat_from_u8(n, n, &invalid_mask(&mat_to_vec::<f32>(&bordered)?))?;
+    let mask = dilate_3x3(&mask)?;
+    let filled = strip_border(&inpaint_ns(&bordered, &mask, cfg.inpaint_radius_px)?)?;
+    let mask = strip_border(&mask)?;
+    let depth_m: Vec<f32> = mat_to_vec(&resize_area(&filled, cfg.out_size_px)?)?;
+    let invalid_mask: Vec<u8> = if mask.rows() == cfg.out_size_px as i32 {
+        mat_to_vec(&mask)?
+    } else {
+        let mut out = Mat::default();
+        let size = Size::new(cfg.out_size_px as i32, cfg.out_size_px as i32);
+        imgproc::resize(&mask, &mut out, size, 0.0, 0.0, imgproc::INTER_NEAREST)
+            .map_err(GraspError::opencv("resize mask"))?;
+        mat_to_vec(&out)?
+    };
+    Ok(Preprocessed {
+        crop,
+        input: normalise_input(&depth_m),
+        invalid_mask,
+        depth_m,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn plane_depth(w: u32, h: u32, f: impl Fn(u32, u32) -> f32) -> DepthImage {
+        let mut d = DepthImage::new(w, h);
+        for v in 0..h {
+            for u in 0..w {
+                d.data_m[(v * w + u) as usize] = f(u, v);
+            }
+        }
+        d
+    }
+
+    #[test]
+    fn crop_is_centred_shifted_and_clamped() {
+        let cfg = PreprocessConfig::default();
+        let c = crop_window(640, 480, &cfg);
+        assert_eq!((c.x0_px, c.y0_px, c.size_px), (170, 50, 300));
+        let c = crop_window(300, 300, &cfg);
+        assert_eq!((c.x0_px, c.y0_px, c.size_px), (0, 0, 300));
+        let c = crop_window(200, 250, &cfg);
+        assert_eq!((c.x0_px, c.y0_px, c.size_px), (0, 0, 200));
+        assert!((c.image_px_per_map_px() - 200.0 / 300.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn invalid_mask_marks_nan_inf_and_non_positive() {
+        let m = invalid_mask(&[0.5, f32::NAN, f32::INFINITY, 0.0, -1.0, 1e-3]);
+        assert_eq!(m, vec![0, 1, 1, 1, 1, 0]);
+    }
+
+    #[test]
+    fn dilation_grows_a_pixel_to_3x3() {
+        let mut m = vec![0u8; 7 * 7];
+        m[3 * 7 + 3] = 1;
+        let d: Vec<u8> = mat_to_vec(&dilate_3x3(&mat_from_u8(7, 7, &m).unwrap()).unwrap()).unwrap();
+        for r in 0..7 {
+            for c in 0..7 {
+                let want = u8::from((2..=4).contains(&r) && (2..=4).contains(&c));
+                assert_eq!(d[r * 7 + c], want, "({r},{c})");
+            }
+        }
+    }
+
+    #[test]
+    fn inpaint_fills_a_nan_hole_in_a_ramp() {
+        // A plane tilted along u; a 6x6 NaN hole must come back close to the plane.
+        let d = plane_depth(40, 40, |u, v| {
+            if (15..21).contains(&u) && (15..21).contains(&v) {
+                f32::NAN
+            } else {
+                0.5 + 0.002 * u as f32
+            }
+        });
+        let depth = mat_from_f32(40, 40, &d.data_m).unwrap();
+        let mask = dilate_3x3(&mat_from_u8(40, 40, &invalid_mask(&d.data_m)).unwrap()).unwrap();
+        let filled: Vec<f32> = mat_to_vec(&inpaint_ns(&depth, &mask, 1.0).unwrap()).unwrap();
+        for v in 14..22 {
+            for u in 14..22 {
+                let got = filled[v * 40 + u];
+                let want = 0.5 + 0.002 * u as f32;
+                assert!(
+                    got.is_finite() && (got - want).abs() < 0.01,
+                    "({u},{v}) {got} vs {want}"
+                );
+            }
+        }
+        // Unmasked pixels are untouched.
+        assert!((filled[5 * 40 + 5] - (0.5 + 0.01)).abs() < 1e-6);
+    }
+
+    #[test]
+    fn resize_area_averages_blocks() {
+        let m = mat_from_f32(4, 4, &(0..16).map(|i| i as f32).collect::<Vec<_>>()).unwrap();
+        let r: Vec<f32> = mat_to_vec(&resize_area(&m, 2).unwrap()).unwrap();
+        // Mean of each 2x2 block.
+        assert_eq!(r, vec![2.5, 4.5, 10.5, 12.5]);
+    }
+
+    #[test]
+    fn normalise_subtracts_mean_and_clips() {
+        let out = normalise_input(&[0.0, 1.0, 2.0, 5.0]);
+        // mean 2: [-2, -1, 0, 3] clipped.
+        assert_eq!(out, vec![-1.0, -1.0, 0.0, 1.0]);
+    }
+
+    #[test]
+    fn preprocess_rejects_all_invalid_and_bad_buffers() {
+        let d = DepthImage::new(320, 320);
+        assert!(matches!(
+            preprocess(&d, &PreprocessConfig::default()),
+            Err(GraspError::NoValidDepth)
+        ));
+        let mut bad = plane_depth(320, 320, |_, _| 0.5);
+        bad.data_m.pop();
+        assert!(matches!(
+            preprocess(&bad, &PreprocessConfig::default()),
+            Err(GraspError::InvalidInput(_))
+        ));
+    }
+
+    #[test]
+    fn preprocess_valid_frame_is_plain_mean_subtraction() {
+        let d = plane_depth(640, 480, |u, v| {
+            0.4 + 0.0005 * (u as f32) + 0.0002 * (v as f32)
+        });
+        let p = preprocess(&d, &PreprocessConfig::default()).unwrap();
+        assert!(p.invalid_mask.iter().all(|&m| m == 0));
+        let c = p.crop;
+        let mut mean = 0.0f64;
+        for r in 0..300 {
+            for col in 0..300 {
+                let want = d.at(c.x0_px + col, c.y0_px + r);
+                assert!((p.depth_m[r as usize * 300 + col as usize] - want).abs() < 1e-6);
+                mean += want as f64;
+            }
+        }
+        mean /= 90000.0;
+        let want = d.at(c.x0_px, c.y0_px) - mean as f32;
+        assert!((p.input[0] - want).abs() < 1e-5);
+    }
+}
