@@ -12,9 +12,11 @@
 pub mod ggcnn;
 pub mod postprocess;
 pub mod preprocess;
+pub mod tracker;
 
 pub use ggcnn::{GgCnn, GgCnnSynthesizer, RawOutputs};
 pub use preprocess::{CropWindow, PreprocessConfig};
+pub use tracker::{GraspTracker, TrackerConfig};
 
 use hal::{DepthImage, Intrinsics};
 use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion, Vector3};

@@ -1,0 +1,274 @@
+//! Grasp tracking across frames (paper §III-A.1: "the next G* is defined as the closest local
+//! maximum around G_p"), as the authors' closed-loop controller does it: far from the object
+//! take the global maximum of Q; closer than ~0.34 m take the local maxima of Q (at least
+//! 10 px apart, above 0.1, the 3 best) and keep the one nearest the previous grasp point, the
+//! previous point itself smoothed as 0.25 new + 0.75 old.
+
+use super::preprocess::mat_from_f32;
+use super::{Grasp, GraspError, GraspMaps};
+use hal::Intrinsics;
+use nalgebra::Point2;
+use opencv::core::{Mat, Point, Scalar, BORDER_REPLICATE, CV_8U};
+use opencv::imgproc;
+use opencv::prelude::*;
+
+/// Tracker parameters; the defaults are the authors'.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackerConfig {
+    /// Beyond this range take the global maximum; within it, track local maxima.
+    pub switch_range_m: f64,
+    /// Peaks closer than this (Chebyshev distance, map px) to a stronger one are dropped.
+    pub min_distance_px: usize,
+    /// Only peaks with Q strictly above this count.
+    pub threshold: f32,
+    /// At most this many peaks are considered.
+    pub num_peaks: usize,
+    /// Weight of the new grasp point in the smoothed previous point.
+    pub new_weight: f64,
+}
+
+impl Default for TrackerConfig {
+    fn default() -> Self {
+        Self {
+            switch_range_m: 0.34,
+            min_distance_px: 10,
+            threshold: 0.1,
+            num_peaks: 3,
+            new_weight: 0.25,
+        }
+    }
+}
+
+/// Local maxima of a `size`×`size` map with `skimage.feature.peak_local_max` semantics: a
+/// pixel equal to the maximum of its (2d+1)² neighbourhood, above `threshold`, at least `d`
+/// from the border; strongest first, each at Chebyshev distance > `d` from every stronger kept
+/// peak; at most `num_peaks`. Returns (column, row) pairs.
+pub fn local_maxima(
+    q: &[f32],
+    size: usize,
+    min_distance_px: usize,
+    threshold: f32,
+    num_peaks: usize,
+) -> Result<Vec<(usize, usize)>, GraspError> {
+    if q.len() != size * size {
+        return Err(GraspError::InvalidInput(format!(
+            "quality map has {} values, expected {size}x{size}",
+            q.len()
+        )));
+    }
+    let d = min_distance_px;
+    if size <= 2 * d || q.iter().all(|&v| v == q[0]) {
+        return Ok(Vec::new());
+    }
+    let side = 2 * d as i32 + 1;
+    let kernel = Mat::new_rows_cols_with_default(side, side, CV_8U, Scalar::all(1.0))
+        .map_err(GraspError::opencv("peak kernel"))?;
+    let src = mat_from_f32(size, size, q)?;
+    let mut maxed = Mat::default();
+    imgproc::dilate(
+        &src,
+        &mut maxed,
+        &kernel,
+        Point::new(-1, -1),
+        1,
+        BORDER_REPLICATE,
+        Scalar::default(),
+    )
+    .map_err(GraspError::opencv("max filter"))?;
+    let maxed = maxed
+        .data_typed::<f32>()
+        .map_err(GraspError::opencv("max filter"))?;
+    let mut cands: Vec<(f32, usize, usize)> = Vec::new();
+    for r in d..size - d {
+        for c in d..size - d {
+            let v = q[r * size + c];
+            if v > threshold && v == maxed[r * size + c] {
+                cands.push((v, c, r));
+            }
+        }
+    }
+    // Strongest first; ties in row-major order, as a stable sort of the scan gives.
+    cands.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let mut kept: Vec<(usize, usize)> = Vec::new();
+    for (_, c, r) in cands {
+        if kept.len() == num_peaks {
+            break;
+        }
+        if kept
+            .iter()
+            .all(|&(kc, kr)| kc.abs_diff(c).max(kr.abs_diff(r)) > d)
+        {
+            kept.push((c, r));
+        }
+    }
+    Ok(kept)
+}
+
+/// Keeps the grasp point from frame to frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GraspTracker {
+    pub config: TrackerConfig,
+    /// The smoothed previous grasp point G_p in map pixels (column, row).
+    prev_px: Option<Point2<f64>>,
+}
+
+impl GraspTracker {
+    pub fn new(config: TrackerConfig) -> Self {
+        Self {
+            config,
+            prev_px: None,
+        }
+    }
+
+    /// Forget the previous grasp (e.g. when a new approach starts).
+    pub fn reset(&mut self) {
+        self.prev_px = None;
+    }
+
+    /// The smoothed previous grasp point in map pixels, if any.
+    pub fn previous_px(&self) -> Option<Point2<f64>> {
+        self.prev_px
+    }
+
+    /// The map pixel to grasp in this frame. `range_m` is how far the camera is from the
+    /// scene (the authors used the gripper's height above the table). `None` when close up no
+    /// local maximum passes the threshold; the previous point is then kept.
+    pub fn select(
+        &mut self,
+        maps: &GraspMaps,
+        range_m: f64,
+    ) -> Result<Option<(usize, usize)>, GraspError> {
+        let prev = match self.prev_px {
+            Some(p) if range_m <= self.config.switch_range_m => p,
+            _ => {
+                let best = maps.argmax_quality();
+                self.prev_px = best.map(|(c, r)| Point2::new(c as f64, r as f64));
+                return Ok(best);
+            }
+        };
+        let cfg = &self.config;
+        let peaks = local_maxima(
+            &maps.quality,
+            maps.size,
+            cfg.min_distance_px,
+            cfg.threshold,
+            cfg.num_peaks,
+        )?;
+        let dist2 =
+            |&(c, r): &(usize, usize)| (c as f64 - prev.x).powi(2) + (r as f64 - prev.y).powi(2);
+        let Some(&best) = peaks.iter().min_by(|a, b| dist2(a).total_cmp(&dist2(b))) else {
+            return Ok(None);
+        };
+        let new = Point2::new(best.0 as f64, best.1 as f64);
+        self.prev_px = Some(Point2::from(
+            new.coords * cfg.new_weight + prev.coords * (1.0 - cfg.new_weight),
+        ));
+        Ok(Some(best))
+    }
+
+    /// [`GraspTracker::select`] lifted to a [`Grasp`].
+    pub fn track(
+        &mut self,
+        maps: &GraspMaps,
+        intrinsics: &Intrinsics,
+        range_m: f64,
+    ) -> Result<Option<Grasp>, GraspError> {
+        match self.select(maps, range_m)? {
+            Some((c, r)) => maps.grasp_at(c, r, intrinsics).map(Some),
+            None => Ok(None),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::grasp::CropWindow;
+
+    const N: usize = 300;
+
+    /// Maps whose Q is two Gaussian blobs of the given heights at the given (column, row).
+    fn two_peaks(a: ((f64, f64), f64), b: ((f64, f64), f64)) -> GraspMaps {
+        let mut quality = vec![0.0f32; N * N];
+        for r in 0..N {
+            for c in 0..N {
+                let blob = |((pc, pr), h): ((f64, f64), f64)| {
+                    h * (-((c as f64 - pc).powi(2) + (r as f64 - pr).powi(2))
+                        / (2.0 * 12.0f64.powi(2)))
+                    .exp()
+                };
+                quality[r * N + c] = blob(a).max(blob(b)) as f32;
+            }
+        }
+        GraspMaps {
+            size: N,
+            crop: CropWindow {
+                x0_px: 0,
+                y0_px: 0,
+                size_px: N as u32,
+                out_size_px: N as u32,
+            },
+            quality,
+            angle_rad: vec![0.0; N * N],
+            width_px: vec![40.0; N * N],
+            depth_m: vec![0.3; N * N],
+        }
+    }
+
+    #[test]
+    fn local_maxima_finds_blobs_in_order_and_respects_threshold() {
+        let maps = two_peaks(((80.0, 150.0), 0.6), ((220.0, 140.0), 0.9));
+        let p = local_maxima(&maps.quality, N, 10, 0.1, 3).unwrap();
+        assert_eq!(p, vec![(220, 140), (80, 150)]);
+        assert_eq!(
+            local_maxima(&maps.quality, N, 10, 0.7, 3).unwrap(),
+            vec![(220, 140)]
+        );
+        assert_eq!(
+            local_maxima(&maps.quality, N, 10, 0.1, 1).unwrap(),
+            vec![(220, 140)]
+        );
+        // A peak within min_distance of the border is excluded.
+        let edge = two_peaks(((5.0, 150.0), 0.9), ((150.0, 150.0), 0.5));
+        assert_eq!(
+            local_maxima(&edge.quality, N, 10, 0.1, 3).unwrap(),
+            vec![(150, 150)]
+        );
+        assert!(local_maxima(&[0.5; 16], 4, 1, 0.1, 3).unwrap().is_empty());
+        assert!(local_maxima(&[0.5; 15], 4, 1, 0.1, 3).is_err());
+    }
+
+    #[test]
+    fn tracker_stays_on_its_peak_when_a_similar_one_overtakes() {
+        let a = (220.0, 140.0);
+        let b = (80.0, 150.0);
+        let mut t = GraspTracker::new(TrackerConfig::default());
+        // Far away, B is the global maximum: the tracker takes it.
+        let far = two_peaks((a, 0.78), (b, 0.80));
+        assert_eq!(t.select(&far, 0.5).unwrap(), Some((80, 150)));
+        // Close up, A is now slightly better; a fresh choice would switch, the tracker stays.
+        let near = two_peaks((a, 0.80), (b, 0.79));
+        assert_eq!(near.argmax_quality(), Some((220, 140)));
+        for _ in 0..5 {
+            assert_eq!(t.select(&near, 0.3).unwrap(), Some((80, 150)));
+        }
+        // Far again: back to the global maximum.
+        assert_eq!(t.select(&near, 0.5).unwrap(), Some((220, 140)));
+    }
+
+    #[test]
+    fn previous_point_is_smoothed_quarter_new() {
+        let mut t = GraspTracker::new(TrackerConfig::default());
+        let first = two_peaks(((100.0, 100.0), 0.9), ((250.0, 250.0), 0.2));
+        t.select(&first, 1.0).unwrap();
+        assert_eq!(t.previous_px(), Some(Point2::new(100.0, 100.0)));
+        let moved = two_peaks(((108.0, 96.0), 0.9), ((250.0, 250.0), 0.2));
+        assert_eq!(t.select(&moved, 0.2).unwrap(), Some((108, 96)));
+        let p = t.previous_px().unwrap();
+        assert!((p.x - 102.0).abs() < 1e-12 && (p.y - 99.0).abs() < 1e-12);
+        // Nothing above threshold close up: no grasp, previous point kept.
+        let weak = two_peaks(((100.0, 100.0), 0.05), ((250.0, 250.0), 0.05));
+        assert_eq!(t.select(&weak, 0.2).unwrap(), None);
+        assert_eq!(t.previous_px(), Some(p));
+    }
+}
