@@ -9,11 +9,13 @@
 //! [`GraspTracker`] picks the grasp from the maps frame after frame as the authors' closed-loop
 //! controller does (global maximum far away, nearest local maximum close up).
 
+pub mod antipodal;
 pub mod ggcnn;
 pub mod postprocess;
 pub mod preprocess;
 pub mod tracker;
 
+pub use antipodal::{AntipodalConfig, AntipodalSynthesizer, TablePlane};
 pub use ggcnn::{GgCnn, GgCnnSynthesizer, RawOutputs};
 pub use preprocess::{CropWindow, PreprocessConfig};
 pub use tracker::{GraspTracker, TrackerConfig};

@@ -1,0 +1,778 @@
+//! A weight-free grasp synthesiser: classical antipodal grasps from the height above the table.
+//!
+//! For every pixel of the same square window GG-CNN sees:
+//! 1. the table plane is taken from the caller or estimated from the frame (RANSAC on a pixel
+//!    grid, a candidate scored by its inliers minus the points *behind* it, so the farthest
+//!    large plane, the table, wins over an object's top face; then a least-squares refit);
+//! 2. pixels more than `min_height_m` above it form the object mask;
+//! 3. for each of `num_angles` jaw angles θ, the chord of the mask through the pixel along the
+//!    jaw axis gives the jaw width there and how far off-centre the pixel sits on it; the
+//!    chords half a finger pad to either side tell how the object's faces at the chord ends are
+//!    tilted against the jaw axis, i.e. whether the contacts are antipodal within a friction
+//!    cone (a chord cutting a box corner is not);
+//! 4. the angle with the narrowest antipodal chord that fits the hand (with finger clearance)
+//!    is chosen; quality = centredness along the jaw × centredness along the perpendicular ×
+//!    antipodality × flatness of the top surface.
+//!
+//! Limits, honestly: it assumes a roughly top-down view of objects standing on one dominant
+//! plane, each separated from its neighbours by a drop of at least `min_height_m` (touching
+//! objects merge into one); it sees only the silhouette of the top surface (handles, lids,
+//! overhangs and concavities in the side walls are not modelled) and does not check that the
+//! fingers have room beside the object in clutter; holes in the depth on the object cut its
+//! chords short; angles are quantised to 180°/`num_angles`; a chord or perpendicular that
+//! leaves the window is treated as unknown (quality 0), so objects must lie fully inside it;
+//! its quality is a geometric score, not a learned success probability.
+
+use super::postprocess::{clip_quality, gaussian_smooth};
+use super::preprocess::{crop_window, is_valid_depth, CropWindow, PreprocessConfig};
+use super::{validate_frame, width_px_to_m, GraspError, GraspMaps, GraspSynthesizer};
+use hal::{DepthImage, Intrinsics};
+use nalgebra::{Matrix3, Point3, SymmetricEigen, Unit, Vector3};
+
+/// A plane in the camera frame: height of p above it is `normal · p + offset_m`, with the
+/// normal oriented so the camera origin is above it (`offset_m > 0`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Plane {
+    pub cam_normal: Unit<Vector3<f64>>,
+    pub offset_m: f64,
+}
+
+impl Plane {
+    /// The plane through `point` with `normal`, oriented to have the camera above it.
+    pub fn from_point_normal(point: &Point3<f64>, normal: &Vector3<f64>) -> Option<Self> {
+        let n = Unit::try_new(*normal, 1e-12)?;
+        let d = -n.dot(&point.coords);
+        Some(if d < 0.0 {
+            Plane {
+                cam_normal: -n,
+                offset_m: -d,
+            }
+        } else {
+            Plane {
+                cam_normal: n,
+                offset_m: d,
+            }
+        })
+    }
+
+    /// Signed height of `p` above the plane (positive on the camera's side).
+    pub fn height_m(&self, p: &Point3<f64>) -> f64 {
+        self.cam_normal.dot(&p.coords) + self.offset_m
+    }
+}
+
+/// Where the table plane comes from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum TablePlane {
+    /// Estimated from each frame.
+    Estimate,
+    /// Known (e.g. from the arm's pose and a calibrated table height).
+    Given(Plane),
+}
+
+/// Parameters of the antipodal synthesiser.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AntipodalConfig {
+    /// Crop size and offset, as for GG-CNN (the maps cover the same window; no resizing).
+    pub crop_size_px: u32,
+    pub crop_offset_px: (i32, i32),
+    pub table_plane: TablePlane,
+    /// Pixels higher than this above the table belong to an object.
+    pub min_height_m: f64,
+    /// Jaw angles tried over 180° (even, so each has its perpendicular).
+    pub num_angles: usize,
+    /// The hand's maximum opening (Franka Hand: 80 mm).
+    pub max_width_m: f64,
+    /// Room each finger needs beside the object.
+    pub finger_clearance_m: f64,
+    /// Half the width of a finger pad (Franka Hand pads are about 18 mm wide).
+    pub finger_half_width_m: f64,
+    /// Friction coefficient μ bounding the contact-normal tilt (friction cone) for antipodality.
+    pub friction_coefficient: f64,
+    /// Top-surface slope (rise over run) at which flatness falls to e⁻¹.
+    pub slope_scale: f64,
+    /// Gaussian σ applied to Q.
+    pub sigma_quality_px: f64,
+    /// RANSAC iterations and inlier distance for the table estimate.
+    pub ransac_iterations: usize,
+    pub plane_tolerance_m: f64,
+}
+
+impl Default for AntipodalConfig {
+    fn default() -> Self {
+        let pre = PreprocessConfig::default();
+        Self {
+            crop_size_px: pre.crop_size_px,
+            crop_offset_px: pre.crop_offset_px,
+            table_plane: TablePlane::Estimate,
+            min_height_m: 0.01,
+            num_angles: 12,
+            max_width_m: hal::panda::HAND_MAX_WIDTH_M,
+            finger_clearance_m: 0.005,
+            finger_half_width_m: 0.009,
+            friction_coefficient: 0.5,
+            slope_scale: 0.5,
+            sigma_quality_px: 1.0,
+            ransac_iterations: 150,
+            plane_tolerance_m: 0.004,
+        }
+    }
+}
+
+/// Nearest-neighbour index tables that rotate the window so that a jaw direction becomes the
+/// row direction of a larger canvas, and back.
+#[derive(Debug, Clone)]
+struct Rotation {
+    theta_rad: f64,
+    /// Canvas pixel → window pixel, or `NONE` outside the window.
+    to_window: Vec<u32>,
+    /// Window pixel → canvas pixel.
+    to_canvas: Vec<u32>,
+}
+
+const NONE: u32 = u32::MAX;
+
+/// Canvas side for a window of side `size`, large enough for any rotation.
+fn canvas_side(size: usize) -> usize {
+    (size as f64 * std::f64::consts::SQRT_2).ceil() as usize + 2
+}
+
+/// Jaw direction for θ (GG-CNN convention) in (u, v) is (cos θ, −sin θ); rotating (u, v) by +θ
+/// maps it onto +u, so a chord along the jaw becomes part of a canvas row.
+fn rotation_tables(size: usize, theta_rad: f64) -> Rotation {
+    let d = canvas_side(size);
+    let (c, s) = (theta_rad.cos(), theta_rad.sin());
+    let cw = (size as f64 - 1.0) / 2.0;
+    let cc = (d as f64 - 1.0) / 2.0;
+    let mut to_window = vec![NONE; d * d];
+    for y in 0..d {
+        for x in 0..d {
+            let (xr, yr) = (x as f64 - cc, y as f64 - cc);
+            // Inverse rotation (by −θ).
+            let u = (c * xr + s * yr + cw).round();
+            let v = (-s * xr + c * yr + cw).round();
+            if u >= 0.0 && v >= 0.0 && u < size as f64 && v < size as f64 {
+                to_window[y * d + x] = (v as usize * size + u as usize) as u32;
+            }
+        }
+    }
+    let mut to_canvas = vec![0; size * size];
+    for v in 0..size {
+        for u in 0..size {
+            let (ur, vr) = (u as f64 - cw, v as f64 - cw);
+            let x = (c * ur - s * vr + cc).round() as usize;
+            let y = (s * ur + c * vr + cc).round() as usize;
+            to_canvas[v * size + u] = (y * d + x) as u32;
+        }
+    }
+    Rotation {
+        theta_rad,
+        to_window,
+        to_canvas,
+    }
+}
+
+/// Canvas cell states.
+const BACKGROUND: u8 = 0;
+const OBJECT: u8 = 1;
+const OUTSIDE: u8 = 2;
+
+/// Chords along canvas rows: for every object cell, the columns where its run of object cells
+/// starts and ends (`first`, `last`); −1 for non-object cells and for runs that touch the
+/// window's edge (their true length is unknown).
+fn row_chords(state: &[u8], d: usize, first: &mut [i16], last: &mut [i16]) {
+    for y in 0..d {
+        let row = &state[y * d..(y + 1) * d];
+        let (f, l) = (
+            &mut first[y * d..(y + 1) * d],
+            &mut last[y * d..(y + 1) * d],
+        );
+        let mut x = 0;
+        while x < d {
+            if row[x] != OBJECT {
+                f[x] = -1;
+                l[x] = -1;
+                x += 1;
+                continue;
+            }
+            let start = x;
+            while x < d && row[x] == OBJECT {
+                x += 1;
+            }
+            let open = start == 0 || row[start - 1] == OUTSIDE || x == d || row[x] == OUTSIDE;
+            let (a, b) = if open {
+                (-1, -1)
+            } else {
+                (start as i16, x as i16 - 1)
+            };
+            f[start..x].fill(a);
+            l[start..x].fill(b);
+        }
+    }
+}
+
+/// Antipodality of the chord through canvas cell (x, y), from the chords `delta` rows either
+/// side (where the finger pads, `delta` half a pad wide, also touch): the object's faces at the
+/// chord ends are tilted by `t = |Δend| / 2δ` (tangent of the angle between the contact normal
+/// and the jaw axis). A contact holds inside the friction cone, `t ≤ μ`; the score is
+/// `1 − t/μ` for the worse end, 0 outside the cone or where a pad would hang over an edge.
+fn antipodality(
+    first: &[i16],
+    last: &[i16],
+    d: usize,
+    x: usize,
+    y: usize,
+    delta: usize,
+    mu: f64,
+) -> f64 {
+    let i = y * d + x;
+    if first[i] < 0 || y < delta || y + delta >= d {
+        return 0.0;
+    }
+    let (a, b) = (i - delta * d, i + delta * d);
+    if first[a] < 0 || first[b] < 0 {
+        return 0.0;
+    }
+    let tilt = |e: &[i16]| (e[b] - e[a]).unsigned_abs() as f64 / (2 * delta) as f64;
+    let t = tilt(first).max(tilt(last));
+    if t > mu {
+        0.0
+    } else {
+        1.0 - t / mu
+    }
+}
+
+/// Centredness of cell x on the chord [first, last]: 1 in the middle, falling linearly to
+/// 1/(extent) at its ends; 0 for no chord.
+fn centredness(x: i16, first: i16, last: i16) -> f64 {
+    if first < 0 {
+        return 0.0;
+    }
+    let extent = (last - first + 1) as f64;
+    let offset = ((last - x) - (x - first)).unsigned_abs() as f64;
+    1.0 - offset / extent
+}
+
+/// Flatness from the top-surface slope: `exp(−(slope / scale)²)`.
+fn flatness(slope: f64, scale: f64) -> f64 {
+    (-(slope / scale).powi(2)).exp()
+}
+
+/// Small deterministic generator for RANSAC (xorshift64*), so results repeat frame to frame.
+struct XorShift(u64);
+
+impl XorShift {
+    fn below(&mut self, n: usize) -> usize {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        ((self.0.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 33) % n as u64) as usize
+    }
+}
+
+/// Least-squares plane through points: the centroid and the direction of least variance.
+pub fn fit_plane_least_squares(points: &[Point3<f64>]) -> Option<Plane> {
+    if points.len() < 3 {
+        return None;
+    }
+    let centroid = points.iter().fold(Vector3::zeros(), |a, p| a + p.coords) / points.len() as f64;
+    let mut cov = Matrix3::zeros();
+    for p in points {
+        let d = p.coords - centroid;
+        cov += d * d.transpose();
+    }
+    let eig = SymmetricEigen::new(cov);
+    let i = eig.eigenvalues.imin();
+    Plane::from_point_normal(
+        &Point3::from(centroid),
+        &eig.eigenvectors.column(i).into_owned(),
+    )
+}
+
+/// RANSAC estimate of the table: the plane with the most points within `tol_m` minus the
+/// points more than `tol_m` behind it (nothing should be seen through the table), refit by
+/// least squares on its inliers.
+pub fn estimate_table_plane(
+    points: &[Point3<f64>],
+    iterations: usize,
+    tol_m: f64,
+) -> Option<Plane> {
+    if points.len() < 3 {
+        return None;
+    }
+    let mut rng = XorShift(0x9E37_79B9_7F4A_7C15);
+    let mut best: Option<(i64, Plane)> = None;
+    for _ in 0..iterations {
+        let (a, b, c) = (
+            rng.below(points.len()),
+            rng.below(points.len()),
+            rng.below(points.len()),
+        );
+        let n = (points[b] - points[a]).cross(&(points[c] - points[a]));
+        if n.norm() < 1e-9 {
+            continue;
+        }
+        let Some(plane) = Plane::from_point_normal(&points[a], &n) else {
+            continue;
+        };
+        let mut score = 0i64;
+        for p in points {
+            let h = plane.height_m(p);
+            if h.abs() <= tol_m {
+                score += 1;
+            } else if h < -tol_m {
+                score -= 1;
+            }
+        }
+        if best.as_ref().is_none_or(|(s, _)| score > *s) {
+            best = Some((score, plane));
+        }
+    }
+    let (_, plane) = best?;
+    let inliers: Vec<Point3<f64>> = points
+        .iter()
+        .copied()
+        .filter(|p| plane.height_m(p).abs() <= tol_m)
+        .collect();
+    fit_plane_least_squares(&inliers).or(Some(plane))
+}
+
+/// The weight-free synthesiser (see the module doc).
+#[derive(Debug, Clone)]
+pub struct AntipodalSynthesizer {
+    pub config: AntipodalConfig,
+    rotations: Vec<Rotation>,
+    rot_size: usize,
+}
+
+impl AntipodalSynthesizer {
+    pub fn new(config: AntipodalConfig) -> Self {
+        Self {
+            config,
+            rotations: Vec::new(),
+            rot_size: 0,
+        }
+    }
+
+    /// The table plane used for this frame's window (points in metres, camera frame).
+    pub fn table_plane(&self, points: &[Option<Point3<f64>>]) -> Result<Plane, GraspError> {
+        match self.config.table_plane {
+            TablePlane::Given(p) => Ok(p),
+            TablePlane::Estimate => {
+                let n = (points.len() as f64).sqrt() as usize;
+                let step = (n / 75).max(1);
+                let mut sample = Vec::new();
+                for r in (0..n).step_by(step) {
+                    for c in (0..n).step_by(step) {
+                        if let Some(p) = points[r * n + c] {
+                            sample.push(p);
+                        }
+                    }
+                }
+                estimate_table_plane(
+                    &sample,
+                    self.config.ransac_iterations,
+                    self.config.plane_tolerance_m,
+                )
+                .ok_or_else(|| {
+                    GraspError::NoGrasp("too few valid depth pixels to find the table plane".into())
+                })
+            }
+        }
+    }
+
+    fn ensure_rotations(&mut self, size: usize) {
+        let n = self.config.num_angles;
+        if self.rot_size == size && self.rotations.len() == n {
+            return;
+        }
+        self.rotations = (0..n)
+            .map(|k| {
+                let t = k as f64 * std::f64::consts::PI / n as f64;
+                let t = if t > std::f64::consts::FRAC_PI_2 {
+                    t - std::f64::consts::PI
+                } else {
+                    t
+                };
+                rotation_tables(size, t)
+            })
+            .collect();
+        self.rot_size = size;
+    }
+}
+
+impl Default for AntipodalSynthesizer {
+    fn default() -> Self {
+        Self::new(AntipodalConfig::default())
+    }
+}
+
+impl GraspSynthesizer for AntipodalSynthesizer {
+    fn grasp_maps(
+        &mut self,
+        depth: &DepthImage,
+        intrinsics: &Intrinsics,
+    ) -> Result<GraspMaps, GraspError> {
+        validate_frame(depth, intrinsics)?;
+        let cfg = self.config;
+        if cfg.num_angles < 2 || !cfg.num_angles.is_multiple_of(2) || cfg.num_angles > 180 {
+            return Err(GraspError::InvalidInput(format!(
+                "num_angles must be even and in 2..=180, got {}",
+                cfg.num_angles
+            )));
+        }
+        let crop: CropWindow = crop_window(
+            depth.width,
+            depth.height,
+            &PreprocessConfig {
+                crop_size_px: cfg.crop_size_px,
+                crop_offset_px: cfg.crop_offset_px,
+                out_size_px: cfg.crop_size_px.min(depth.width).min(depth.height),
+                ..PreprocessConfig::default()
+            },
+        );
+        let n = crop.size_px as usize;
+        if n < 3 {
+            return Err(GraspError::InvalidInput(
+                "window smaller than 3 pixels".into(),
+            ));
+        }
+        // Window depth and 3D points.
+        let mut depth_m = vec![f32::NAN; n * n];
+        let mut points = vec![None; n * n];
+        for r in 0..n {
+            for c in 0..n {
+                let (u, v) = (crop.x0_px as usize + c, crop.y0_px as usize + r);
+                let z = depth.data_m[v * depth.width as usize + u];
+                if is_valid_depth(z) {
+                    depth_m[r * n + c] = z;
+                    points[r * n + c] = Some(Point3::from(
+                        intrinsics.pixel_ray(u as f64, v as f64) * z as f64,
+                    ));
+                }
+            }
+        }
+        if points.iter().all(Option::is_none) {
+            return Err(GraspError::NoValidDepth);
+        }
+        let plane = self.table_plane(&points)?;
+        let height: Vec<f64> = points
+            .iter()
+            .map(|p| p.map_or(f64::NAN, |p| plane.height_m(&p)))
+            .collect();
+        let is_object: Vec<bool> = height.iter().map(|&h| h > cfg.min_height_m).collect();
+
+        // Chords at every angle, their antipodality and the pixel's place on them.
+        self.ensure_rotations(n);
+        let d = canvas_side(n);
+        let na = cfg.num_angles;
+        let object_px: Vec<usize> = (0..n * n).filter(|&i| is_object[i]).collect();
+        let mut quality = vec![0.0f32; n * n];
+        let mut angle_rad = vec![0.0f32; n * n];
+        let mut width_px = vec![0.0f32; n * n];
+        if object_px.is_empty() {
+            return Ok(GraspMaps {
+                size: n,
+                crop,
+                quality,
+                angle_rad,
+                width_px,
+                depth_m,
+            });
+        }
+        // Finger pad half-width in pixels at the objects' median depth.
+        let mut zs: Vec<f32> = object_px.iter().map(|&i| depth_m[i]).collect();
+        let z_med = *zs
+            .select_nth_unstable_by(object_px.len() / 2, f32::total_cmp)
+            .1 as f64;
+        let delta = ((cfg.finger_half_width_m * intrinsics.fx_px / z_med).round() as usize).max(1);
+        let mut state = vec![OUTSIDE; d * d];
+        let mut first = vec![-1i16; d * d];
+        let mut last = vec![-1i16; d * d];
+        // Per angle and object pixel: chord extent (0 = none), centredness, antipodality.
+        let m = object_px.len();
+        let mut extent = vec![0u16; na * m];
+        let mut centred = vec![0f32; na * m];
+        let mut anti = vec![0f32; na * m];
+        for (k, rot) in self.rotations.iter().enumerate() {
+            for (s, &w) in state.iter_mut().zip(&rot.to_window) {
+                *s = if w == NONE {
+                    OUTSIDE
+                } else if is_object[w as usize] {
+                    OBJECT
+                } else {
+                    BACKGROUND
+                };
+            }
+            row_chords(&state, d, &mut first, &mut last);
+            for (j, &i) in object_px.iter().enumerate() {
+                let ci = rot.to_canvas[i] as usize;
+                let (x, y) = (ci % d, ci / d);
+                if first[ci] < 0 {
+                    continue;
+                }
+                extent[k * m + j] = (last[ci] - first[ci] + 1) as u16;
+                centred[k * m + j] = centredness(x as i16, first[ci], last[ci]) as f32;
+                anti[k * m + j] =
+                    antipodality(&first, &last, d, x, y, delta, cfg.friction_coefficient) as f32;
+            }
+        }
+
+        // Per pixel: the narrowest antipodal chord that fits the hand.
+        let limit_m = cfg.max_width_m - 2.0 * cfg.finger_clearance_m;
+        for (j, &i) in object_px.iter().enumerate() {
+            let z = depth_m[i] as f64;
+            let mut best: Option<(usize, u16)> = None;
+            for (k, rot) in self.rotations.iter().enumerate() {
+                let e = extent[k * m + j];
+                if e == 0
+                    || anti[k * m + j] <= 0.0
+                    || width_px_to_m(e as f64, rot.theta_rad, z, intrinsics) > limit_m
+                {
+                    continue;
+                }
+                if best.is_none_or(|(_, be)| e < be) {
+                    best = Some((k, e));
+                }
+            }
+            let Some((k, e)) = best else { continue };
+            let kp = (k + na / 2) % na;
+            let (r, c) = (i / n, i % n);
+            let slope = surface_slope(&height, n, r, c, z, intrinsics);
+            let q = centred[k * m + j] as f64
+                * centred[kp * m + j] as f64
+                * anti[k * m + j] as f64
+                * flatness(slope, cfg.slope_scale);
+            quality[i] = q as f32;
+            angle_rad[i] = self.rotations[k].theta_rad as f32;
+            width_px[i] = e as f32;
+        }
+        let mut quality = gaussian_smooth(&quality, n, cfg.sigma_quality_px)?;
+        clip_quality(&mut quality, 1.0 - 1e-3);
+        Ok(GraspMaps {
+            size: n,
+            crop,
+            quality,
+            angle_rad,
+            width_px,
+            depth_m,
+        })
+    }
+}
+
+/// Slope (rise over run) of the height map at (r, c) by central differences, the pixel pitch
+/// at depth z being z / f; infinite where a neighbour has no depth.
+fn surface_slope(height: &[f64], n: usize, r: usize, c: usize, z: f64, k: &Intrinsics) -> f64 {
+    if r == 0 || c == 0 || r + 1 >= n || c + 1 >= n {
+        return f64::INFINITY;
+    }
+    let h = |rr: usize, cc: usize| height[rr * n + cc];
+    let du = (h(r, c + 1) - h(r, c - 1)) / (2.0 * z / k.fx_px);
+    let dv = (h(r + 1, c) - h(r - 1, c)) / (2.0 * z / k.fy_px);
+    let s = (du * du + dv * dv).sqrt();
+    if s.is_finite() {
+        s
+    } else {
+        f64::INFINITY
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::grasp::GraspSynthesizer;
+
+    /// Depth of a camera looking straight down at a table `table_m` away with a box of
+    /// `long × short × height` whose short side lies along camera-frame direction
+    /// (cos β, sin β), centred at (x, y) in the camera frame.
+    fn box_scene(
+        k: &Intrinsics,
+        table_m: f64,
+        centre: (f64, f64),
+        long_m: f64,
+        short_m: f64,
+        height_m: f64,
+        beta: f64,
+    ) -> DepthImage {
+        let mut d = DepthImage::new(k.width_px, k.height_px);
+        let top = table_m - height_m;
+        for v in 0..k.height_px {
+            for u in 0..k.width_px {
+                let ray = k.pixel_ray(u as f64, v as f64);
+                let (x, y) = (ray.x * top - centre.0, ray.y * top - centre.1);
+                let a = x * beta.cos() + y * beta.sin(); // along the short side
+                let b = -x * beta.sin() + y * beta.cos(); // along the long side
+                let on_box = a.abs() <= short_m / 2.0 && b.abs() <= long_m / 2.0;
+                d.data_m[(v * k.width_px + u) as usize] = if on_box { top } else { table_m } as f32;
+            }
+        }
+        d
+    }
+
+    fn angle_diff_mod_pi(a: f64, b: f64) -> f64 {
+        let d = (a - b).rem_euclid(std::f64::consts::PI);
+        d.min(std::f64::consts::PI - d)
+    }
+
+    #[test]
+    fn box_on_table_is_grasped_across_its_short_side() {
+        let k = Intrinsics::d415_640x480();
+        for (beta_deg, centre) in [
+            (0.0, (0.02, -0.03)),
+            (30.0, (-0.01, -0.02)),
+            (-65.0, (0.0, 0.0)),
+            (90.0, (0.03, 0.0)),
+        ] {
+            let beta = f64::to_radians(beta_deg);
+            let depth = box_scene(&k, 0.5, centre, 0.09, 0.045, 0.05, beta);
+            let mut syn = AntipodalSynthesizer::default();
+            let (_, g) = syn.synthesize(&depth, &k).unwrap();
+            // On the box, near its centre.
+            assert!(
+                (g.cam_P_s.z - 0.45).abs() < 1e-6,
+                "{beta_deg}: z {}",
+                g.cam_P_s.z
+            );
+            let off = ((g.cam_P_s.x - centre.0).powi(2) + (g.cam_P_s.y - centre.1).powi(2)).sqrt();
+            assert!(off < 0.01, "{beta_deg}: {off} m off centre");
+            // Jaw across the short side: camera-frame axis (cos β, sin β) ⇔ θ = −β (mod π),
+            // to within half an angle step plus a pixel.
+            let err = angle_diff_mod_pi(g.theta_rad, -beta);
+            assert!(
+                err <= f64::to_radians(7.5) + 1e-9,
+                "{beta_deg}: θ {} err {err}",
+                g.theta_rad
+            );
+            assert!(
+                g.cam_jaw_axis()
+                    .dot(&Vector3::new(beta.cos(), beta.sin(), 0.0))
+                    .abs()
+                    > 0.99
+            );
+            // Width ≈ short side (chord of a 7.5° tilted jaw at most 1/cos 7.5° longer).
+            assert!(
+                g.width_m > 0.045 - 0.002 && g.width_m < 0.045 / f64::to_radians(7.5).cos() + 0.002,
+                "{beta_deg}: w {}",
+                g.width_m
+            );
+            assert!(g.quality > 0.5, "{beta_deg}: q {}", g.quality);
+        }
+    }
+
+    #[test]
+    fn estimated_table_matches_the_scene_and_given_plane_agrees() {
+        let k = Intrinsics::d415_640x480();
+        let depth = box_scene(&k, 0.5, (0.0, 0.0), 0.12, 0.06, 0.05, 0.3);
+        let syn = AntipodalSynthesizer::default();
+        let crop = crop_window(640, 480, &PreprocessConfig::default());
+        let mut pts = Vec::new();
+        for r in 0..300 {
+            for c in 0..300 {
+                let (u, v) = (crop.x0_px + c, crop.y0_px + r);
+                let z = depth.at(u, v) as f64;
+                pts.push(Some(Point3::from(k.pixel_ray(u as f64, v as f64) * z)));
+            }
+        }
+        let plane = syn.table_plane(&pts).unwrap();
+        // The table is z = 0.5 (normal −z, offset 0.5), not the box top at 0.45.
+        assert!(plane.cam_normal.z < -0.9999, "{:?}", plane);
+        assert!((plane.offset_m - 0.5).abs() < 1e-6, "{:?}", plane);
+        let mut given = AntipodalSynthesizer::new(AntipodalConfig {
+            table_plane: TablePlane::Given(plane),
+            ..AntipodalConfig::default()
+        });
+        let (_, a) = given.synthesize(&depth, &k).unwrap();
+        let (_, b) = AntipodalSynthesizer::default()
+            .synthesize(&depth, &k)
+            .unwrap();
+        assert_eq!(a.map_px, b.map_px);
+    }
+
+    #[test]
+    fn box_too_wide_for_the_hand_gives_no_grasp() {
+        let k = Intrinsics::d415_640x480();
+        let depth = box_scene(&k, 0.5, (0.0, 0.0), 0.11, 0.09, 0.05, 0.0);
+        let mut syn = AntipodalSynthesizer::default();
+        let maps = syn.grasp_maps(&depth, &k).unwrap();
+        assert!(maps.quality.iter().all(|&q| q == 0.0));
+    }
+
+    #[test]
+    fn flat_table_only_and_bad_input_are_errors_or_empty() {
+        let k = Intrinsics::d415_640x480();
+        let mut table = DepthImage::new(640, 480);
+        table.data_m.iter_mut().for_each(|d| *d = 0.5);
+        let mut syn = AntipodalSynthesizer::default();
+        let maps = syn.grasp_maps(&table, &k).unwrap();
+        assert!(maps.quality.iter().all(|&q| q == 0.0));
+        assert!(matches!(
+            syn.grasp_maps(&DepthImage::new(640, 480), &k),
+            Err(GraspError::NoValidDepth)
+        ));
+        assert!(matches!(
+            syn.grasp_maps(&DepthImage::new(320, 240), &k),
+            Err(GraspError::InvalidInput(_))
+        ));
+    }
+
+    #[test]
+    fn chords_measure_runs_and_flag_window_edges() {
+        // One row: outside, bg, 3 object, bg, 2 object touching outside; padded to 9x9.
+        let row = [
+            OUTSIDE, BACKGROUND, OBJECT, OBJECT, OBJECT, BACKGROUND, OBJECT, OBJECT, OUTSIDE,
+        ];
+        let mut state = vec![OUTSIDE; 81];
+        state[..9].copy_from_slice(&row);
+        let (mut first, mut last) = (vec![0i16; 81], vec![0i16; 81]);
+        row_chords(&state, 9, &mut first, &mut last);
+        assert_eq!(&first[..9], &[-1, -1, 2, 2, 2, -1, -1, -1, -1]);
+        assert_eq!(&last[..9], &[-1, -1, 4, 4, 4, -1, -1, -1, -1]);
+        assert_eq!(centredness(3, 2, 4), 1.0);
+        assert!((centredness(2, 2, 4) - 1.0 / 3.0).abs() < 1e-12);
+        assert!((flatness(0.5, 0.5) - (-1.0f64).exp()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn antipodality_from_face_tilt() {
+        // A parallelogram: left face tilted by 1 column per 4 rows (t = 0.25), right face
+        // vertical; and a triangle corner whose faces tilt by 1 per row (t = 1).
+        let d = 20;
+        let mut state = vec![BACKGROUND; d * d];
+        for y in 0..d {
+            for x in 4 + y / 4..15 {
+                state[y * d + x] = OBJECT;
+            }
+        }
+        let (mut first, mut last) = (vec![0i16; d * d], vec![0i16; d * d]);
+        row_chords(&state, d, &mut first, &mut last);
+        let a = antipodality(&first, &last, d, 10, 10, 4, 0.5);
+        assert!((a - (1.0 - 0.25 / 0.5)).abs() < 1e-12, "{a}");
+        // Too close to the end of the faces for a pad: 0.
+        assert_eq!(antipodality(&first, &last, d, 10, 1, 4, 0.5), 0.0);
+        let mut corner = vec![BACKGROUND; d * d];
+        for y in 0..d {
+            for x in (10 - y.min(9))..=(10 + y.min(9)) {
+                corner[y * d + x] = OBJECT;
+            }
+        }
+        row_chords(&corner, d, &mut first, &mut last);
+        assert_eq!(antipodality(&first, &last, d, 10, 5, 2, 0.5), 0.0);
+    }
+
+    #[test]
+    fn least_squares_plane_recovers_a_tilted_plane() {
+        let n = Vector3::new(0.1, -0.2, -1.0).normalize();
+        let p0 = Point3::new(0.0, 0.0, 0.6);
+        let (e1, e2) = (
+            n.cross(&Vector3::x()).normalize(),
+            n.cross(&n.cross(&Vector3::x())).normalize(),
+        );
+        let pts: Vec<Point3<f64>> = (0..50)
+            .map(|i| p0 + e1 * (i % 7) as f64 * 0.01 + e2 * (i / 7) as f64 * 0.01)
+            .collect();
+        let plane = fit_plane_least_squares(&pts).unwrap();
+        assert!(plane.cam_normal.dot(&n) > 1.0 - 1e-9);
+        assert!(plane.height_m(&p0).abs() < 1e-9);
+        assert!(plane.offset_m > 0.0);
+    }
+}
