@@ -10,6 +10,7 @@
 //! controller does (global maximum far away, nearest local maximum close up).
 
 pub mod antipodal;
+pub mod cli;
 pub mod ggcnn;
 pub mod postprocess;
 pub mod preprocess;
