@@ -7,6 +7,7 @@
 pub mod command;
 pub mod control;
 pub mod geometry;
+pub mod grasp;
 pub mod perception;
 pub mod sim_view;
 pub mod viz;
