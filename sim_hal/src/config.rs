@@ -93,6 +93,9 @@ pub struct SimConfig {
     pub depth_noise_per_m: f64,
     /// Colour noise σ in 8-bit levels.
     pub pixel_noise_levels: f64,
+    /// Joint-encoder noise σ (rad, per joint) on the positions `Arm::state` reports; the arm
+    /// itself moves on its true positions. 0 = exact encoders.
+    pub joint_noise_rad: f64,
     /// Camera height above the table at the start (m), looking at the zone centre.
     pub start_camera_height_m: f64,
     pub motion: MotionConfig,
@@ -118,6 +121,7 @@ impl Default for SimConfig {
             max_range_m: 3.0,
             depth_noise_per_m: 0.0,
             pixel_noise_levels: 1.0,
+            joint_noise_rad: 0.0,
             start_camera_height_m: 0.40,
             motion: MotionConfig::default(),
             gripper_speed_m_s: 0.1,

@@ -280,6 +280,24 @@ impl SimWorld {
         Ok(())
     }
 
+    /// Joint positions as the encoders report them: the true ones plus Gaussian noise of σ =
+    /// `joint_noise_rad`, drawn from a stream keyed by seed and tick, so reads within one tick
+    /// agree and runs are reproducible. The reported `base_T_ee` is FK of these, as on the
+    /// robot.
+    fn measured_joint_positions(&self) -> [f64; DOF] {
+        let sigma = self.cfg.joint_noise_rad;
+        let mut q = self.arm.q;
+        if sigma > 0.0 {
+            let mut rng = ChaCha8Rng::seed_from_u64(
+                self.cfg.seed ^ 0x6a6f_696e_7400 ^ self.tick.wrapping_mul(0xD1B5_4A32_D192_ED03),
+            );
+            for qi in q.iter_mut() {
+                *qi += sigma * standard_normal(&mut rng);
+            }
+        }
+        q
+    }
+
     fn render_options(&self, gain: f32) -> RenderOptions {
         RenderOptions {
             min_range_m: self.cfg.min_range_m,
@@ -674,6 +692,13 @@ fn add_pixel_noise(data: &mut [u8], sigma: f64, rng: &mut ChaCha8Rng) {
     }
 }
 
+/// One standard normal sample (Box–Muller).
+fn standard_normal(rng: &mut ChaCha8Rng) -> f64 {
+    let u1: f64 = rng.gen_range(f64::EPSILON..1.0);
+    let u2: f64 = rng.gen();
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}
+
 /// Range-proportional depth noise σ = k · Z².
 fn add_depth_noise(depth: &mut [f32], k_per_m: f64, rng: &mut ChaCha8Rng) {
     if k_per_m <= 0.0 {
@@ -681,10 +706,7 @@ fn add_depth_noise(depth: &mut [f32], k_per_m: f64, rng: &mut ChaCha8Rng) {
     }
     for d in depth.iter_mut().filter(|d| d.is_finite()) {
         let z = *d as f64;
-        let u1: f64 = rng.gen_range(f64::EPSILON..1.0);
-        let u2: f64 = rng.gen();
-        let n = (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
-        *d = (z + n * k_per_m * z * z) as f32;
+        *d = (z + standard_normal(rng) * k_per_m * z * z) as f32;
     }
 }
 
@@ -730,11 +752,12 @@ impl Ticker for SimWorld {
 
 impl Arm for SimWorld {
     fn state(&self) -> ArmState {
+        let q_rad = self.measured_joint_positions();
         ArmState {
             time_s: self.time_s(),
-            q_rad: self.arm.q,
+            q_rad,
             dq_rad_s: self.arm.dq,
-            base_T_ee: panda::base_T_ee(&self.arm.q),
+            base_T_ee: panda::base_T_ee(&q_rad),
             fault: self.arm.fault,
         }
     }

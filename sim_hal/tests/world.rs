@@ -331,3 +331,45 @@ fn fault_hooks_drop_delay_stop_and_break() {
     }
     assert_eq!(Gripper::state(&w).width_m, panda::HAND_MAX_WIDTH_M);
 }
+
+/// Encoder noise: exact by default; with `joint_noise_rad` the reported positions scatter around
+/// the true ones with that σ, repeat within a tick, differ between ticks, and `base_T_ee` is FK
+/// of the reported positions. The true arm does not move.
+#[test]
+fn joint_encoder_noise_has_the_configured_sigma_and_is_repeatable_within_a_tick() {
+    let q_true = [0.1, -0.6, 0.05, -2.3, 0.02, 1.7, 0.8];
+    let mut exact = SimWorld::new(config("cube", 5)).unwrap();
+    exact.set_joint_positions(&q_true).unwrap();
+    exact.tick().unwrap();
+    assert_eq!(Arm::state(&exact).q_rad, q_true);
+
+    let sigma = 1e-4;
+    let mut cfg = config("cube", 5);
+    cfg.joint_noise_rad = sigma;
+    let mut w = SimWorld::new(cfg).unwrap();
+    w.set_joint_positions(&q_true).unwrap();
+    let (mut sum, mut sum_sq, mut n) = (0.0, 0.0, 0.0);
+    let mut previous = Arm::state(&w).q_rad;
+    for _ in 0..2000 {
+        w.tick().unwrap();
+        let s = Arm::state(&w);
+        assert_eq!(s.q_rad, Arm::state(&w).q_rad, "same tick, same reading");
+        assert_ne!(s.q_rad, previous, "a new tick draws new noise");
+        previous = s.q_rad;
+        let fk = panda::base_T_ee(&s.q_rad);
+        assert!((fk.translation.vector - s.base_T_ee.translation.vector).norm() < 1e-12);
+        for (measured, truth) in s.q_rad.iter().zip(q_true.iter()) {
+            let e = measured - truth;
+            sum += e;
+            sum_sq += e * e;
+            n += 1.0;
+        }
+    }
+    let mean = sum / n;
+    let std = (sum_sq / n - mean * mean).sqrt();
+    assert!(mean.abs() < 0.1 * sigma, "mean {mean}");
+    assert!((std - sigma).abs() < 0.05 * sigma, "std {std}");
+    // The true arm stayed put: the camera pose is that of the true joint positions.
+    let truth = panda::base_T_ee(&q_true) * w.ee_T_cam();
+    assert!((w.base_T_cam().translation.vector - truth.translation.vector).norm() < 1e-12);
+}
