@@ -86,6 +86,9 @@ pub struct SimConfig {
     pub intrinsics: Intrinsics,
     pub ee_T_cam: PoseConfig,
     pub camera_rate_hz: f64,
+    /// Frames ready for delivery that the camera holds; when a newer one is ready the oldest is
+    /// discarded unrendered, as the RealSense SDK's frame queue does. `None` keeps every frame.
+    pub frame_queue_capacity: Option<u32>,
     /// Rated minimum and maximum depth range (m); outside it depth is NaN.
     pub min_range_m: f64,
     pub max_range_m: f64,
@@ -117,6 +120,7 @@ impl Default for SimConfig {
             intrinsics: Intrinsics::d415_640x480(),
             ee_T_cam: PoseConfig::from_isometry(&default_ee_T_cam()),
             camera_rate_hz: 30.0,
+            frame_queue_capacity: None,
             min_range_m: 0.16,
             max_range_m: 3.0,
             depth_noise_per_m: 0.0,

@@ -96,6 +96,11 @@ impl SimWorld {
     /// `start_camera_height_m` above the table, looking at the zone centre, hand pointing down).
     pub fn new(cfg: SimConfig) -> Result<Self, String> {
         cfg.intrinsics.validate()?;
+        if cfg.frame_queue_capacity == Some(0) {
+            return Err(
+                "frame_queue_capacity must be at least 1 (or absent to keep every frame)".into(),
+            );
+        }
         let object = match cfg.object.as_str() {
             "blob_target" => targets::blob_target(cfg.seed),
             "chessboard" => targets::chessboard(&targets::ChessboardSpec::default()),
@@ -599,6 +604,24 @@ impl SimWorld {
         });
     }
 
+    /// With a bounded frame queue, discard the oldest frames ready for delivery beyond the
+    /// capacity (never rendered, so a caller that polls only when it needs an image pays for one
+    /// render). Counted as dropped.
+    fn enforce_frame_queue_capacity(&mut self) {
+        let Some(capacity) = self.cfg.frame_queue_capacity else {
+            return;
+        };
+        let ready = self
+            .pending_frames
+            .iter()
+            .take_while(|s| s.deliver_tick <= self.tick)
+            .count();
+        for _ in capacity as usize..ready {
+            self.pending_frames.pop_front();
+            self.stats.frames_dropped += 1;
+        }
+    }
+
     fn render_snapshot(&mut self, snap: &Snapshot) -> RgbdFrame {
         let intr = self.cfg.intrinsics;
         let opts = self.render_options(snap.brightness_gain);
@@ -746,6 +769,7 @@ impl Ticker for SimWorld {
         self.step_truth();
         self.record_history();
         self.capture_if_due();
+        self.enforce_frame_queue_capacity();
         Ok(())
     }
 }

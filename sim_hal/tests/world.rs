@@ -373,3 +373,36 @@ fn joint_encoder_noise_has_the_configured_sigma_and_is_repeatable_within_a_tick(
     let truth = panda::base_T_ee(&q_true) * w.ee_T_cam();
     assert!((w.base_T_cam().translation.vector - truth.translation.vector).norm() < 1e-12);
 }
+
+/// A bounded frame queue keeps only the newest ready frames: polling once after a second
+/// returns the latest frame, identical to the same-index frame of an unbounded queue, and the
+/// discarded ones count as dropped.
+#[test]
+fn bounded_frame_queue_delivers_the_newest_frame_and_drops_the_rest() {
+    let mut all = SimWorld::new(config("chessboard", 2)).unwrap();
+    let mut delivered = Vec::new();
+    for _ in 0..1000 {
+        all.tick().unwrap();
+        while let Some(f) = all.poll_frame().unwrap() {
+            delivered.push(f);
+        }
+    }
+    let mut cfg = config("chessboard", 2);
+    cfg.frame_queue_capacity = Some(1);
+    let mut latest = SimWorld::new(cfg).unwrap();
+    for _ in 0..1000 {
+        latest.tick().unwrap();
+    }
+    let f = latest
+        .poll_frame()
+        .unwrap()
+        .expect("the newest frame is held");
+    assert!(latest.poll_frame().unwrap().is_none());
+    let newest = delivered.last().unwrap();
+    assert_eq!(f.frame_index, newest.frame_index);
+    assert_eq!(f.color, newest.color);
+    assert_eq!(latest.stats().frames_dropped, delivered.len() as u64 - 1);
+    let mut zero = config("chessboard", 2);
+    zero.frame_queue_capacity = Some(0);
+    assert!(SimWorld::new(zero).is_err());
+}
