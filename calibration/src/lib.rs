@@ -12,6 +12,7 @@
 pub mod capture;
 mod cv;
 pub mod error;
+pub mod file;
 pub mod handeye;
 pub mod motion;
 pub mod plan;
@@ -22,6 +23,7 @@ pub mod target;
 
 pub use capture::{run_automatic, AutomaticRun, CaptureConfig, Captured, Rig};
 pub use error::CalibrationError;
+pub use file::CalibrationFile;
 pub use handeye::{Method, View};
 pub use solve::{calibrate, Calibration, SolveConfig};
 pub use target::{ChessboardTarget, CornerDetection, TargetPose};
