@@ -6,6 +6,10 @@
 //! and which all weigh equally; the chain model uses the pixels themselves, weighs each corner
 //! by what it measures, and enforces one rigid target — the maximum-likelihood answer for
 //! Gaussian pixel noise when the arm poses are exact.
+//!
+//! They rarely are: with encoder noise the chain model absorbs each view's end-effector
+//! translation error into the mount's rotation (an image shift is explained equally by either),
+//! so `SolveConfig::refine` is off by default — see the study in `tests/sim_calibration.rs`.
 
 use crate::handeye::View;
 use crate::target::ChessboardTarget;

@@ -13,7 +13,10 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SolveConfig {
-    /// Polish the best closed-form answer on the reprojection error of every corner.
+    /// Polish the best closed-form answer on the reprojection error of every corner. Off by
+    /// default: it takes the arm poses as exact, and with encoder noise (σ = 1e-4 rad per joint
+    /// in the sim study) it trades their translation error for mount rotation and ends 3–5×
+    /// worse than the best closed-form answer; with exact arm poses it is 10× better.
     pub refine: bool,
     /// Fewest views to solve from.
     pub min_views: usize,
@@ -23,7 +26,7 @@ pub struct SolveConfig {
 impl Default for SolveConfig {
     fn default() -> Self {
         Self {
-            refine: true,
+            refine: false,
             min_views: 8,
             conditioning: ConditioningLimits::default(),
         }
