@@ -4,5 +4,6 @@
 //! last valid depth frame. The controller talks only to `hal`'s traits.
 #![allow(non_snake_case)]
 
+pub mod calibrate_cli;
 pub mod sim_view;
 pub mod viz;

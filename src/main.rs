@@ -2,7 +2,7 @@
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
-use vsgrasp::sim_view;
+use vsgrasp::{calibrate_cli, sim_view};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -19,6 +19,8 @@ struct Cli {
 enum Command {
     /// Render the simulated world (colour + false-colour depth PNGs) from a chosen height.
     SimView(sim_view::SimViewArgs),
+    /// Hand-eye calibration of the wrist camera: writes ee_T_cam and its quality to a TOML file.
+    Calibrate(calibrate_cli::CalibrateArgs),
 }
 
 fn main() -> ExitCode {
@@ -29,6 +31,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
         Command::SimView(args) => sim_view::run(args),
+        Command::Calibrate(args) => calibrate_cli::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,232 @@
+//! `vsgrasp calibrate`: run the hand-eye calibration on the simulator or the robot and write the
+//! calibration file. The routine itself lives in the `calibration` crate, generic over the HAL.
+
+use calibration::plan::PlanConfig;
+use calibration::{run_automatic, CalibrationFile, CaptureConfig, ChessboardTarget, Rig};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+use sim_hal::{SimConfig, SimWorld};
+use std::path::PathBuf;
+use std::time::SystemTime;
+
+#[derive(Debug, clap::Args)]
+#[command(group(clap::ArgGroup::new("backend").required(true).args(["sim", "robot"])))]
+pub struct CalibrateArgs {
+    /// Calibrate the simulated camera (the chessboard lies on the simulated table).
+    #[arg(long)]
+    pub sim: bool,
+    /// Seed of the simulated scene (board pose) and noise.
+    #[arg(long, default_value_t = 0, requires = "sim")]
+    pub seed: u64,
+    /// Image noise of the simulated camera (σ, 8-bit grey levels).
+    #[arg(long, default_value_t = 1.5, requires = "sim")]
+    pub pixel_noise_levels: f64,
+    /// Joint-encoder noise of the simulated arm (σ per joint, rad).
+    #[arg(long, default_value_t = 1e-4, requires = "sim")]
+    pub joint_noise_rad: f64,
+    /// Calibrate the real Panda at this address (FCI host name or IP).
+    #[arg(long, value_name = "HOST", requires = "camera")]
+    pub robot: Option<String>,
+    /// Serial number of the wrist D415.
+    #[arg(long, value_name = "SERIAL", requires = "robot")]
+    pub camera: Option<String>,
+    /// Where to write the calibration (TOML).
+    #[arg(long, value_name = "FILE")]
+    pub out: PathBuf,
+    /// Number of poses to plan (10–20).
+    #[arg(long, default_value_t = 15)]
+    pub poses: usize,
+    /// Inner corners of the chessboard along its rows and columns (one odd, one even).
+    #[arg(long, default_value_t = 9)]
+    pub board_cols: u32,
+    #[arg(long, default_value_t = 6)]
+    pub board_rows: u32,
+    /// Chessboard square side (m).
+    #[arg(long, default_value_t = 0.02)]
+    pub square_m: f64,
+    /// The mount as designed, translation in the TCP frame (m): only used to plan the poses.
+    #[arg(long, value_delimiter = ',', default_values_t = [0.045, 0.0, -0.085], allow_negative_numbers = true)]
+    pub nominal_xyz_m: Vec<f64>,
+    /// The mount as designed, roll, pitch, yaw (deg).
+    #[arg(long, value_delimiter = ',', default_values_t = [0.0, -25.0, 0.0], allow_negative_numbers = true)]
+    pub nominal_rpy_deg: Vec<f64>,
+    /// Refine the best closed-form answer on the reprojection error (better only when the arm's
+    /// reported poses are very accurate).
+    #[arg(long)]
+    pub refine: bool,
+    /// Write the file even when the pose set is poorly conditioned.
+    #[arg(long)]
+    pub allow_poor_conditioning: bool,
+}
+
+impl CalibrateArgs {
+    fn capture_config(&self) -> Result<CaptureConfig, String> {
+        for (name, v) in [
+            ("--nominal-xyz-m", &self.nominal_xyz_m),
+            ("--nominal-rpy-deg", &self.nominal_rpy_deg),
+        ] {
+            if v.len() != 3 || v.iter().any(|x| !x.is_finite()) {
+                return Err(format!(
+                    "{name} takes three comma-separated numbers, e.g. 0.045,0,-0.085; got {v:?}"
+                ));
+            }
+        }
+        let [x, y, z] = [
+            self.nominal_xyz_m[0],
+            self.nominal_xyz_m[1],
+            self.nominal_xyz_m[2],
+        ];
+        let [r, p, yaw] = [
+            self.nominal_rpy_deg[0].to_radians(),
+            self.nominal_rpy_deg[1].to_radians(),
+            self.nominal_rpy_deg[2].to_radians(),
+        ];
+        let nominal = Isometry3::from_parts(
+            Translation3::new(x, y, z),
+            UnitQuaternion::from_euler_angles(r, p, yaw),
+        );
+        let mut cfg = CaptureConfig::new(nominal);
+        cfg.target = ChessboardTarget {
+            inner_cols: self.board_cols,
+            inner_rows: self.board_rows,
+            square_m: self.square_m,
+        };
+        cfg.plan = PlanConfig {
+            num_poses: self.poses,
+            ..PlanConfig::default()
+        };
+        cfg.solve.refine = self.refine;
+        cfg.validate().map_err(|e| e.to_string())?;
+        Ok(cfg)
+    }
+}
+
+pub fn run(args: &CalibrateArgs) -> Result<(), String> {
+    let cfg = args.capture_config()?;
+    if args.robot.is_some() {
+        return Err(
+            "this build has no Panda backend; rebuild with --features hardware (the Panda and \
+             D415 backends are not part of this build)"
+                .into(),
+        );
+    }
+    let default_board = ChessboardTarget::default();
+    if cfg.target != default_board {
+        return Err(format!(
+            "the simulator prints a {} × {} board of {} m squares; drop --board-cols, \
+             --board-rows and --square-m with --sim",
+            default_board.inner_cols, default_board.inner_rows, default_board.square_m
+        ));
+    }
+    let mut world = SimWorld::new(SimConfig {
+        object: "chessboard".into(),
+        seed: args.seed,
+        pixel_noise_levels: args.pixel_noise_levels,
+        joint_noise_rad: args.joint_noise_rad,
+        // Only the still images at each pose are needed; skip rendering the rest.
+        frame_queue_capacity: Some(1),
+        ..SimConfig::default()
+    })?;
+    calibrate_and_write(&mut world, &cfg, args)?;
+    let cal = CalibrationFile::load(&args.out).map_err(|e| e.to_string())?;
+    let d = cal.ee_T_cam.inverse() * world.ee_T_cam();
+    println!(
+        "simulator truth: the written ee_T_cam is {:.3} mm and {:.4}° from the true mount",
+        d.translation.vector.norm() * 1000.0,
+        d.rotation.angle().to_degrees()
+    );
+    Ok(())
+}
+
+/// Run the routine on any rig, print the quality report and write the file.
+fn calibrate_and_write<R: Rig>(
+    rig: &mut R,
+    cfg: &CaptureConfig,
+    args: &CalibrateArgs,
+) -> Result<(), String> {
+    let intrinsics = rig.intrinsics();
+    let run = run_automatic(rig, cfg).map_err(|e| e.to_string())?;
+    let cal = &run.calibration;
+    print!("{}", cal.report());
+    if cal.rotation_spread.poorly_conditioned && !args.allow_poor_conditioning {
+        return Err(format!(
+            "the pose set is poorly conditioned, so the answer cannot be trusted; not writing {} \
+             (vary the poses more, or pass --allow-poor-conditioning to write it anyway)",
+            args.out.display()
+        ));
+    }
+    CalibrationFile::from_calibration(cal, intrinsics, SystemTime::now())
+        .save(&args.out)
+        .map_err(|e| e.to_string())?;
+    println!("wrote {}", args.out.display());
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Debug, Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: CalibrateArgs,
+    }
+
+    fn parse(argv: &[&str]) -> Result<CalibrateArgs, String> {
+        Cli::try_parse_from(std::iter::once("calibrate").chain(argv.iter().copied()))
+            .map(|c| c.args)
+            .map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn sim_run_writes_a_file_the_loader_accepts_and_matches_the_truth() {
+        let dir = std::env::temp_dir().join(format!("vsgrasp-calibrate-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let out = dir.join("cal.toml");
+        let args = parse(&["--sim", "--seed", "2", "--out", out.to_str().unwrap()]).unwrap();
+        run(&args).unwrap();
+        let cal = CalibrationFile::load(&out).unwrap();
+        let truth = sim_hal::default_ee_T_cam();
+        let d = cal.ee_T_cam.inverse() * truth;
+        assert!(d.translation.vector.norm() < 1e-3 && d.rotation.angle().to_degrees() < 0.1);
+        assert_eq!(cal.intrinsics, hal::Intrinsics::d415_640x480());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn robot_without_a_backend_says_how_to_get_one() {
+        let args = parse(&[
+            "--robot",
+            "172.16.0.2",
+            "--camera",
+            "123",
+            "--out",
+            "x.toml",
+        ])
+        .unwrap();
+        let e = run(&args).unwrap_err();
+        assert!(
+            e.contains("no Panda backend") && e.contains("--features hardware"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn backend_is_required_and_exclusive() {
+        assert!(parse(&["--out", "x.toml"]).is_err());
+        assert!(parse(&["--sim", "--robot", "h", "--camera", "1", "--out", "x.toml"]).is_err());
+        assert!(
+            parse(&["--robot", "h", "--out", "x.toml"]).is_err(),
+            "--camera is required"
+        );
+        let a = parse(&["--sim", "--out", "x.toml", "--nominal-rpy-deg", "0,-20,5"]).unwrap();
+        assert_eq!(a.nominal_rpy_deg, vec![0.0, -20.0, 5.0]);
+        assert!(a.capture_config().is_ok());
+        let two = parse(&["--sim", "--out", "x.toml", "--nominal-xyz-m", "0.04,0"]).unwrap();
+        assert!(two.capture_config().unwrap_err().contains("three"));
+        let mm = parse(&["--sim", "--out", "x.toml", "--nominal-xyz-m", "45,0,-85"]).unwrap();
+        assert!(mm.capture_config().unwrap_err().contains("metres"));
+        let poses = parse(&["--sim", "--out", "x.toml", "--poses", "30"]).unwrap();
+        assert!(poses.capture_config().unwrap_err().contains("10–20"));
+    }
+}
