@@ -2,6 +2,7 @@
 //! config file only needs the fields it changes.
 
 use crate::motion::MotionConfig;
+use crate::targets::ChessboardSpec;
 use hal::Intrinsics;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
@@ -81,6 +82,8 @@ pub struct SimConfig {
     /// Name of the object to place (see `objects::OBJECT_NAMES`, or `blob_target`,
     /// `chessboard`).
     pub object: String,
+    /// Layout of the printed board when `object` is `chessboard`.
+    pub chessboard: ChessboardSpec,
     /// Height of the table top in the base frame (m).
     pub table_height_m: f64,
     pub intrinsics: Intrinsics,
@@ -116,6 +119,7 @@ impl Default for SimConfig {
         Self {
             seed: 0,
             object: "tea_box".into(),
+            chessboard: ChessboardSpec::default(),
             table_height_m: 0.0,
             intrinsics: Intrinsics::d415_640x480(),
             ee_T_cam: PoseConfig::from_isometry(&default_ee_T_cam()),

@@ -101,9 +101,20 @@ impl SimWorld {
                 "frame_queue_capacity must be at least 1 (or absent to keep every frame)".into(),
             );
         }
+        let board = cfg.chessboard;
+        let sheet = board.sheet_size_m();
+        if board.inner_cols < 2
+            || board.inner_rows < 2
+            || !(sheet[0].is_finite() && sheet[0] <= 0.6 && sheet[1] <= 0.6 && board.square_m > 0.0)
+        {
+            return Err(format!(
+                "chessboard {board:?} must have at least 2 × 2 inner corners, positive squares \
+                 and a sheet no larger than 0.6 m (square_m is in metres)"
+            ));
+        }
         let object = match cfg.object.as_str() {
             "blob_target" => targets::blob_target(cfg.seed),
-            "chessboard" => targets::chessboard(&targets::ChessboardSpec::default()),
+            "chessboard" => targets::chessboard(&cfg.chessboard),
             name => make_object(name, cfg.seed).ok_or_else(|| {
                 format!(
                     "unknown object '{name}'; choose one of {:?}, blob_target, chessboard",

@@ -406,3 +406,25 @@ fn bounded_frame_queue_delivers_the_newest_frame_and_drops_the_rest() {
     zero.frame_queue_capacity = Some(0);
     assert!(SimWorld::new(zero).is_err());
 }
+
+/// The chessboard's layout comes from the config: the sheet has the configured size, and a
+/// board that would not fit on a table is refused.
+#[test]
+fn chessboard_layout_is_configurable() {
+    let mut cfg = config("chessboard", 1);
+    cfg.chessboard = sim_hal::targets::ChessboardSpec {
+        inner_cols: 7,
+        inner_rows: 6,
+        square_m: 0.025,
+    };
+    let w = SimWorld::new(cfg.clone()).unwrap();
+    match w.object().shape {
+        sim_hal::objects::Shape::Box { size_m } => {
+            assert!((size_m[0] - 0.25).abs() < 1e-12 && (size_m[1] - 0.225).abs() < 1e-12);
+        }
+        _ => panic!("a sheet is a box"),
+    }
+    cfg.chessboard.square_m = 20.0;
+    let err = SimWorld::new(cfg).err().expect("a 20 m square is refused");
+    assert!(err.contains("metres"), "{err}");
+}
