@@ -11,7 +11,8 @@ use std::time::SystemTime;
 #[derive(Debug, clap::Args)]
 #[command(group(clap::ArgGroup::new("backend").required(true).args(["sim", "robot"])))]
 pub struct CalibrateArgs {
-    /// Calibrate the simulated camera (the chessboard lies on the simulated table).
+    /// Calibrate the simulated camera (a chessboard of the given layout lies on the simulated
+    /// table).
     #[arg(long)]
     pub sim: bool,
     /// Seed of the simulated scene (board pose) and noise.
@@ -109,16 +110,13 @@ pub fn run(args: &CalibrateArgs) -> Result<(), String> {
                 .into(),
         );
     }
-    let default_board = ChessboardTarget::default();
-    if cfg.target != default_board {
-        return Err(format!(
-            "the simulator prints a {} × {} board of {} m squares; drop --board-cols, \
-             --board-rows and --square-m with --sim",
-            default_board.inner_cols, default_board.inner_rows, default_board.square_m
-        ));
-    }
     let mut world = SimWorld::new(SimConfig {
         object: "chessboard".into(),
+        chessboard: sim_hal::targets::ChessboardSpec {
+            inner_cols: cfg.target.inner_cols,
+            inner_rows: cfg.target.inner_rows,
+            square_m: cfg.target.square_m,
+        },
         seed: args.seed,
         pixel_noise_levels: args.pixel_noise_levels,
         joint_noise_rad: args.joint_noise_rad,

@@ -218,3 +218,34 @@ fn hand_guided_views_turning_one_joint_are_reported_as_poorly_conditioned() {
         cal.warnings
     );
 }
+
+/// Another board layout (7 × 6 inner corners, 25 mm squares), printed so by the simulator:
+/// the routine calibrates with it as well.
+#[test]
+fn a_configured_board_layout_calibrates_as_well() {
+    let board = calibration::ChessboardTarget {
+        inner_cols: 7,
+        inner_rows: 6,
+        square_m: 0.025,
+    };
+    let mut w = SimWorld::new(SimConfig {
+        object: "chessboard".into(),
+        chessboard: sim_hal::targets::ChessboardSpec {
+            inner_cols: board.inner_cols,
+            inner_rows: board.inner_rows,
+            square_m: board.square_m,
+        },
+        seed: 6,
+        pixel_noise_levels: PIXEL_NOISE_LEVELS,
+        joint_noise_rad: JOINT_NOISE_RAD,
+        frame_queue_capacity: Some(1),
+        ..SimConfig::default()
+    })
+    .unwrap();
+    let mut cfg = CaptureConfig::new(nominal(&w.ee_T_cam()));
+    cfg.target = board;
+    let r = run(&mut w, &cfg);
+    assert!(r.calibration.views >= 10);
+    let (dt, dr) = pose_difference(&r.calibration.ee_T_cam, &w.ee_T_cam());
+    assert!(dt <= 1.0 && dr <= 0.1, "{dt} mm {dr}°");
+}
