@@ -94,9 +94,9 @@ pub enum Captured {
     Rejected(String),
 }
 
-/// Wait (commanding rest every tick) for a frame exposed no earlier than `not_before_s`, find
-/// the board in it and pair it with the arm pose. The arm must be at rest; hand-guided capture
-/// calls this on the user's cue.
+/// Wait for a frame exposed no earlier than `not_before_s`, find the board in it and pair it
+/// with the arm pose. The arm must be at rest. It only ticks the clock and sends no command, so
+/// it also serves while a person holds the arm in the Panda's guiding mode.
 pub fn capture_view<R: Rig>(
     rig: &mut R,
     target: &ChessboardTarget,
@@ -117,7 +117,12 @@ pub fn capture_view<R: Rig>(
                 "the camera delivered no frame within {frame_timeout_s} s; check it is streaming"
             )));
         }
-        motion::command_and_tick(rig, ArmCommand::JointVelocity([0.0; DOF]))?;
+        rig.tick()?;
+        if let Some(fault) = rig.state().fault {
+            return Err(CalibrationError::Capture(format!(
+                "the arm stopped itself while waiting for a frame: {fault}"
+            )));
+        }
     };
     frame
         .validate()
@@ -248,4 +253,60 @@ pub fn run_automatic<R: Rig>(
         views,
         base_T_target_estimate,
     })
+}
+
+/// What the person guiding the arm wants next.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Cue {
+    /// The arm is where they want it and held still: take a view.
+    Capture,
+    /// Enough views: solve.
+    Finish,
+}
+
+/// Everything a hand-guided run produced.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HandGuidedRun {
+    pub calibration: Calibration,
+    pub views: Vec<View>,
+}
+
+/// Hand-guided calibration: a person moves the arm to each pose and cues the capture. `cue`
+/// is called before each capture with the number of views so far; it waits for the person
+/// (ticking the rig meanwhile, as hardware needs) and says whether to capture or finish. Each
+/// capture waits `settle_s` of stillness, then takes the next frame. Views without the whole
+/// board are reported in the warnings and skipped.
+pub fn run_hand_guided<R: Rig>(
+    rig: &mut R,
+    cfg: &CaptureConfig,
+    mut cue: impl FnMut(&mut R, usize) -> Result<Cue, CalibrationError>,
+) -> Result<HandGuidedRun, CalibrationError> {
+    cfg.validate()?;
+    let mut views = Vec::new();
+    let mut warnings = Vec::new();
+    let mut attempts = 0;
+    while cue(rig, views.len())? == Cue::Capture {
+        attempts += 1;
+        let settle_until = rig.now_s() + cfg.settle_s;
+        while rig.now_s() < settle_until {
+            rig.tick()?;
+        }
+        let not_before = rig.now_s();
+        match capture_view(
+            rig,
+            &cfg.target,
+            not_before,
+            cfg.frame_timeout_s,
+            cfg.max_view_reprojection_px,
+        )? {
+            Captured::View(v) => views.push(v),
+            Captured::Rejected(why) => {
+                warnings.push(format!("hand-guided view {attempts} rejected: {why}"))
+            }
+        }
+    }
+    let intrinsics = rig.intrinsics();
+    let mut calibration = solve::calibrate(&views, &cfg.target, &intrinsics, &cfg.solve)?;
+    calibration.warnings.extend(warnings);
+    Ok(HandGuidedRun { calibration, views })
 }

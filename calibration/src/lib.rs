@@ -21,7 +21,9 @@ pub mod refine;
 pub mod solve;
 pub mod target;
 
-pub use capture::{run_automatic, AutomaticRun, CaptureConfig, Captured, Rig};
+pub use capture::{
+    run_automatic, run_hand_guided, AutomaticRun, CaptureConfig, Captured, Cue, HandGuidedRun, Rig,
+};
 pub use error::CalibrationError;
 pub use file::CalibrationFile;
 pub use handeye::{Method, View};

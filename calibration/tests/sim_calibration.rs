@@ -8,11 +8,13 @@
 
 mod common;
 
-use calibration::capture::{capture_view, Captured};
 use calibration::plan::PlanConfig;
-use calibration::{calibrate, run_automatic, AutomaticRun, CaptureConfig, Method, SolveConfig};
+use calibration::{
+    calibrate, run_automatic, run_hand_guided, AutomaticRun, CaptureConfig, Cue, Method,
+    SolveConfig,
+};
 use common::pose_difference;
-use hal::{panda, Arm, Ticker};
+use hal::{panda, Arm};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use sim_hal::{SimConfig, SimWorld};
 
@@ -184,32 +186,67 @@ fn a_plan_without_tilt_is_reported_as_poorly_conditioned() {
     assert!(r.calibration.report().contains("POORLY CONDITIONED"));
 }
 
-/// Hand-guided capture (the arm placed by hand, here by teleporting it at rest): turning only
-/// the last joint rotates the camera about one axis, which the solve reports.
+/// Hand-guided capture (a person places the arm; here the cue teleports it at rest): at the
+/// planned poses it calibrates like the automatic run, and a view without the board is
+/// rejected with the reason rather than used.
+#[test]
+fn hand_guided_views_calibrate_and_a_view_without_the_board_is_rejected() {
+    let mut w = world(8, PIXEL_NOISE_LEVELS, JOINT_NOISE_RAD);
+    let cfg = CaptureConfig::new(nominal(&w.ee_T_cam()));
+    let base_T_target = w.object_pose() * common::obj_T_target();
+    let plan = calibration::plan::plan_poses(
+        &Arm::state(&w).q_rad,
+        &base_T_target,
+        &cfg.nominal_ee_T_cam,
+        &w.config().intrinsics,
+        &cfg.target,
+        &cfg.plan,
+    )
+    .unwrap();
+    let mut poses: Vec<[f64; 7]> = plan.poses.iter().map(|p| p.q_rad).collect();
+    let mut away = poses[0];
+    away[0] += 0.8; // turn the base: the camera looks at bare table
+    poses.insert(3, away);
+    let r = run_hand_guided(&mut w, &cfg, |world, _views| {
+        let Some(q) = poses.pop() else {
+            return Ok(Cue::Finish);
+        };
+        world.set_joint_positions(&q).unwrap();
+        Ok(Cue::Capture)
+    })
+    .unwrap();
+    assert_eq!(r.views.len(), plan.poses.len());
+    assert!(
+        r.calibration
+            .warnings
+            .iter()
+            .any(|m| m.contains("rejected") && m.contains("not in view")),
+        "{:?}",
+        r.calibration.warnings
+    );
+    let (dt, dr) = pose_difference(&r.calibration.ee_T_cam, &w.ee_T_cam());
+    assert!(dt <= 1.0 && dr <= 0.1, "{dt} mm {dr}°");
+}
+
+/// Hand-guided views turning only the last joint rotate the camera about one axis, which the
+/// solve reports.
 #[test]
 fn hand_guided_views_turning_one_joint_are_reported_as_poorly_conditioned() {
     let mut w = world(5, PIXEL_NOISE_LEVELS, JOINT_NOISE_RAD);
     let q0 = Arm::state(&w).q_rad;
-    let target = calibration::ChessboardTarget::default();
-    let mut views = Vec::new();
-    for k in 0..10 {
-        let mut q = q0;
-        q[6] += (k as f64 - 4.5) * 0.12;
-        assert!(panda::within_joint_limits(&q, 0.05));
-        w.set_joint_positions(&q).unwrap();
-        let not_before = w.now_s();
-        match capture_view(&mut w, &target, not_before, 1.0, 1.0).unwrap() {
-            Captured::View(v) => views.push(v),
-            Captured::Rejected(why) => panic!("view {k}: {why}"),
+    let cfg = CaptureConfig::new(nominal(&w.ee_T_cam()));
+    let r = run_hand_guided(&mut w, &cfg, |world, views| {
+        if views == 10 {
+            return Ok(Cue::Finish);
         }
-    }
-    let cal = calibrate(
-        &views,
-        &target,
-        &w.config().intrinsics,
-        &SolveConfig::default(),
-    )
+        let mut q = q0;
+        q[6] += (views as f64 - 4.5) * 0.12;
+        assert!(panda::within_joint_limits(&q, 0.05));
+        world.set_joint_positions(&q).unwrap();
+        Ok(Cue::Capture)
+    })
     .unwrap();
+    let cal = &r.calibration;
     let sp = &cal.rotation_spread;
     assert!(sp.poorly_conditioned && sp.principal_deg[1] < 1.0, "{sp:?}");
     assert!(
