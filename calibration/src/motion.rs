@@ -59,13 +59,6 @@ impl JointMove {
         }
         q
     }
-
-    /// Whether every joint along the path stays `margin_rad` inside its limits (the path is the
-    /// straight joint-space segment, so checking the ends suffices).
-    pub fn within_limits(&self, margin_rad: f64) -> bool {
-        panda::within_joint_limits(&self.q_start, margin_rad)
-            && panda::within_joint_limits(&self.q_goal, margin_rad)
-    }
 }
 
 /// Follow `mv` tick by tick: each tick commands the mean velocity over the coming period,

@@ -199,6 +199,8 @@ pub fn check_pose(
     let q = panda::inverse_kinematics(&base_T_ee, q_from)
         .or_else(|| panda::inverse_kinematics(&base_T_ee, &panda::Q_READY_RAD))
         .ok_or_else(|| "out of reach (inverse kinematics did not converge)".to_string())?;
+    // The move there is a straight joint-space segment and the limits are a box, so a goal
+    // inside the margin (like the pose it starts from) keeps the whole path inside.
     if !panda::within_joint_limits(&q, cfg.joint_margin_rad) {
         let worst = (0..DOF)
             .min_by(|&a, &b| limit_distance(&q, a).total_cmp(&limit_distance(&q, b)))
