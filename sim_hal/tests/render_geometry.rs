@@ -1,5 +1,6 @@
 //! The renderer is geometrically exact: silhouettes fall on projected edges, depth equals the
 //! analytic Z, and the rated minimum range turns depth into NaN.
+#![allow(non_snake_case)] // `a_T_b` pose names, as everywhere in the project.
 
 use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion, Vector3};
 use sim_hal::objects::Shape;

@@ -1,5 +1,6 @@
 //! Behaviour of the lockstep world: determinism, grasp outcomes, the camera mount, the start
 //! pose, the arm's limit checks and the fault hooks.
+#![allow(non_snake_case)] // `a_T_b` pose names, as everywhere in the project.
 
 use hal::arm::ArmCommand;
 use hal::{panda, Arm, ArmFault, Gripper, RgbdCamera, Ticker, Twist};
