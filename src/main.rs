@@ -2,7 +2,7 @@
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
-use vsgrasp::{grasp, sim_view};
+use vsgrasp::{calibrate_cli, grasp, sim_view};
 
 /// Closed-loop visual grasping of moving objects (Haviland, Dayoub, Corke).
 #[derive(Debug, Parser)]
@@ -16,6 +16,8 @@ struct Cli {
 enum Command {
     /// Render the simulated world (colour + false-colour depth PNGs) from a chosen height.
     SimView(sim_view::SimViewArgs),
+    /// Hand-eye calibration of the wrist camera: writes ee_T_cam and its quality to a TOML file.
+    Calibrate(calibrate_cli::CalibrateArgs),
     /// Run a grasp synthesiser on a saved depth image; write Q/Φ/W maps and print the best grasp.
     GraspMaps(grasp::cli::GraspMapsArgs),
 }
@@ -28,6 +30,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
         Command::SimView(args) => sim_view::run(args),
+        Command::Calibrate(args) => calibrate_cli::run(args),
         Command::GraspMaps(args) => grasp::cli::run(args),
     };
     match result {

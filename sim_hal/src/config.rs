@@ -2,6 +2,7 @@
 //! config file only needs the fields it changes.
 
 use crate::motion::MotionConfig;
+use crate::targets::ChessboardSpec;
 use hal::Intrinsics;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
@@ -81,11 +82,16 @@ pub struct SimConfig {
     /// Name of the object to place (see `objects::OBJECT_NAMES`, or `blob_target`,
     /// `chessboard`).
     pub object: String,
+    /// Layout of the printed board when `object` is `chessboard`.
+    pub chessboard: ChessboardSpec,
     /// Height of the table top in the base frame (m).
     pub table_height_m: f64,
     pub intrinsics: Intrinsics,
     pub ee_T_cam: PoseConfig,
     pub camera_rate_hz: f64,
+    /// Frames ready for delivery that the camera holds; when a newer one is ready the oldest is
+    /// discarded unrendered, as the RealSense SDK's frame queue does. `None` keeps every frame.
+    pub frame_queue_capacity: Option<u32>,
     /// Rated minimum and maximum depth range (m); outside it depth is NaN.
     pub min_range_m: f64,
     pub max_range_m: f64,
@@ -93,6 +99,9 @@ pub struct SimConfig {
     pub depth_noise_per_m: f64,
     /// Colour noise σ in 8-bit levels.
     pub pixel_noise_levels: f64,
+    /// Joint-encoder noise σ (rad, per joint) on the positions `Arm::state` reports; the arm
+    /// itself moves on its true positions. 0 = exact encoders.
+    pub joint_noise_rad: f64,
     /// Camera height above the table at the start (m), looking at the zone centre.
     pub start_camera_height_m: f64,
     pub motion: MotionConfig,
@@ -110,14 +119,17 @@ impl Default for SimConfig {
         Self {
             seed: 0,
             object: "tea_box".into(),
+            chessboard: ChessboardSpec::default(),
             table_height_m: 0.0,
             intrinsics: Intrinsics::d415_640x480(),
             ee_T_cam: PoseConfig::from_isometry(&default_ee_T_cam()),
             camera_rate_hz: 30.0,
+            frame_queue_capacity: None,
             min_range_m: 0.16,
             max_range_m: 3.0,
             depth_noise_per_m: 0.0,
             pixel_noise_levels: 1.0,
+            joint_noise_rad: 0.0,
             start_camera_height_m: 0.40,
             motion: MotionConfig::default(),
             gripper_speed_m_s: 0.1,

@@ -96,9 +96,25 @@ impl SimWorld {
     /// `start_camera_height_m` above the table, looking at the zone centre, hand pointing down).
     pub fn new(cfg: SimConfig) -> Result<Self, String> {
         cfg.intrinsics.validate()?;
+        if cfg.frame_queue_capacity == Some(0) {
+            return Err(
+                "frame_queue_capacity must be at least 1 (or absent to keep every frame)".into(),
+            );
+        }
+        let board = cfg.chessboard;
+        let sheet = board.sheet_size_m();
+        if board.inner_cols < 2
+            || board.inner_rows < 2
+            || !(sheet[0].is_finite() && sheet[0] <= 0.6 && sheet[1] <= 0.6 && board.square_m > 0.0)
+        {
+            return Err(format!(
+                "chessboard {board:?} must have at least 2 × 2 inner corners, positive squares \
+                 and a sheet no larger than 0.6 m (square_m is in metres)"
+            ));
+        }
         let object = match cfg.object.as_str() {
             "blob_target" => targets::blob_target(cfg.seed),
-            "chessboard" => targets::chessboard(&targets::ChessboardSpec::default()),
+            "chessboard" => targets::chessboard(&cfg.chessboard),
             name => make_object(name, cfg.seed).ok_or_else(|| {
                 format!(
                     "unknown object '{name}'; choose one of {:?}, blob_target, chessboard",
@@ -278,6 +294,24 @@ impl SimWorld {
         self.arm.ddq = [0.0; DOF];
         self.ee_history = [panda::base_T_ee(q_rad).translation.vector; 4];
         Ok(())
+    }
+
+    /// Joint positions as the encoders report them: the true ones plus Gaussian noise of σ =
+    /// `joint_noise_rad`, drawn from a stream keyed by seed and tick, so reads within one tick
+    /// agree and runs are reproducible. The reported `base_T_ee` is FK of these, as on the
+    /// robot.
+    fn measured_joint_positions(&self) -> [f64; DOF] {
+        let sigma = self.cfg.joint_noise_rad;
+        let mut q = self.arm.q;
+        if sigma > 0.0 {
+            let mut rng = ChaCha8Rng::seed_from_u64(
+                self.cfg.seed ^ 0x6a6f_696e_7400 ^ self.tick.wrapping_mul(0xD1B5_4A32_D192_ED03),
+            );
+            for qi in q.iter_mut() {
+                *qi += sigma * standard_normal(&mut rng);
+            }
+        }
+        q
     }
 
     fn render_options(&self, gain: f32) -> RenderOptions {
@@ -581,6 +615,24 @@ impl SimWorld {
         });
     }
 
+    /// With a bounded frame queue, discard the oldest frames ready for delivery beyond the
+    /// capacity (never rendered, so a caller that polls only when it needs an image pays for one
+    /// render). Counted as dropped.
+    fn enforce_frame_queue_capacity(&mut self) {
+        let Some(capacity) = self.cfg.frame_queue_capacity else {
+            return;
+        };
+        let ready = self
+            .pending_frames
+            .iter()
+            .take_while(|s| s.deliver_tick <= self.tick)
+            .count();
+        for _ in capacity as usize..ready {
+            self.pending_frames.pop_front();
+            self.stats.frames_dropped += 1;
+        }
+    }
+
     fn render_snapshot(&mut self, snap: &Snapshot) -> RgbdFrame {
         let intr = self.cfg.intrinsics;
         let opts = self.render_options(snap.brightness_gain);
@@ -674,6 +726,13 @@ fn add_pixel_noise(data: &mut [u8], sigma: f64, rng: &mut ChaCha8Rng) {
     }
 }
 
+/// One standard normal sample (Box–Muller).
+fn standard_normal(rng: &mut ChaCha8Rng) -> f64 {
+    let u1: f64 = rng.gen_range(f64::EPSILON..1.0);
+    let u2: f64 = rng.gen();
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}
+
 /// Range-proportional depth noise σ = k · Z².
 fn add_depth_noise(depth: &mut [f32], k_per_m: f64, rng: &mut ChaCha8Rng) {
     if k_per_m <= 0.0 {
@@ -681,10 +740,7 @@ fn add_depth_noise(depth: &mut [f32], k_per_m: f64, rng: &mut ChaCha8Rng) {
     }
     for d in depth.iter_mut().filter(|d| d.is_finite()) {
         let z = *d as f64;
-        let u1: f64 = rng.gen_range(f64::EPSILON..1.0);
-        let u2: f64 = rng.gen();
-        let n = (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
-        *d = (z + n * k_per_m * z * z) as f32;
+        *d = (z + standard_normal(rng) * k_per_m * z * z) as f32;
     }
 }
 
@@ -724,17 +780,19 @@ impl Ticker for SimWorld {
         self.step_truth();
         self.record_history();
         self.capture_if_due();
+        self.enforce_frame_queue_capacity();
         Ok(())
     }
 }
 
 impl Arm for SimWorld {
     fn state(&self) -> ArmState {
+        let q_rad = self.measured_joint_positions();
         ArmState {
             time_s: self.time_s(),
-            q_rad: self.arm.q,
+            q_rad,
             dq_rad_s: self.arm.dq,
-            base_T_ee: panda::base_T_ee(&self.arm.q),
+            base_T_ee: panda::base_T_ee(&q_rad),
             fault: self.arm.fault,
         }
     }

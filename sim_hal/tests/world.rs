@@ -1,5 +1,6 @@
 //! Behaviour of the lockstep world: determinism, grasp outcomes, the camera mount, the start
 //! pose, the arm's limit checks and the fault hooks.
+#![allow(non_snake_case)] // `a_T_b` pose names, as everywhere in the project.
 
 use hal::arm::ArmCommand;
 use hal::{panda, Arm, ArmFault, Gripper, RgbdCamera, Ticker, Twist};
@@ -330,4 +331,101 @@ fn fault_hooks_drop_delay_stop_and_break() {
         w.tick().unwrap();
     }
     assert_eq!(Gripper::state(&w).width_m, panda::HAND_MAX_WIDTH_M);
+}
+
+/// Encoder noise: exact by default; with `joint_noise_rad` the reported positions scatter around
+/// the true ones with that σ, repeat within a tick, differ between ticks, and `base_T_ee` is FK
+/// of the reported positions. The true arm does not move.
+#[test]
+fn joint_encoder_noise_has_the_configured_sigma_and_is_repeatable_within_a_tick() {
+    let q_true = [0.1, -0.6, 0.05, -2.3, 0.02, 1.7, 0.8];
+    let mut exact = SimWorld::new(config("cube", 5)).unwrap();
+    exact.set_joint_positions(&q_true).unwrap();
+    exact.tick().unwrap();
+    assert_eq!(Arm::state(&exact).q_rad, q_true);
+
+    let sigma = 1e-4;
+    let mut cfg = config("cube", 5);
+    cfg.joint_noise_rad = sigma;
+    let mut w = SimWorld::new(cfg).unwrap();
+    w.set_joint_positions(&q_true).unwrap();
+    let (mut sum, mut sum_sq, mut n) = (0.0, 0.0, 0.0);
+    let mut previous = Arm::state(&w).q_rad;
+    for _ in 0..2000 {
+        w.tick().unwrap();
+        let s = Arm::state(&w);
+        assert_eq!(s.q_rad, Arm::state(&w).q_rad, "same tick, same reading");
+        assert_ne!(s.q_rad, previous, "a new tick draws new noise");
+        previous = s.q_rad;
+        let fk = panda::base_T_ee(&s.q_rad);
+        assert!((fk.translation.vector - s.base_T_ee.translation.vector).norm() < 1e-12);
+        for (measured, truth) in s.q_rad.iter().zip(q_true.iter()) {
+            let e = measured - truth;
+            sum += e;
+            sum_sq += e * e;
+            n += 1.0;
+        }
+    }
+    let mean = sum / n;
+    let std = (sum_sq / n - mean * mean).sqrt();
+    assert!(mean.abs() < 0.1 * sigma, "mean {mean}");
+    assert!((std - sigma).abs() < 0.05 * sigma, "std {std}");
+    // The true arm stayed put: the camera pose is that of the true joint positions.
+    let truth = panda::base_T_ee(&q_true) * w.ee_T_cam();
+    assert!((w.base_T_cam().translation.vector - truth.translation.vector).norm() < 1e-12);
+}
+
+/// A bounded frame queue keeps only the newest ready frames: polling once after a second
+/// returns the latest frame, identical to the same-index frame of an unbounded queue, and the
+/// discarded ones count as dropped.
+#[test]
+fn bounded_frame_queue_delivers_the_newest_frame_and_drops_the_rest() {
+    let mut all = SimWorld::new(config("chessboard", 2)).unwrap();
+    let mut delivered = Vec::new();
+    for _ in 0..1000 {
+        all.tick().unwrap();
+        while let Some(f) = all.poll_frame().unwrap() {
+            delivered.push(f);
+        }
+    }
+    let mut cfg = config("chessboard", 2);
+    cfg.frame_queue_capacity = Some(1);
+    let mut latest = SimWorld::new(cfg).unwrap();
+    for _ in 0..1000 {
+        latest.tick().unwrap();
+    }
+    let f = latest
+        .poll_frame()
+        .unwrap()
+        .expect("the newest frame is held");
+    assert!(latest.poll_frame().unwrap().is_none());
+    let newest = delivered.last().unwrap();
+    assert_eq!(f.frame_index, newest.frame_index);
+    assert_eq!(f.color, newest.color);
+    assert_eq!(latest.stats().frames_dropped, delivered.len() as u64 - 1);
+    let mut zero = config("chessboard", 2);
+    zero.frame_queue_capacity = Some(0);
+    assert!(SimWorld::new(zero).is_err());
+}
+
+/// The chessboard's layout comes from the config: the sheet has the configured size, and a
+/// board that would not fit on a table is refused.
+#[test]
+fn chessboard_layout_is_configurable() {
+    let mut cfg = config("chessboard", 1);
+    cfg.chessboard = sim_hal::targets::ChessboardSpec {
+        inner_cols: 7,
+        inner_rows: 6,
+        square_m: 0.025,
+    };
+    let w = SimWorld::new(cfg.clone()).unwrap();
+    match w.object().shape {
+        sim_hal::objects::Shape::Box { size_m } => {
+            assert!((size_m[0] - 0.25).abs() < 1e-12 && (size_m[1] - 0.225).abs() < 1e-12);
+        }
+        _ => panic!("a sheet is a box"),
+    }
+    cfg.chessboard.square_m = 20.0;
+    let err = SimWorld::new(cfg).err().expect("a 20 m square is refused");
+    assert!(err.contains("metres"), "{err}");
 }
