@@ -6,9 +6,13 @@
 
 pub mod calibrate_cli;
 pub mod command;
+pub mod config;
 pub mod control;
 pub mod geometry;
 pub mod grasp;
+pub mod machine;
 pub mod perception;
+pub mod sim_cli;
 pub mod sim_view;
+pub mod trial;
 pub mod viz;

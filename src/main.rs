@@ -2,7 +2,7 @@
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
-use vsgrasp::{calibrate_cli, grasp, sim_view};
+use vsgrasp::{calibrate_cli, grasp, sim_cli, sim_view};
 
 /// Closed-loop visual grasping of moving objects (Haviland, Dayoub, Corke).
 #[derive(Debug, Parser)]
@@ -16,6 +16,8 @@ struct Cli {
 enum Command {
     /// Render the simulated world (colour + false-colour depth PNGs) from a chosen height.
     SimView(sim_view::SimViewArgs),
+    /// Run one grasp trial on the simulated world and print a JSON summary.
+    Sim(sim_cli::SimArgs),
     /// Hand-eye calibration of the wrist camera: writes ee_T_cam and its quality to a TOML file.
     Calibrate(calibrate_cli::CalibrateArgs),
     /// Run a grasp synthesiser on a saved depth image; write Q/Φ/W maps and print the best grasp.
@@ -29,6 +31,7 @@ fn main() -> ExitCode {
         .init();
     let cli = Cli::parse();
     let result = match &cli.command {
+        Command::Sim(args) => sim_cli::run(args),
         Command::SimView(args) => sim_view::run(args),
         Command::Calibrate(args) => calibrate_cli::run(args),
         Command::GraspMaps(args) => grasp::cli::run(args),

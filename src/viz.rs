@@ -54,3 +54,85 @@ pub fn depth_to_rgb(depth: &DepthImage) -> RgbImage {
     });
     colourise(&depth.data_m, depth.width, depth.height, lo, hi)
 }
+
+/// Draw a filled square marker of half-size `r` px.
+pub fn draw_marker(img: &mut RgbImage, x: f64, y: f64, r: i64, colour: [u8; 3]) {
+    let (cx, cy) = (x.round() as i64, y.round() as i64);
+    for v in (cy - r)..=(cy + r) {
+        for u in (cx - r)..=(cx + r) {
+            if u >= 0 && v >= 0 && (u as u32) < img.width && (v as u32) < img.height {
+                let i = ((v as u32 * img.width + u as u32) * 3) as usize;
+                img.data[i..i + 3].copy_from_slice(&colour);
+            }
+        }
+    }
+}
+
+/// Draw a 1-px line.
+pub fn draw_line(img: &mut RgbImage, a: (f64, f64), b: (f64, f64), colour: [u8; 3]) {
+    let n = ((b.0 - a.0).abs().max((b.1 - a.1).abs()).ceil() as usize).max(1);
+    for k in 0..=n {
+        let t = k as f64 / n as f64;
+        draw_marker(img, a.0 + (b.0 - a.0) * t, a.1 + (b.1 - a.1) * t, 0, colour);
+    }
+}
+
+/// Colour of each controller state in frame annotations.
+pub fn state_colour(state: &str) -> [u8; 3] {
+    match state {
+        "approach" => [40, 130, 220],
+        "handover" => [250, 200, 40],
+        "servo" => [60, 200, 100],
+        "close" => [230, 80, 30],
+        "verify" => [180, 60, 200],
+        _ => [200, 200, 200],
+    }
+}
+
+/// Every `every`-th camera frame, annotated (matched features green with a line to their goal
+/// in red, a bar in the state's colour along the top), written as `frame_NNNN_STATE.png`.
+pub struct FrameStrip {
+    dir: std::path::PathBuf,
+    every: usize,
+    count: usize,
+}
+
+impl FrameStrip {
+    pub fn new(dir: &Path, every: usize) -> Result<Self, String> {
+        std::fs::create_dir_all(dir)
+            .map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            every: every.max(1),
+            count: 0,
+        })
+    }
+
+    pub fn push(
+        &mut self,
+        frame: &hal::RgbdFrame,
+        log: &crate::machine::FrameLog,
+    ) -> Result<(), String> {
+        self.count += 1;
+        if (self.count - 1) % self.every != 0 {
+            return Ok(());
+        }
+        let mut img = frame.color.clone();
+        let bar = state_colour(log.state);
+        for v in 0..8.min(img.height) {
+            for u in 0..img.width {
+                let i = ((v * img.width + u) * 3) as usize;
+                img.data[i..i + 3].copy_from_slice(&bar);
+            }
+        }
+        for (cur, goal) in &log.features {
+            draw_line(&mut img, (cur.x, cur.y), (goal.x, goal.y), [255, 255, 0]);
+            draw_marker(&mut img, goal.x, goal.y, 2, [230, 30, 30]);
+            draw_marker(&mut img, cur.x, cur.y, 2, [30, 230, 30]);
+        }
+        let path = self
+            .dir
+            .join(format!("frame_{:04}_{}.png", self.count - 1, log.state));
+        write_rgb_png(&img, &path)
+    }
+}

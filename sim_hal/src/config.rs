@@ -35,16 +35,17 @@ impl PoseConfig {
 }
 
 /// Default wrist mount of the D415, as on the authors' rig: the camera sits beside the hand
-/// 4.5 cm off the gripper axis (along the hand's x, away from the closing axis y so the fingers
-/// stay out of the way) and 8.5 cm behind the TCP, tilted 25° about the hand's y axis towards
-/// the gripper axis. At the grasp pose the TCP is ~2 cm below the object top, so the camera is
-/// ~6.5–8 cm from the top surface (why the paper can fix Z = 5 cm in its Jacobian) and the
-/// top-surface point above the TCP lies ~105 px left of the image centre, inside the view; at
-/// 25 cm (Handover) the whole object is in view. Tested in `world::tests`.
+/// 3.5 cm off the gripper axis (along the hand's x, away from the closing axis y so the fingers
+/// stay out of the way) and 8.5 cm behind the TCP, tilted 15° about the hand's y axis towards
+/// the gripper axis — little enough that the depth images the grasp synthesiser sees are
+/// nearly top-down, as GG-CNN assumes. At the grasp pose the TCP is ~2 cm below the object top,
+/// so the camera is ~7 cm from the top surface (why the paper can fix Z = 5 cm in its Jacobian)
+/// and the top-surface point above the TCP lies ~145 px left of the image centre, inside the
+/// view; at 25 cm (Handover) the whole object is in view. Tested in `tests/world.rs`.
 pub fn default_ee_T_cam() -> Isometry3<f64> {
     Isometry3::from_parts(
-        Translation3::new(0.045, 0.0, -0.085),
-        UnitQuaternion::from_axis_angle(&Vector3::y_axis(), (-25.0f64).to_radians()),
+        Translation3::new(0.035, 0.0, -0.085),
+        UnitQuaternion::from_axis_angle(&Vector3::y_axis(), (-15.0f64).to_radians()),
     )
 }
 

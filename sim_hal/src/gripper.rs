@@ -7,14 +7,16 @@
 //!    and at least 8 mm below the object's top, so the pads overlap its side;
 //! 3. the closing line (through the TCP along the hand's y axis) crosses the object, with the
 //!    chord no wider than the opening at that moment (else a finger came down on top of it);
-//! 4. the closing line passes within the object's lateral tolerance of its centre (off-centre
-//!    contacts on a cylinder or near a box end twist out of the fingers);
+//! 4. the contacts are stable: on a box both 18 mm finger pads lie wholly on one pair of opposite
+//!    faces and the closing axis is within the friction cone (μ = 0.4, 21.8°) of their normal; on
+//!    a cylinder the closing line passes the axis closer than r·sin(atan μ), so the contact
+//!    normals stay inside the friction cone (otherwise the object twists out);
 //! 5. no finger touched the object before the grasp (it would have been knocked away).
 //!
 //! When all hold, the fingers stop at the chord width and the object is rigidly attached to the
 //! hand (re-centred between the fingers); otherwise the fingers close on nothing (width → 0).
 
-use crate::objects::Placed;
+use crate::objects::{Placed, Shape};
 use nalgebra::{Isometry3, Point3, Translation3, Vector3};
 
 /// Why a grasp did or did not hold.
@@ -92,9 +94,6 @@ pub(crate) fn contact(
         return Contact::None;
     }
     let approach = world_T_ee.rotation * Vector3::z();
-    // Distance from the object's centre axis to the closing line.
-    let tcp_xy = Vector3::new(tcp.x, tcp.y, 0.0);
-    let off_centre_m = (tcp_xy - dir * tcp_xy.dot(&dir)).norm();
     let verdict = if !placed.object.graspable {
         GraspVerdict::NotGraspable
     } else if -approach.z < MAX_TILT_COS {
@@ -105,7 +104,7 @@ pub(crate) fn contact(
         GraspVerdict::TooLow
     } else if s1 - s0 > opening_m + 1e-9 {
         GraspVerdict::WiderThanOpening
-    } else if off_centre_m > placed.object.lateral_tolerance_m {
+    } else if !contact_is_stable(&placed.object.shape, &tcp, &dir) {
         GraspVerdict::OffCentre
     } else if knocked {
         GraspVerdict::KnockedBefore
@@ -123,6 +122,59 @@ pub(crate) fn contact(
     Contact::Held {
         width_m: s1 - s0,
         ee_T_obj: world_T_ee.inverse() * world_T_obj,
+    }
+}
+
+/// Coulomb friction between pads and objects.
+const FRICTION_COEFFICIENT: f64 = 0.4;
+/// Half the width of a Franka Hand finger pad.
+const PAD_HALF_WIDTH_M: f64 = 0.009;
+
+/// Which slab axes (0 = x faces, 1 = y faces) a horizontal line enters and leaves a box by.
+fn box_faces(size_m: &[f64; 3], o: &Point3<f64>, d: &Vector3<f64>) -> Option<(usize, usize)> {
+    let (mut t_in, mut t_out) = (f64::NEG_INFINITY, f64::INFINITY);
+    let (mut a_in, mut a_out) = (0, 0);
+    for k in 0..2 {
+        let h = size_m[k] * 0.5;
+        if d[k].abs() < 1e-12 {
+            if o[k].abs() > h {
+                return None;
+            }
+            continue;
+        }
+        let (a, b) = ((-h - o[k]) / d[k], (h - o[k]) / d[k]);
+        if a.min(b) > t_in {
+            t_in = a.min(b);
+            a_in = k;
+        }
+        if a.max(b) < t_out {
+            t_out = a.max(b);
+            a_out = k;
+        }
+    }
+    (t_in < t_out).then_some((a_in, a_out))
+}
+
+/// Criterion 4 of the module doc, in the object frame (`dir` horizontal unit closing axis).
+fn contact_is_stable(shape: &Shape, tcp: &Point3<f64>, dir: &Vector3<f64>) -> bool {
+    let cone = FRICTION_COEFFICIENT.atan();
+    match shape {
+        Shape::Box { size_m } => {
+            let perp = Vector3::new(-dir.y, dir.x, 0.0) * PAD_HALF_WIDTH_M;
+            let centre = box_faces(size_m, tcp, dir);
+            let Some((a_in, a_out)) = centre else {
+                return false;
+            };
+            a_in == a_out
+                && dir[a_in].abs() >= cone.cos()
+                && box_faces(size_m, &(tcp + perp), dir) == centre
+                && box_faces(size_m, &(tcp - perp), dir) == centre
+        }
+        Shape::Cylinder { radius_m, .. } => {
+            let tcp_xy = Vector3::new(tcp.x, tcp.y, 0.0);
+            let off_axis_m = (tcp_xy - dir * tcp_xy.dot(dir)).norm();
+            off_axis_m <= radius_m * cone.sin()
+        }
     }
 }
 

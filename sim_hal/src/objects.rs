@@ -85,9 +85,6 @@ pub struct Object {
     pub name: String,
     pub shape: Shape,
     pub faces: Vec<Texture>,
-    /// Nominal lateral tolerance of a grasp: how far the closing line may pass from the object's
-    /// centre and still hold.
-    pub lateral_tolerance_m: f64,
     /// False for sheets lying flat (targets), which can be seen but not grasped.
     pub graspable: bool,
 }
@@ -149,13 +146,12 @@ fn cylinder_faces(
 /// Build a named object; textures are seeded by `seed` (same seed, same object).
 pub fn make_object(name: &str, seed: u64) -> Option<Object> {
     use TextureStyle::*;
-    let (shape, styles, tol) = match name {
+    let (shape, styles) = match name {
         "tea_box" => (
             Shape::Box {
                 size_m: [0.14, 0.065, 0.07],
             },
             [Print, Stripes],
-            0.03,
         ),
         "soup_can" => (
             Shape::Cylinder {
@@ -163,21 +159,18 @@ pub fn make_object(name: &str, seed: u64) -> Option<Object> {
                 height_m: 0.10,
             },
             [Photo, Stripes],
-            0.012,
         ),
         "cube" => (
             Shape::Box {
                 size_m: [0.05, 0.05, 0.05],
             },
             [Glyphs, Print],
-            0.012,
         ),
         "wallet" => (
             Shape::Box {
                 size_m: [0.12, 0.07, 0.03],
             },
             [Photo, Glyphs],
-            0.03,
         ),
         "mug" => (
             Shape::Cylinder {
@@ -185,14 +178,12 @@ pub fn make_object(name: &str, seed: u64) -> Option<Object> {
                 height_m: 0.09,
             },
             [Glyphs, Print],
-            0.012,
         ),
         "soap_box" => (
             Shape::Box {
                 size_m: [0.09, 0.055, 0.04],
             },
             [Print, Photo],
-            0.02,
         ),
         "pill_bottle" => (
             Shape::Cylinder {
@@ -200,21 +191,18 @@ pub fn make_object(name: &str, seed: u64) -> Option<Object> {
                 height_m: 0.08,
             },
             [Print, Glyphs],
-            0.01,
         ),
         "sponge" => (
             Shape::Box {
                 size_m: [0.10, 0.068, 0.04],
             },
             [Photo, Photo],
-            0.025,
         ),
         "white_block" => (
             Shape::Box {
                 size_m: [0.08, 0.05, 0.05],
             },
             [Plain, Plain],
-            0.02,
         ),
         _ => return None,
     };
@@ -230,7 +218,6 @@ pub fn make_object(name: &str, seed: u64) -> Option<Object> {
         name: name.to_string(),
         shape,
         faces,
-        lateral_tolerance_m: tol,
         graspable: true,
     })
 }

@@ -104,7 +104,6 @@ fn sheet(name: &str, size_m: [f64; 2], canvas: Canvas) -> Object {
             white(size_m[0], t),
             white(size_m[0], t),
         ],
-        lateral_tolerance_m: 0.0,
         graspable: false,
     }
 }

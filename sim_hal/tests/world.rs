@@ -108,8 +108,15 @@ fn centred_aligned_grasp_holds_and_the_object_rides_with_the_hand() {
 #[test]
 fn grasp_outcome_rule_rejects_bad_grasps() {
     assert_eq!(grasp_at(0.0, 0.0, 0.04), (GraspVerdict::Held, true));
-    // Beyond the lateral tolerance (3 cm) along the box's long axis.
-    assert_eq!(grasp_at(0.045, 0.0, 0.04).0, GraspVerdict::OffCentre);
+    // 4.5 cm along the 14 cm box: both pads still on the long faces, it holds.
+    assert_eq!(grasp_at(0.045, 0.0, 0.04), (GraspVerdict::Held, true));
+    // 6.5 cm: a pad hangs over the end.
+    assert_eq!(grasp_at(0.065, 0.0, 0.04).0, GraspVerdict::OffCentre);
+    // Closing 30° off the face normal: outside the friction cone.
+    assert_eq!(
+        grasp_at(0.0, 30f64.to_radians(), 0.04).0,
+        GraspVerdict::OffCentre
+    );
     // Long side (14 cm) across the fingers.
     assert_eq!(
         grasp_at(0.0, std::f64::consts::FRAC_PI_2, 0.04).0,

@@ -1,9 +1,11 @@
 //! The paper's control laws: PBVS towards the grasp, goal-feature prediction at Handover, IBVS
 //! to the predicted goal, and the blend that keeps velocity continuous at the switch.
 
+pub mod depth_validity;
 pub mod goal_prediction;
 pub mod ibvs;
 pub mod pbvs;
+pub mod vertical_depth;
 
 pub use goal_prediction::{
     goal_camera_pose, goal_footprint, predict_goal_features, GoalFeature, GoalPrediction,

@@ -4,19 +4,24 @@ use hal::Twist;
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
-/// The diagonal of the paper's 6×6 gain λ_p (1/s per axis).
+/// The diagonal of the paper's 6×6 gain λ_p (1/s per axis), and the speeds the approach may not
+/// exceed (the command path's limits are for safety; these shape the approach).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(default, deny_unknown_fields)]
 pub struct PbvsGains {
     pub linear_per_s: [f64; 3],
     pub angular_per_s: [f64; 3],
+    pub max_linear_m_s: f64,
+    pub max_angular_rad_s: f64,
 }
 
 impl Default for PbvsGains {
     fn default() -> Self {
         Self {
-            linear_per_s: [1.5, 1.5, 1.2],
+            linear_per_s: [1.0, 1.0, 1.0],
             angular_per_s: [1.5, 1.5, 1.5],
+            max_linear_m_s: 0.25,
+            max_angular_rad_s: 0.8,
         }
     }
 }
@@ -32,18 +37,37 @@ pub fn pose_error(
     (dp, dr)
 }
 
-/// Paper §III-A.2: `ν = λ_p e`, the end-effector spatial velocity in the world (base) frame that
-/// drives the pose error `e` to zero exponentially, axis by axis.
+/// Paper §III-A.2: `ν = λ_p e`, the spatial velocity in the world (base) frame of a frame at
+/// `base_T_frame` (its origin's velocity and its angular velocity) that drives the pose error `e`
+/// towards `base_T_goal` to zero exponentially, axis by axis, scaled down as a whole when it
+/// would exceed the approach speeds (so the path stays straight).
 pub fn pbvs_velocity(
-    base_T_ee: &Isometry3<f64>,
+    base_T_frame: &Isometry3<f64>,
     base_T_goal: &Isometry3<f64>,
     gains: &PbvsGains,
 ) -> Twist {
-    let (dp, dr) = pose_error(base_T_ee, base_T_goal);
-    Twist::new(
-        Vector3::from(gains.linear_per_s).component_mul(&dp),
-        Vector3::from(gains.angular_per_s).component_mul(&dr),
-    )
+    let (dp, dr) = pose_error(base_T_frame, base_T_goal);
+    let v = Vector3::from(gains.linear_per_s).component_mul(&dp);
+    let w = Vector3::from(gains.angular_per_s).component_mul(&dr);
+    let k = (gains.max_linear_m_s / v.norm().max(1e-12))
+        .min(gains.max_angular_rad_s / w.norm().max(1e-12))
+        .min(1.0);
+    Twist::new(v * k, w * k)
+}
+
+/// PBVS of the camera (the paper's `e = ᶜξ_c*`): the camera moves straight to its goal pose and
+/// turns about its own centre, which keeps the object in view far better than turning about
+/// the TCP 10 cm away. Returned as the end-effector twist (base frame, about the TCP).
+pub fn pbvs_camera_velocity(
+    base_T_ee: &Isometry3<f64>,
+    ee_T_cam: &Isometry3<f64>,
+    base_T_grasp: &Isometry3<f64>,
+    gains: &PbvsGains,
+) -> Twist {
+    let base_T_cam = base_T_ee * ee_T_cam;
+    let base_T_cam_goal = base_T_grasp * ee_T_cam;
+    let cam = pbvs_velocity(&base_T_cam, &base_T_cam_goal, gains);
+    cam.shifted_origin(&(base_T_ee.translation.vector - base_T_cam.translation.vector))
 }
 
 /// Paper eq. (m:posediff): the camera pose that makes the end-effector coincide with the grasp,
@@ -127,9 +151,59 @@ mod tests {
         let gains = PbvsGains {
             linear_per_s: [1.0, 2.0, 3.0],
             angular_per_s: [1.0; 3],
+            max_linear_m_s: 10.0,
+            max_angular_rad_s: 10.0,
         };
         let tw = pbvs_velocity(&ee, &goal, &gains);
         assert!((tw.linear_m_s - Vector3::new(0.1, -0.4, 0.9)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn speed_caps_scale_the_whole_twist() {
+        let goal = Isometry3::from_parts(
+            Translation3::new(1.0, 0.0, 0.0),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, 0.1),
+        );
+        let tw = pbvs_velocity(&Isometry3::identity(), &goal, &PbvsGains::default());
+        assert!((tw.linear_m_s.norm() - 0.25).abs() < 1e-12);
+        // Direction preserved: the angular part shrank by the same factor.
+        assert!((tw.angular_rad_s.z - 0.1 * 1.5 * 0.25).abs() < 1e-12);
+    }
+
+    #[test]
+    fn camera_pbvs_moves_the_camera_straight_to_its_goal() {
+        let ee_T_cam = Isometry3::from_parts(
+            Translation3::new(0.045, 0.0, -0.085),
+            UnitQuaternion::from_euler_angles(0.0, -0.44, 0.0),
+        );
+        let grasp = Isometry3::from_parts(
+            Translation3::new(0.5, 0.05, 0.05),
+            UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.9),
+        );
+        let mut ee = Isometry3::from_parts(
+            Translation3::new(0.35, -0.1, 0.35),
+            UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0),
+        );
+        let cam0 = (ee * ee_T_cam).translation.vector;
+        let cam_goal = (grasp * ee_T_cam).translation.vector;
+        let dt = 0.002;
+        let mut max_off: f64 = 0.0;
+        for _ in 0..20000 {
+            let tw = pbvs_camera_velocity(&ee, &ee_T_cam, &grasp, &PbvsGains::default());
+            ee = Isometry3::from_parts(
+                Translation3::from(ee.translation.vector + tw.linear_m_s * dt),
+                UnitQuaternion::from_scaled_axis(tw.angular_rad_s * dt) * ee.rotation,
+            );
+            let c = (ee * ee_T_cam).translation.vector;
+            let d = (cam_goal - cam0).normalize();
+            max_off = max_off.max(((c - cam0) - d * (c - cam0).dot(&d)).norm());
+        }
+        assert!(((ee * ee_T_cam).translation.vector - cam_goal).norm() < 1e-4);
+        assert!((ee.translation.vector - grasp.translation.vector).norm() < 1e-4);
+        assert!(
+            max_off < 2e-3,
+            "camera left the straight line by {max_off} m"
+        );
     }
 
     #[test]

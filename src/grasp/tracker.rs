@@ -13,7 +13,8 @@ use opencv::imgproc;
 use opencv::prelude::*;
 
 /// Tracker parameters; the defaults are the authors'.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct TrackerConfig {
     /// Beyond this range take the global maximum; within it, track local maxima.
     pub switch_range_m: f64,

@@ -145,6 +145,33 @@ impl Theta {
         self.features.len()
     }
 
+    /// The features at `indices` (in that order) with their descriptor rows.
+    pub fn subset(&self, indices: &[usize]) -> Theta {
+        let descriptors = match &self.descriptors {
+            Descriptors::Float { dim, data } => Descriptors::Float {
+                dim: *dim,
+                data: indices
+                    .iter()
+                    .flat_map(|&i| data[i * dim..(i + 1) * dim].iter().copied())
+                    .collect(),
+            },
+            Descriptors::Binary { bytes, data } => Descriptors::Binary {
+                bytes: *bytes,
+                data: indices
+                    .iter()
+                    .flat_map(|&i| data[i * bytes..(i + 1) * bytes].iter().copied())
+                    .collect(),
+            },
+        };
+        Theta {
+            kind: self.kind,
+            features: indices.iter().map(|&i| self.features[i]).collect(),
+            descriptors,
+            image_width_px: self.image_width_px,
+            image_height_px: self.image_height_px,
+        }
+    }
+
     pub fn is_empty(&self) -> bool {
         self.features.is_empty()
     }

@@ -1,0 +1,286 @@
+//! Approach: PBVS on the synthesised grasp while depth is valid (paper §III-A), recording the
+//! object's features Θ with depth on the frames close to the handover range (eq. eq:features).
+
+use super::{
+    twist_array, AbortReason, Ctx, Decision, FrameInput, FrameLog, GraspLog, Handover, OpenLoop,
+    Outcome, Phase,
+};
+use crate::config::ControllerKind;
+use crate::control::depth_validity::{depth_validity, DepthValidity};
+use crate::control::goal_footprint;
+use crate::control::pbvs::{desired_camera_pose, grasp_pose, pbvs_camera_velocity};
+use crate::grasp::{Grasp, GraspTracker, TrackerConfig};
+use crate::perception::features::{extract_features, ExtractionInput, MaskRule, Theta};
+use hal::{Intrinsics, Twist};
+use nalgebra::{Isometry3, Point2, Unit, Vector3};
+
+/// The last frame with valid depth: what Handover needs (paper: Θᶠ and ⁰ξ_cᶠ).
+pub(crate) struct ValidDepthFrame {
+    pub theta: Theta,
+    pub base_T_cam: Isometry3<f64>,
+    pub base_T_grasp: Isometry3<f64>,
+    pub width_m: f64,
+    pub intrinsics: Intrinsics,
+}
+
+/// Planar velocity of the object from successive grasp positions (feed-forward controller).
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct VelocityEstimate {
+    last: Option<(f64, Vector3<f64>)>,
+    pub base_velocity_m_s: Vector3<f64>,
+}
+
+impl VelocityEstimate {
+    /// Exponentially smoothed finite difference of planar positions.
+    pub fn update(&mut self, t_s: f64, base_p: Vector3<f64>, smoothing: f64) {
+        if let Some((t0, p0)) = self.last {
+            let dt = t_s - t0;
+            if dt > 1e-3 {
+                let mut v = (base_p - p0) / dt;
+                v.z = 0.0;
+                self.base_velocity_m_s = self.base_velocity_m_s * (1.0 - smoothing) + v * smoothing;
+            }
+        }
+        self.last = Some((t_s, base_p));
+    }
+}
+
+pub struct Approach {
+    tracker: GraspTracker,
+    last_valid: Option<ValidDepthFrame>,
+    last_grasp: Option<(Isometry3<f64>, f64, Point2<f64>)>,
+    range_m: f64,
+    last_twist: Twist,
+    no_grasp_since_s: Option<f64>,
+    velocity: VelocityEstimate,
+}
+
+impl Approach {
+    pub fn new(tracker: TrackerConfig) -> Self {
+        Self {
+            tracker: GraspTracker::new(tracker),
+            last_valid: None,
+            last_grasp: None,
+            range_m: f64::INFINITY,
+            last_twist: Twist::ZERO,
+            no_grasp_since_s: None,
+            velocity: VelocityEstimate::default(),
+        }
+    }
+
+    pub fn step(mut self, input: &FrameInput<'_>, ctx: &mut Ctx) -> (Phase, Decision) {
+        let mut log = FrameLog::new(input.now_s, "approach");
+        let frame = input.frame;
+        if frame.validate().is_err() {
+            ctx.log.push(log);
+            return self.no_grasp(input, ctx);
+        }
+        let intr = frame.intrinsics;
+        // Depth at the previous grasp first: once it is invalid the synthesiser's output is
+        // meaningless and the grasp from the last valid frame is what counts.
+        if let Some((_, _, uv)) = self.last_grasp {
+            let v = self.validity(input, ctx, &uv);
+            log.object_depth_m = v.object_depth_m;
+            if !v.valid {
+                ctx.log.push(log);
+                return self.depth_lost(input, ctx);
+            }
+        }
+        let grasp = ctx
+            .synthesizer
+            .grasp_maps(&frame.depth, &intr)
+            .ok()
+            .and_then(|maps| {
+                self.tracker
+                    .track(&maps, &intr, self.range_m)
+                    .ok()
+                    .flatten()
+            });
+        let usable = |g: &Grasp| {
+            g.quality >= ctx.cfg.min_grasp_quality && g.cam_P_s.coords.iter().all(|c| c.is_finite())
+        };
+        let Some(grasp) = grasp.filter(usable) else {
+            ctx.log.push(log);
+            return self.no_grasp(input, ctx);
+        };
+        let v = self.validity(input, ctx, &grasp.image_uv_px);
+        log.object_depth_m = v.object_depth_m;
+        if !v.valid {
+            ctx.log.push(log);
+            return self.depth_lost(input, ctx);
+        }
+        self.no_grasp_since_s = None;
+        self.range_m = grasp.cam_P_s.z;
+        let base_T_cam = input.base_T_cam(&ctx.ee_T_cam);
+        let Some(base_T_grasp) = self.base_T_grasp(&grasp, &base_T_cam, input, ctx) else {
+            ctx.log.push(log);
+            return self.no_grasp(input, ctx);
+        };
+        self.last_grasp = Some((base_T_grasp, grasp.width_m, grasp.image_uv_px));
+        let g = base_T_grasp.translation.vector;
+        log.grasp = Some(GraspLog {
+            uv_px: [grasp.image_uv_px.x, grasp.image_uv_px.y],
+            theta_rad: grasp.theta_rad,
+            width_m: grasp.width_m,
+            quality: grasp.quality,
+            base_goal_m: [g.x, g.y, g.z],
+            base_goal_yaw_rad: yaw_of_y(&base_T_grasp),
+            base_hand_yaw_rad: yaw_of_y(&input.base_T_ee),
+        });
+        let mut twist = pbvs_camera_velocity(
+            &input.base_T_ee,
+            &ctx.ee_T_cam,
+            &base_T_grasp,
+            &ctx.cfg.pbvs_gains,
+        );
+        if ctx.cfg.controller == ControllerKind::SwitchingFf {
+            self.velocity.update(
+                input.now_s,
+                base_T_grasp.translation.vector,
+                ctx.cfg.ff_smoothing,
+            );
+            twist.linear_m_s += self.velocity.base_velocity_m_s;
+        }
+        if v.object_depth_m
+            .is_some_and(|d| d <= ctx.cfg.feature_range_m)
+        {
+            self.record_features(input, ctx, &base_T_cam, &base_T_grasp, grasp.width_m);
+        }
+        self.last_twist = twist;
+        log.base_twist = twist_array(&twist);
+        ctx.log.push(log);
+        (Phase::Approach(self), Decision::moving(twist))
+    }
+
+    fn validity(&self, input: &FrameInput<'_>, ctx: &Ctx, uv: &Point2<f64>) -> DepthValidity {
+        let c = &ctx.cfg;
+        depth_validity(
+            &input.frame.depth,
+            uv,
+            c.depth_window_px,
+            c.min_valid_range_m,
+            c.max_invalid_depth_fraction,
+        )
+    }
+
+    /// The grasp as an end-effector pose in the base frame: the surface point lifted from the
+    /// camera frame, and the image jaw axis carried onto the horizontal plane through it (a
+    /// tilted camera foreshortens image angles, so the axis is intersected, not rotated).
+    fn base_T_grasp(
+        &self,
+        g: &Grasp,
+        base_T_cam: &Isometry3<f64>,
+        input: &FrameInput<'_>,
+        ctx: &Ctx,
+    ) -> Option<Isometry3<f64>> {
+        let base_P_s = base_T_cam * g.cam_P_s;
+        let axis = g.cam_jaw_axis();
+        let uv2 = g.image_uv_px + nalgebra::Vector2::new(axis.x, axis.y) * 10.0;
+        let ray = base_T_cam.rotation * input.frame.intrinsics.pixel_ray(uv2.x, uv2.y);
+        if ray.z.abs() < 1e-9 {
+            return None;
+        }
+        let t = (base_P_s.z - base_T_cam.translation.z) / ray.z;
+        let base_P_2 = base_T_cam.translation.vector + ray * t;
+        let base_axis = base_P_2 - base_P_s.coords;
+        let floor = ctx.cfg.shaper.workspace.floor_z_m;
+        grasp_pose(
+            &base_P_s,
+            &base_axis,
+            &input.base_T_ee,
+            ctx.cfg.grasp_depth_below_surface_m,
+            floor,
+        )
+    }
+
+    /// Θ with depth on the object (pixels above the table), with a quota inside the goal view's
+    /// footprint so the features that will be seen at the goal are among those kept.
+    fn record_features(
+        &mut self,
+        input: &FrameInput<'_>,
+        ctx: &mut Ctx,
+        base_T_cam: &Isometry3<f64>,
+        base_T_grasp: &Isometry3<f64>,
+        width_m: f64,
+    ) {
+        let intr = input.frame.intrinsics;
+        let cam_T_base = base_T_cam.inverse();
+        let up = Unit::new_normalize(cam_T_base.rotation * Vector3::z());
+        let table_point = cam_T_base * nalgebra::Point3::new(0.0, 0.0, ctx.cfg.table_height_m);
+        let mask = MaskRule::AboveTable {
+            cam_normal: up,
+            offset_m: up.dot(&table_point.coords),
+            min_height_m: 0.004,
+        };
+        let cam_T_grasp = cam_T_base * base_T_grasp;
+        let cam_T_goal = desired_camera_pose(&cam_T_grasp, &ctx.ee_T_cam);
+        let footprint = goal_footprint(&intr, &cam_T_goal, cam_T_grasp.translation.z.max(0.05));
+        let input_x = ExtractionInput {
+            image: &input.frame.color,
+            depth: Some(&input.frame.depth),
+            intrinsics: &intr,
+            mask,
+            roi: None,
+            scale: 1.0,
+            goal_footprint: footprint.as_ref().map(|q| &q[..]),
+        };
+        if let Ok((theta, _)) =
+            extract_features(ctx.detector.as_mut(), &ctx.cfg.extraction, &input_x)
+        {
+            let with_depth = theta.features.iter().filter(|f| f.z_m.is_some()).count();
+            if with_depth >= ctx.cfg.min_features {
+                self.last_valid = Some(ValidDepthFrame {
+                    theta,
+                    base_T_cam: *base_T_cam,
+                    base_T_grasp: *base_T_grasp,
+                    width_m,
+                    intrinsics: intr,
+                });
+            }
+        }
+    }
+
+    /// Depth became invalid: hand over to IBVS (or, for the baseline, freeze the grasp).
+    fn depth_lost(self, input: &FrameInput<'_>, ctx: &mut Ctx) -> (Phase, Decision) {
+        let baseline = ctx.cfg.controller == ControllerKind::PbvsOpenLoop;
+        match (self.last_valid, self.last_grasp) {
+            (Some(valid), _) if !baseline => {
+                Handover::new(valid, self.last_twist, self.velocity).step(input, ctx)
+            }
+            (_, Some((base_T_grasp, width_m, _))) => {
+                let why = if baseline {
+                    "depth-only baseline"
+                } else {
+                    "no features were recorded with depth"
+                };
+                OpenLoop::new(base_T_grasp, width_m, why).step(input, ctx)
+            }
+            (Some(valid), None) => {
+                OpenLoop::new(valid.base_T_grasp, valid.width_m, "depth-only baseline")
+                    .step(input, ctx)
+            }
+            (None, None) => (
+                Phase::Done(Outcome::Aborted(AbortReason::NoGrasp)),
+                Decision::stop(),
+            ),
+        }
+    }
+
+    fn no_grasp(mut self, input: &FrameInput<'_>, ctx: &mut Ctx) -> (Phase, Decision) {
+        let since = *self.no_grasp_since_s.get_or_insert(input.now_s);
+        if input.now_s - since >= ctx.cfg.no_grasp_timeout_s {
+            return (
+                Phase::Done(Outcome::Aborted(AbortReason::NoGrasp)),
+                Decision::stop(),
+            );
+        }
+        self.last_twist = Twist::ZERO;
+        (Phase::Approach(self), Decision::hold())
+    }
+}
+
+/// Heading of a frame's y axis (the closing axis) in the base x–y plane.
+fn yaw_of_y(t: &Isometry3<f64>) -> f64 {
+    let y = t.rotation * Vector3::y();
+    y.y.atan2(y.x)
+}

@@ -1,0 +1,177 @@
+//! `vsgrasp sim`: one grasp trial on the simulated world, with a JSON summary (what the
+//! controller saw, and the simulator's ground truth beside it).
+
+use crate::config::{ControllerConfig, ControllerKind};
+use crate::grasp::{AntipodalConfig, AntipodalSynthesizer, GgCnnSynthesizer, GraspSynthesizer};
+use crate::machine::Ctx;
+use crate::perception::features::make_detector;
+use crate::trial::{run_trial, TrialSummary, TrialTiming};
+use serde::Serialize;
+use sim_hal::{GraspVerdict, SimConfig, SimWorld};
+use std::path::PathBuf;
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct SimArgs {
+    /// Object to grasp (tea_box, soup_can, cube, wallet, mug, soap_box, pill_bottle, sponge,
+    /// white_block).
+    #[arg(long, default_value = "tea_box")]
+    pub object: String,
+    /// Peak planar speed of the object (m/s); 0 = static.
+    #[arg(long, default_value_t = 0.0)]
+    pub speed: f64,
+    /// Seed of the scene, textures, motion and noise.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    #[arg(long, value_enum, default_value_t = ControllerKind::Switching)]
+    pub controller: ControllerKind,
+    /// Perception latency from exposure to command (ms).
+    #[arg(long, default_value_t = 33.3)]
+    pub latency_ms: f64,
+    /// GG-CNN weights (safetensors); without them the weight-free antipodal synthesiser runs.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// Controller configuration (TOML); defaults otherwise.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Write an annotated frame strip (every 5th frame: matched features, goal features, state)
+    /// as PNGs into this folder.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Write the per-frame log (state, object depth, feature error, matches, twist) as JSON.
+    #[arg(long)]
+    pub log: Option<PathBuf>,
+}
+
+/// A trial's controller summary with the simulator's ground truth.
+#[derive(Debug, Clone, Serialize)]
+pub struct SimTrialReport {
+    pub object: String,
+    pub seed: u64,
+    pub speed_m_s: f64,
+    pub controller: &'static str,
+    #[serde(flatten)]
+    pub summary: TrialSummary,
+    /// Ground truth: did the object end up in the hand, and why not.
+    pub truth_held: bool,
+    pub truth_grasp_verdict: Option<GraspVerdict>,
+    /// Ground truth from the sim: the arm's actual motion and the limits it checked.
+    pub truth: sim_hal::world::TruthStats,
+}
+
+/// Build the synthesiser the user asked for.
+pub fn synthesizer(weights: Option<&PathBuf>) -> Result<Box<dyn GraspSynthesizer>, String> {
+    Ok(match weights {
+        Some(p) => {
+            Box::new(GgCnnSynthesizer::load(p).map_err(|e| format!("{e} (check --weights)"))?)
+        }
+        // The classical detector has no training-set scale to respect: let it see the whole
+        // image height so an object anywhere in the zone is found from the start pose.
+        None => Box::new(AntipodalSynthesizer::new(AntipodalConfig {
+            crop_size_px: 480,
+            crop_offset_px: (0, 0),
+            ..AntipodalConfig::default()
+        })),
+    })
+}
+
+/// The simulated world for a trial of `object` moving at `speed_m_s`.
+pub fn sim_config(object: &str, seed: u64, speed_m_s: f64) -> SimConfig {
+    let mut cfg = SimConfig {
+        seed,
+        object: object.to_string(),
+        ..SimConfig::default()
+    };
+    cfg.motion.max_speed_m_s = speed_m_s;
+    // Pushed objects also turn a little: 3 rad per metre travelled at the peak.
+    cfg.motion.max_yaw_rate_rad_s = 3.0 * speed_m_s;
+    cfg
+}
+
+/// Run one trial and report it.
+pub fn run_sim_trial(
+    sim: SimConfig,
+    mut cfg: ControllerConfig,
+    controller: ControllerKind,
+    latency_s: f64,
+    synthesizer: Box<dyn GraspSynthesizer>,
+    observer: Option<crate::trial::FrameObserver<'_>>,
+) -> Result<(SimTrialReport, Ctx), String> {
+    cfg.controller = controller;
+    cfg.table_height_m = sim.table_height_m;
+    cfg.validate()?;
+    let (object, seed, speed) = (sim.object.clone(), sim.seed, sim.motion.max_speed_m_s);
+    let mut world = SimWorld::new(sim)?;
+    let detector = make_detector(&cfg.extraction.detector).map_err(|e| e.to_string())?;
+    let mut ctx = Ctx {
+        ee_T_cam: world.ee_T_cam(),
+        cfg,
+        synthesizer,
+        detector,
+        log: Vec::new(),
+    };
+    let timing = TrialTiming {
+        latency_s,
+        ..TrialTiming::default()
+    };
+    let summary = run_trial(&mut world, &mut ctx, &timing, observer).map_err(|e| e.to_string())?;
+    let report = SimTrialReport {
+        object,
+        seed,
+        speed_m_s: speed,
+        controller: controller.name(),
+        summary,
+        truth_held: world.object_held(),
+        truth_grasp_verdict: world.grasp_verdict(),
+        truth: world.stats().clone(),
+    };
+    Ok((report, ctx))
+}
+
+pub fn run(args: &SimArgs) -> Result<(), String> {
+    if !(args.speed.is_finite() && (0.0..=0.5).contains(&args.speed)) {
+        return Err(format!("--speed {} must be in [0, 0.5] m/s", args.speed));
+    }
+    if !(args.latency_ms.is_finite() && (0.0..=500.0).contains(&args.latency_ms)) {
+        return Err(format!(
+            "--latency-ms {} must be in [0, 500]",
+            args.latency_ms
+        ));
+    }
+    let cfg = match &args.config {
+        Some(p) => ControllerConfig::load(p)?,
+        None => ControllerConfig::default(),
+    };
+    let synth = synthesizer(args.weights.as_ref())?;
+    let sim = sim_config(&args.object, args.seed, args.speed);
+    let mut strip = args
+        .out
+        .as_ref()
+        .map(|d| crate::viz::FrameStrip::new(d, 5))
+        .transpose()?;
+    let mut write_errors = Vec::new();
+    let mut obs = |f: &hal::RgbdFrame, l: &crate::machine::FrameLog| {
+        if let Some(s) = strip.as_mut() {
+            if let Err(e) = s.push(f, l) {
+                write_errors.push(e);
+            }
+        }
+    };
+    let (report, ctx) = run_sim_trial(
+        sim,
+        cfg,
+        args.controller,
+        args.latency_ms / 1000.0,
+        synth,
+        Some(&mut obs),
+    )?;
+    if let Some(e) = write_errors.first() {
+        return Err(e.clone());
+    }
+    if let Some(path) = &args.log {
+        let text = serde_json::to_string_pretty(&ctx.log).map_err(|e| e.to_string())?;
+        std::fs::write(path, text).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+    }
+    let json = serde_json::to_string_pretty(&report).map_err(|e| e.to_string())?;
+    println!("{json}");
+    Ok(())
+}
