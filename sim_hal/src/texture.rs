@@ -395,9 +395,9 @@ pub fn generate(
                     x += bw + rng.gen_range(0.3..1.2) * mm;
                 }
             }
-            for _ in 0..(area_cm2 * 0.1).ceil() as usize + 2 {
+            for _ in 0..(area_cm2 * 0.3).ceil() as usize + 2 {
                 let (x, y) = (rng.gen_range(0.0..w as f64), rng.gen_range(0.0..h as f64));
-                let s = rng.gen_range(2.0..6.0) * mm;
+                let s = rng.gen_range(1.5..6.0) * mm;
                 let c = rand_color(&mut rng);
                 cv.fill_circle(x, y, s, c);
             }

@@ -50,7 +50,10 @@ pub struct ShaperConfig {
     pub watchdog_timeout_s: f64,
     pub workspace: Workspace,
     /// Command joint velocities (resolved by damped least squares) instead of a Cartesian twist.
+    /// Each joint is then also held to this fraction of its acceleration and jerk limits, so no
+    /// configuration (near a singularity, say) can turn a smooth twist into a joint reflex.
     pub joint_velocity_mode: bool,
+    pub joint_limit_fraction: f64,
     /// Joints brake so as to stop this far inside their limits (rad).
     pub joint_limit_margin_rad: f64,
     /// Deceleration used for joint-limit braking (rad/s²).
@@ -71,7 +74,8 @@ impl Default for ShaperConfig {
             smoothing_time_s: 0.05,
             watchdog_timeout_s: 0.05,
             workspace: Workspace::default(),
-            joint_velocity_mode: false,
+            joint_velocity_mode: true,
+            joint_limit_fraction: 0.5,
             joint_limit_margin_rad: 0.05,
             joint_brake_acc_rad_s2: 2.0,
         }
@@ -133,6 +137,12 @@ impl ShaperConfig {
                 return Err(format!("{name} = {v} must be a positive number"));
             }
         }
+        if !(self.joint_limit_fraction > 0.0 && self.joint_limit_fraction <= 1.0) {
+            return Err(format!(
+                "joint_limit_fraction = {} must be in (0, 1]",
+                self.joint_limit_fraction
+            ));
+        }
         if !(self.joint_limit_margin_rad.is_finite() && self.joint_limit_margin_rad >= 0.0) {
             return Err("joint_limit_margin_rad must be ≥ 0".into());
         }
@@ -154,6 +164,9 @@ impl ShaperConfig {
         Ok(())
     }
 }
+
+/// Time constant with which the joint command follows the resolved twist (s).
+const JOINT_TRACKING_S: f64 = 0.005;
 
 /// What the last tick did, for logs and tests.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -218,6 +231,9 @@ pub struct CommandShaper {
     cfg: ShaperConfig,
     linear: Axis3,
     angular: Axis3,
+    /// Last joint velocity and acceleration commanded (joint mode).
+    dq: [f64; DOF],
+    ddq: [f64; DOF],
     target: Option<TimedTwist>,
     stop_requested: bool,
 }
@@ -229,6 +245,8 @@ impl CommandShaper {
             cfg,
             linear: Axis3::default(),
             angular: Axis3::default(),
+            dq: [0.0; DOF],
+            ddq: [0.0; DOF],
             target: None,
             stop_requested: false,
         })
@@ -249,7 +267,9 @@ impl CommandShaper {
 
     /// Whether the commanded motion has come to rest.
     pub fn at_rest(&self) -> bool {
-        self.linear.v.norm() < 1e-6 && self.angular.v.norm() < 1e-6
+        self.linear.v.norm() < 1e-6
+            && self.angular.v.norm() < 1e-6
+            && self.dq.iter().all(|v| v.abs() < 1e-6)
     }
 
     /// One command period: take the newest target from `inbox`, shape it, and return the
@@ -293,7 +313,8 @@ impl CommandShaper {
         );
         let base_twist = Twist::new(self.linear.v, self.angular.v);
         let command = if c.joint_velocity_mode {
-            ArmCommand::JointVelocity(self.joint_velocities(&arm.q_rad, &base_twist))
+            let dq = self.joint_velocities(&arm.q_rad, &base_twist);
+            ArmCommand::JointVelocity(self.limit_joint_rates(dq, dt_s))
         } else {
             ArmCommand::EeTwist(base_twist)
         };
@@ -328,6 +349,27 @@ impl CommandShaper {
             }
         }
         limited
+    }
+
+    /// Per-joint acceleration and jerk limits on the joint command: the acceleration may move
+    /// from the last one by at most `jerk · dt`, and stays within the acceleration limit.
+    fn limit_joint_rates(&mut self, dq_des: [f64; DOF], dt: f64) -> [f64; DOF] {
+        let f = self.cfg.joint_limit_fraction;
+        for i in 0..DOF {
+            let a_max = panda::DDQ_MAX_RAD_S2[i] * f;
+            let j_step = panda::DDDQ_MAX_RAD_S3[i] * f * dt;
+            // Track the resolved velocity within a few ticks, braking early enough that the
+            // jerk limit can bring the acceleration back to zero on arrival (no overshoot).
+            let err = dq_des[i] - self.dq[i];
+            let brake = (2.0 * panda::DDDQ_MAX_RAD_S3[i] * f * err.abs()).sqrt();
+            let a_des = (err / JOINT_TRACKING_S).clamp(-brake, brake);
+            let a = a_des
+                .clamp(self.ddq[i] - j_step, self.ddq[i] + j_step)
+                .clamp(-a_max, a_max);
+            self.ddq[i] = a;
+            self.dq[i] += a * dt;
+        }
+        self.dq
     }
 
     /// Damped least-squares joint velocities, braked near the joint limits so each joint could
@@ -526,6 +568,54 @@ mod tests {
             .iter()
             .zip(panda::DQ_MAX_RAD_S.iter())
             .all(|(v, m)| v.abs() <= *m));
+    }
+
+    #[test]
+    fn joint_mode_keeps_every_joint_within_its_rate_limits() {
+        let mut s = CommandShaper::new(ShaperConfig::default()).unwrap();
+        let arm = arm_at(0.45, 0.0, 0.4);
+        let mut mb = Mailbox::new();
+        let (mut tx, mut rx) = split(&mut mb);
+        let (mut dq_prev, mut ddq_prev) = ([0.0; DOF], [0.0; DOF]);
+        for k in 0..2000 {
+            let now = k as f64 * 0.001;
+            if k % 33 == 0 {
+                // Targets that jump around: direction flips every 0.3 s.
+                let sgn = if (k / 300) % 2 == 0 { 1.0 } else { -1.0 };
+                let tw = Twist::new(
+                    Vector3::new(0.3 * sgn, -0.2, 0.1 * sgn),
+                    Vector3::new(0.5, -0.8 * sgn, 1.0),
+                );
+                tx.send(TimedTwist {
+                    base_twist: tw,
+                    issued_s: now,
+                })
+                .unwrap();
+            }
+            let (cmd, _) = s.tick(now, 0.001, &arm, &mut rx);
+            let ArmCommand::JointVelocity(dq) = cmd else {
+                panic!("joint mode")
+            };
+            for i in 0..DOF {
+                let a = (dq[i] - dq_prev[i]) / 0.001;
+                let j = (a - ddq_prev[i]) / 0.001;
+                assert!(
+                    dq[i].abs() <= panda::DQ_MAX_RAD_S[i],
+                    "joint {i} velocity {}",
+                    dq[i]
+                );
+                assert!(
+                    a.abs() <= panda::DDQ_MAX_RAD_S2[i] * 0.5 + 1e-9,
+                    "joint {i} acceleration {a}"
+                );
+                assert!(
+                    j.abs() <= panda::DDDQ_MAX_RAD_S3[i] * 0.5 + 1e-6,
+                    "joint {i} jerk {j}"
+                );
+                ddq_prev[i] = a;
+            }
+            dq_prev = dq;
+        }
     }
 
     #[test]
