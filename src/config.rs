@@ -48,6 +48,14 @@ pub enum IbvsDepth {
 pub struct ControllerConfig {
     pub controller: ControllerKind,
     pub pbvs_gains: PbvsGains,
+    /// Give the synthesiser depth measured along the table normal (as if the camera looked
+    /// straight down, GG-CNN's assumption) rather than along the tilted optical axis.
+    pub synthesizer_depth_along_normal: bool,
+    /// Smoothing of the grasp's jaw direction across frames (weight of the new one).
+    pub jaw_smoothing: f64,
+    /// Speeds the IBVS command may not exceed (scaled as a whole).
+    pub ibvs_max_linear_m_s: f64,
+    pub ibvs_max_angular_rad_s: f64,
     /// Grasps of lower quality than this are no grasp at all.
     pub min_grasp_quality: f64,
     /// Paper §III-C: range data invalid once the object is within this distance (m).
@@ -109,6 +117,10 @@ impl Default for ControllerConfig {
         Self {
             controller: ControllerKind::Switching,
             pbvs_gains: PbvsGains::default(),
+            synthesizer_depth_along_normal: true,
+            jaw_smoothing: 0.3,
+            ibvs_max_linear_m_s: 0.2,
+            ibvs_max_angular_rad_s: 0.6,
             min_grasp_quality: 0.1,
             min_valid_range_m: 0.25,
             max_invalid_depth_fraction: 0.5,
@@ -175,6 +187,8 @@ impl ControllerConfig {
             ("gripper_epsilon_m", self.gripper_epsilon_m),
             ("lift_m", self.lift_m),
             ("lift_speed_m_s", self.lift_speed_m_s),
+            ("ibvs_max_linear_m_s", self.ibvs_max_linear_m_s),
+            ("ibvs_max_angular_rad_s", self.ibvs_max_angular_rad_s),
         ];
         for (name, v) in positive {
             if !(v.is_finite() && v > 0.0) {
@@ -197,6 +211,9 @@ impl ControllerConfig {
         }
         if !(0.0..=1.0).contains(&self.max_invalid_depth_fraction) {
             return Err("max_invalid_depth_fraction must be in [0, 1]".into());
+        }
+        if !(self.jaw_smoothing > 0.0 && self.jaw_smoothing <= 1.0) {
+            return Err("jaw_smoothing must be in (0, 1]".into());
         }
         if !(0.0..=1.0).contains(&self.ff_smoothing) {
             return Err("ff_smoothing must be in [0, 1]".into());

@@ -54,6 +54,8 @@ pub struct SimTrialReport {
     /// Ground truth: did the object end up in the hand, and why not.
     pub truth_held: bool,
     pub truth_grasp_verdict: Option<GraspVerdict>,
+    /// Ground truth: the object's planar pose (x, y, yaw) at the end of the trial.
+    pub truth_object_xy_yaw: [f64; 3],
     /// Ground truth from the sim: the arm's actual motion and the limits it checked.
     pub truth: sim_hal::world::TruthStats,
 }
@@ -120,6 +122,10 @@ pub fn run_sim_trial(
         speed_m_s: speed,
         controller: controller.name(),
         summary,
+        truth_object_xy_yaw: {
+            let p = world.object_pose();
+            [p.translation.x, p.translation.y, p.rotation.euler_angles().2]
+        },
         truth_held: world.object_held(),
         truth_grasp_verdict: world.grasp_verdict(),
         truth: world.stats().clone(),

@@ -42,6 +42,10 @@ pub struct TruthStats {
     pub finger_collisions: u64,
     pub frames_captured: u64,
     pub frames_dropped: u64,
+    /// Where the fingers first touched the object: the TCP and the closing axis in the object
+    /// frame (for failure analysis).
+    pub contact_tcp_in_object_m: Option<[f64; 3]>,
+    pub contact_axis_in_object: Option<[f64; 3]>,
 }
 
 /// A frame captured but not yet delivered: the state at exposure time.
@@ -501,13 +505,21 @@ impl SimWorld {
                 epsilon_m,
             } => {
                 let next = (hand.width_m - step).max(0.0);
-                match gripper::contact(
+                let obj_T_ee = self.scene.objects[0].world_T_obj.inverse() * world_T_ee;
+                let contact = gripper::contact(
                     &world_T_ee,
                     hand.width_m,
                     next,
                     &self.scene.objects[0],
                     self.knocked,
-                ) {
+                );
+                if !matches!(contact, Contact::None) && self.stats.contact_tcp_in_object_m.is_none() {
+                    let p = obj_T_ee.translation.vector;
+                    let a = obj_T_ee.rotation * Vector3::y();
+                    self.stats.contact_tcp_in_object_m = Some([p.x, p.y, p.z]);
+                    self.stats.contact_axis_in_object = Some([a.x, a.y, a.z]);
+                }
+                match contact {
                     Contact::None => {
                         hand.width_m = next;
                         if next == 0.0 {

@@ -25,6 +25,14 @@ pub fn depth_along_normal(
     out
 }
 
+/// The camera-frame point that a synthesiser reported from normal-depth input (`cam_p` on the
+/// pixel's ray at "depth" `cam_p.z` measured along `cam_down`), moved to its true place on the
+/// ray: `P = p · p_z / (p · down)`.
+pub fn point_from_normal_depth(cam_p: &nalgebra::Point3<f64>, cam_down: &Vector3<f64>) -> Option<nalgebra::Point3<f64>> {
+    let along = cam_p.coords.dot(cam_down);
+    (along > 1e-9 && cam_p.z > 0.0).then(|| nalgebra::Point3::from(cam_p.coords * (cam_p.z / along)))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -59,5 +67,12 @@ mod tests {
         for d in &flat.data_m {
             assert!((*d as f64 - 0.4).abs() < 1e-6, "{d}");
         }
+        // A synthesiser treating the flat value as Z puts the point on the right ray at the
+        // wrong distance; the correction restores the true point.
+        let (u, v) = (10.0, 40.0);
+        let true_p = intr.pixel_ray(u, v) * depth.data_m[40 * 64 + 10] as f64;
+        let reported = nalgebra::Point3::from(intr.pixel_ray(u, v) * flat.data_m[40 * 64 + 10] as f64);
+        let fixed = point_from_normal_depth(&reported, &cam_down).unwrap();
+        assert!((fixed.coords - true_p).norm() < 1e-6);
     }
 }

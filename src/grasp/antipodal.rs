@@ -544,9 +544,7 @@ impl GraspSynthesizer for AntipodalSynthesizer {
                 * anti[k * m + j] as f64
                 * flatness(slope, cfg.slope_scale);
             quality[i] = q as f32;
-            // Canvas rotations are built for the jaw (cos θ, −sin θ); the grasp convention
-            // (GG-CNN's, see `Grasp::theta_rad`) has the jaw at (cos θ, sin θ).
-            angle_rad[i] = -self.rotations[k].theta_rad as f32;
+            angle_rad[i] = self.rotations[k].theta_rad as f32;
             width_px[i] = e as f32;
         }
         let mut quality = gaussian_smooth(&quality, n, cfg.sigma_quality_px)?;
@@ -637,9 +635,9 @@ mod tests {
             );
             let off = ((g.cam_P_s.x - centre.0).powi(2) + (g.cam_P_s.y - centre.1).powi(2)).sqrt();
             assert!(off < 0.01, "{beta_deg}: {off} m off centre");
-            // Jaw across the short side: camera-frame axis (cos β, sin β) ⇔ θ = β (mod π),
+            // Jaw across the short side: camera-frame axis (cos β, sin β) ⇔ θ = −β (mod π),
             // to within half an angle step plus a pixel.
-            let err = angle_diff_mod_pi(g.theta_rad, beta);
+            let err = angle_diff_mod_pi(g.theta_rad, -beta);
             assert!(
                 err <= f64::to_radians(7.5) + 1e-9,
                 "{beta_deg}: θ {} err {err}",

@@ -294,7 +294,7 @@ fn render_map(
         );
     }
     if let Some(((c, r), theta, width)) = grasp {
-        let (dx, dy) = (theta.cos(), theta.sin()); // jaw axis in (u, v)
+        let (dx, dy) = (theta.cos(), -theta.sin()); // jaw axis in (u, v)
         let half = (width / 2.0).max(3.0);
         let mut plot = |x: f32, y: f32, col: [u8; 3]| {
             let (x, y) = (x.round(), y.round());

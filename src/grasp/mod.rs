@@ -140,13 +140,13 @@ impl GraspMaps {
 pub struct Grasp {
     /// Grasp centre in the camera frame (z forward, x right, y down), metres.
     pub cam_P_s: Point3<f64>,
-    /// Jaw-axis angle in the image plane, GG-CNN's convention as its authors compute it
-    /// (`atan2(sin, cos) / 2` of the network heads): the angle from the image +u axis (camera +x)
-    /// to the line joining the fingertips, positive towards +v (image rows grow downwards, so
-    /// positive is *clockwise as the image is displayed*). The jaw axis in the camera frame is
-    /// `(cos θ, sin θ, 0)`, camera +x rotated by **+θ about camera +z**. θ ∈ (−π/2, π/2]; θ and
-    /// θ + π are the same grasp. Checked in the sim: rotating the camera about the object leaves
-    /// the jaw axis fixed in the world only with this sign (`tests/grasp_sim.rs`).
+    /// Jaw-axis angle in the image plane, GG-CNN's convention: the angle from the image +u axis
+    /// (camera +x) to the line joining the fingertips, positive *counter-clockwise as the image
+    /// is displayed* (rows grow downwards, so a positive angle tilts the axis towards −v). The
+    /// jaw axis in the camera frame is therefore `(cos θ, −sin θ, 0)`, i.e. camera +x rotated by
+    /// **−θ about camera +z**. θ ∈ (−π/2, π/2]; θ and θ + π are the same grasp. θ is measured
+    /// in the image; with square pixels (fx = fy, as on the D415) it is also the angle in the
+    /// camera's x–y plane.
     pub theta_rad: f64,
     /// Jaw opening that spans the object at this grasp, metres.
     pub width_m: f64,
@@ -159,9 +159,9 @@ pub struct Grasp {
 }
 
 impl Grasp {
-    /// Unit jaw axis in the camera frame: `(cos θ, sin θ, 0)` (see [`Grasp::theta_rad`]).
+    /// Unit jaw axis in the camera frame: `(cos θ, −sin θ, 0)` (see [`Grasp::theta_rad`]).
     pub fn cam_jaw_axis(&self) -> Vector3<f64> {
-        Vector3::new(self.theta_rad.cos(), self.theta_rad.sin(), 0.0)
+        Vector3::new(self.theta_rad.cos(), -self.theta_rad.sin(), 0.0)
     }
 
     /// The grasp as JSON, units in the key names.
@@ -178,12 +178,12 @@ impl Grasp {
     }
 
     /// Pose of the grasp frame g in the camera frame, `cam_T_g` = (cam_P_s, roll 0, pitch 0,
-    /// yaw θ about camera z): g's x axis is the jaw axis, its z axis the camera's optical axis,
+    /// yaw −θ about camera z): g's x axis is the jaw axis, its z axis the camera's optical axis,
     /// the fingers assumed normal to the table as in the paper.
     pub fn cam_T_g(&self) -> Isometry3<f64> {
         Isometry3::from_parts(
             Translation3::from(self.cam_P_s.coords),
-            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), self.theta_rad),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), -self.theta_rad),
         )
     }
 }

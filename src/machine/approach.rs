@@ -8,6 +8,7 @@ use super::{
 use crate::config::ControllerKind;
 use crate::control::depth_validity::{depth_validity, DepthValidity};
 use crate::control::goal_footprint;
+use crate::control::vertical_depth::{depth_along_normal, point_from_normal_depth};
 use crate::control::pbvs::{desired_camera_pose, grasp_pose, pbvs_camera_velocity};
 use crate::grasp::{Grasp, GraspTracker, TrackerConfig};
 use crate::perception::features::{extract_features, ExtractionInput, MaskRule, Theta};
@@ -53,6 +54,8 @@ pub struct Approach {
     last_twist: Twist,
     no_grasp_since_s: Option<f64>,
     velocity: VelocityEstimate,
+    /// Smoothed jaw direction as a doubled-angle vector (direction modulo π).
+    jaw_doubled: Option<nalgebra::Vector2<f64>>,
 }
 
 impl Approach {
@@ -65,6 +68,7 @@ impl Approach {
             last_twist: Twist::ZERO,
             no_grasp_since_s: None,
             velocity: VelocityEstimate::default(),
+            jaw_doubled: None,
         }
     }
 
@@ -86,9 +90,18 @@ impl Approach {
                 return self.depth_lost(input, ctx);
             }
         }
+        let base_T_cam = input.base_T_cam(&ctx.ee_T_cam);
+        let cam_down = base_T_cam.rotation.inverse() * Vector3::new(0.0, 0.0, -1.0);
+        let normal_depth;
+        let synth_depth = if ctx.cfg.synthesizer_depth_along_normal {
+            normal_depth = depth_along_normal(&frame.depth, &intr, &cam_down);
+            &normal_depth
+        } else {
+            &frame.depth
+        };
         let grasp = ctx
             .synthesizer
-            .grasp_maps(&frame.depth, &intr)
+            .grasp_maps(synth_depth, &intr)
             .ok()
             .and_then(|maps| {
                 self.tracker
@@ -99,7 +112,13 @@ impl Approach {
         let usable = |g: &Grasp| {
             g.quality >= ctx.cfg.min_grasp_quality && g.cam_P_s.coords.iter().all(|c| c.is_finite())
         };
-        let Some(grasp) = grasp.filter(usable) else {
+        let grasp = grasp.filter(usable).and_then(|mut g| {
+            if ctx.cfg.synthesizer_depth_along_normal {
+                g.cam_P_s = point_from_normal_depth(&g.cam_P_s, &cam_down)?;
+            }
+            Some(g)
+        });
+        let Some(grasp) = grasp else {
             ctx.log.push(log);
             return self.no_grasp(input, ctx);
         };
@@ -111,7 +130,6 @@ impl Approach {
         }
         self.no_grasp_since_s = None;
         self.range_m = grasp.cam_P_s.z;
-        let base_T_cam = input.base_T_cam(&ctx.ee_T_cam);
         let Some(base_T_grasp) = self.base_T_grasp(&grasp, &base_T_cam, input, ctx) else {
             ctx.log.push(log);
             return self.no_grasp(input, ctx);
@@ -167,7 +185,7 @@ impl Approach {
     /// camera frame, and the image jaw axis carried onto the horizontal plane through it (a
     /// tilted camera foreshortens image angles, so the axis is intersected, not rotated).
     fn base_T_grasp(
-        &self,
+        &mut self,
         g: &Grasp,
         base_T_cam: &Isometry3<f64>,
         input: &FrameInput<'_>,
@@ -182,7 +200,7 @@ impl Approach {
         }
         let t = (base_P_s.z - base_T_cam.translation.z) / ray.z;
         let base_P_2 = base_T_cam.translation.vector + ray * t;
-        let base_axis = base_P_2 - base_P_s.coords;
+        let base_axis = self.smooth_jaw(&(base_P_2 - base_P_s.coords), ctx.cfg.jaw_smoothing);
         let floor = ctx.cfg.shaper.workspace.floor_z_m;
         grasp_pose(
             &base_P_s,
@@ -191,6 +209,20 @@ impl Approach {
             ctx.cfg.grasp_depth_below_surface_m,
             floor,
         )
+    }
+
+    /// Exponential smoothing of the jaw direction on the table plane. The direction is defined
+    /// modulo π, so the doubled angle is averaged (as a unit vector).
+    fn smooth_jaw(&mut self, base_axis: &Vector3<f64>, weight: f64) -> Vector3<f64> {
+        let phi = base_axis.y.atan2(base_axis.x);
+        let z = nalgebra::Vector2::new((2.0 * phi).cos(), (2.0 * phi).sin());
+        let s = match self.jaw_doubled {
+            Some(prev) => prev * (1.0 - weight) + z * weight,
+            None => z,
+        };
+        self.jaw_doubled = Some(s);
+        let phi_s = s.y.atan2(s.x) / 2.0;
+        Vector3::new(phi_s.cos(), phi_s.sin(), 0.0)
     }
 
     /// Θ with depth on the object (pixels above the table), with a quota inside the goal view's
