@@ -323,7 +323,6 @@ fn render_map(
 
 /// Writes quality.png, angle.png and width.png into `dir`.
 fn write_maps(dir: &Path, maps: &GraspMaps, best: Option<(usize, usize)>) -> Result<(), String> {
-    std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
     let g = best.map(|(c, r)| {
         let i = r * maps.size + c;
         ((c, r), maps.angle_rad[i], maps.width_px[i])
@@ -351,6 +350,8 @@ fn write_maps(dir: &Path, maps: &GraspMaps, best: Option<(usize, usize)>) -> Res
 /// Runs `vsgrasp grasp-maps`.
 pub fn run(args: &GraspMapsArgs) -> Result<(), String> {
     let depth = read_depth(&args.depth, args.tensor.as_deref())?;
+    std::fs::create_dir_all(&args.out)
+        .map_err(|e| format!("cannot create {}: {e}", args.out.display()))?;
     if args.preprocessed {
         return run_preprocessed(args, depth);
     }
