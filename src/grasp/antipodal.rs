@@ -407,14 +407,38 @@ impl Default for AntipodalSynthesizer {
     }
 }
 
-impl GraspSynthesizer for AntipodalSynthesizer {
-    fn grasp_maps(
-        &mut self,
+/// Stage 1 output: the window's depth and height above the table.
+#[derive(Debug, Clone)]
+pub struct HeightMap {
+    pub crop: CropWindow,
+    /// Window side in pixels.
+    pub size: usize,
+    pub depth_m: Vec<f32>,
+    /// Height above the table plane, NaN without depth.
+    pub height_m: Vec<f64>,
+    pub plane: Plane,
+    /// Window pixels higher than `min_height_m`, row-major indices.
+    pub object_px: Vec<usize>,
+}
+
+/// Stage 2 output: per angle k and object pixel j (index `k · object_px.len() + j`).
+#[derive(Debug, Clone)]
+pub struct Chords {
+    /// Chord length in pixels, 0 for none.
+    pub extent_px: Vec<u16>,
+    pub centredness: Vec<f32>,
+    pub antipodality: Vec<f32>,
+}
+
+impl AntipodalSynthesizer {
+    /// Stage 1: window, 3D points, table plane, height map and object pixels.
+    pub fn height_map(
+        &self,
         depth: &DepthImage,
         intrinsics: &Intrinsics,
-    ) -> Result<GraspMaps, GraspError> {
+    ) -> Result<HeightMap, GraspError> {
         validate_frame(depth, intrinsics)?;
-        let cfg = self.config;
+        let cfg = &self.config;
         if cfg.num_angles < 2 || !cfg.num_angles.is_multiple_of(2) || cfg.num_angles > 180 {
             return Err(GraspError::InvalidInput(format!(
                 "num_angles must be even and in 2..=180, got {}",
@@ -437,7 +461,6 @@ impl GraspSynthesizer for AntipodalSynthesizer {
                 "window smaller than 3 pixels".into(),
             ));
         }
-        // Window depth and 3D points.
         let mut depth_m = vec![f32::NAN; n * n];
         let mut points = vec![None; n * n];
         for r in 0..n {
@@ -456,44 +479,49 @@ impl GraspSynthesizer for AntipodalSynthesizer {
             return Err(GraspError::NoValidDepth);
         }
         let plane = self.table_plane(&points)?;
-        let height: Vec<f64> = points
+        let height_m: Vec<f64> = points
             .iter()
             .map(|p| p.map_or(f64::NAN, |p| plane.height_m(&p)))
             .collect();
-        let is_object: Vec<bool> = height.iter().map(|&h| h > cfg.min_height_m).collect();
+        let object_px = (0..n * n)
+            .filter(|&i| height_m[i] > cfg.min_height_m)
+            .collect();
+        Ok(HeightMap {
+            crop,
+            size: n,
+            depth_m,
+            height_m,
+            plane,
+            object_px,
+        })
+    }
 
-        // Chords at every angle, their antipodality and the pixel's place on them.
+    /// Stage 2: chords of the object mask at every angle, the pixel's centredness on each and
+    /// each chord's antipodality.
+    pub fn chords(&mut self, hm: &HeightMap, intrinsics: &Intrinsics) -> Chords {
+        let n = hm.size;
         self.ensure_rotations(n);
+        let cfg = &self.config;
         let d = canvas_side(n);
         let na = cfg.num_angles;
-        let object_px: Vec<usize> = (0..n * n).filter(|&i| is_object[i]).collect();
-        let mut quality = vec![0.0f32; n * n];
-        let mut angle_rad = vec![0.0f32; n * n];
-        let mut width_px = vec![0.0f32; n * n];
-        if object_px.is_empty() {
-            return Ok(GraspMaps {
-                size: n,
-                crop,
-                quality,
-                angle_rad,
-                width_px,
-                depth_m,
-            });
+        let m = hm.object_px.len();
+        let mut chords = Chords {
+            extent_px: vec![0u16; na * m],
+            centredness: vec![0f32; na * m],
+            antipodality: vec![0f32; na * m],
+        };
+        if m == 0 {
+            return chords;
         }
+        let mut is_object = vec![false; n * n];
+        hm.object_px.iter().for_each(|&i| is_object[i] = true);
         // Finger pad half-width in pixels at the objects' median depth.
-        let mut zs: Vec<f32> = object_px.iter().map(|&i| depth_m[i]).collect();
-        let z_med = *zs
-            .select_nth_unstable_by(object_px.len() / 2, f32::total_cmp)
-            .1 as f64;
+        let mut zs: Vec<f32> = hm.object_px.iter().map(|&i| hm.depth_m[i]).collect();
+        let z_med = *zs.select_nth_unstable_by(m / 2, f32::total_cmp).1 as f64;
         let delta = ((cfg.finger_half_width_m * intrinsics.fx_px / z_med).round() as usize).max(1);
         let mut state = vec![OUTSIDE; d * d];
         let mut first = vec![-1i16; d * d];
         let mut last = vec![-1i16; d * d];
-        // Per angle and object pixel: chord extent (0 = none), centredness, antipodality.
-        let m = object_px.len();
-        let mut extent = vec![0u16; na * m];
-        let mut centred = vec![0f32; na * m];
-        let mut anti = vec![0f32; na * m];
         for (k, rot) in self.rotations.iter().enumerate() {
             for (s, &w) in state.iter_mut().zip(&rot.to_window) {
                 *s = if w == NONE {
@@ -505,28 +533,47 @@ impl GraspSynthesizer for AntipodalSynthesizer {
                 };
             }
             row_chords(&state, d, &mut first, &mut last);
-            for (j, &i) in object_px.iter().enumerate() {
+            for (j, &i) in hm.object_px.iter().enumerate() {
                 let ci = rot.to_canvas[i] as usize;
                 let (x, y) = (ci % d, ci / d);
                 if first[ci] < 0 {
                     continue;
                 }
-                extent[k * m + j] = (last[ci] - first[ci] + 1) as u16;
-                centred[k * m + j] = centredness(x as i16, first[ci], last[ci]) as f32;
-                anti[k * m + j] =
+                chords.extent_px[k * m + j] = (last[ci] - first[ci] + 1) as u16;
+                chords.centredness[k * m + j] = centredness(x as i16, first[ci], last[ci]) as f32;
+                chords.antipodality[k * m + j] =
                     antipodality(&first, &last, d, x, y, delta, cfg.friction_coefficient) as f32;
             }
         }
+        chords
+    }
 
-        // Per pixel: the narrowest antipodal chord that fits the hand.
+    /// Stage 3: per pixel the narrowest antipodal chord that fits the hand, its quality, and
+    /// the smoothed, clipped maps.
+    pub fn select(
+        &self,
+        hm: &HeightMap,
+        chords: &Chords,
+        intrinsics: &Intrinsics,
+    ) -> Result<GraspMaps, GraspError> {
+        let cfg = &self.config;
+        let (n, na, m) = (hm.size, cfg.num_angles, hm.object_px.len());
+        if self.rotations.len() != na || chords.extent_px.len() != na * m {
+            return Err(GraspError::InvalidInput(
+                "chords do not belong to this height map and configuration".into(),
+            ));
+        }
+        let mut quality = vec![0.0f32; n * n];
+        let mut angle_rad = vec![0.0f32; n * n];
+        let mut width_px = vec![0.0f32; n * n];
         let limit_m = cfg.max_width_m - 2.0 * cfg.finger_clearance_m;
-        for (j, &i) in object_px.iter().enumerate() {
-            let z = depth_m[i] as f64;
+        for (j, &i) in hm.object_px.iter().enumerate() {
+            let z = hm.depth_m[i] as f64;
             let mut best: Option<(usize, u16)> = None;
             for (k, rot) in self.rotations.iter().enumerate() {
-                let e = extent[k * m + j];
+                let e = chords.extent_px[k * m + j];
                 if e == 0
-                    || anti[k * m + j] <= 0.0
+                    || chords.antipodality[k * m + j] <= 0.0
                     || width_px_to_m(e as f64, rot.theta_rad, z, intrinsics) > limit_m
                 {
                     continue;
@@ -538,10 +585,10 @@ impl GraspSynthesizer for AntipodalSynthesizer {
             let Some((k, e)) = best else { continue };
             let kp = (k + na / 2) % na;
             let (r, c) = (i / n, i % n);
-            let slope = surface_slope(&height, n, r, c, z, intrinsics);
-            let q = centred[k * m + j] as f64
-                * centred[kp * m + j] as f64
-                * anti[k * m + j] as f64
+            let slope = surface_slope(&hm.height_m, n, r, c, z, intrinsics);
+            let q = chords.centredness[k * m + j] as f64
+                * chords.centredness[kp * m + j] as f64
+                * chords.antipodality[k * m + j] as f64
                 * flatness(slope, cfg.slope_scale);
             quality[i] = q as f32;
             angle_rad[i] = self.rotations[k].theta_rad as f32;
@@ -551,12 +598,24 @@ impl GraspSynthesizer for AntipodalSynthesizer {
         clip_quality(&mut quality, 1.0 - 1e-3);
         Ok(GraspMaps {
             size: n,
-            crop,
+            crop: hm.crop,
             quality,
             angle_rad,
             width_px,
-            depth_m,
+            depth_m: hm.depth_m.clone(),
         })
+    }
+}
+
+impl GraspSynthesizer for AntipodalSynthesizer {
+    fn grasp_maps(
+        &mut self,
+        depth: &DepthImage,
+        intrinsics: &Intrinsics,
+    ) -> Result<GraspMaps, GraspError> {
+        let hm = self.height_map(depth, intrinsics)?;
+        let chords = self.chords(&hm, intrinsics);
+        self.select(&hm, &chords, intrinsics)
     }
 }
 
