@@ -3,9 +3,10 @@
 //! layer with TensorFlow's `padding='same'`.
 //!
 //! Implementation: planar (channel, row, column) f32 tensors; each convolution is an im2col
-//! copy followed by one single-threaded SGEMM from `matrixmultiply`; each transposed
-//! convolution is split into its stride² sub-pixel phases, each of which is an ordinary
-//! stride-1 convolution with a sub-kernel (no multiply by inserted zeros).
+//! copy followed by one single-threaded SGEMM; each transposed convolution is split into its
+//! stride² sub-pixel phases, each an ordinary stride-1 correlation with a sub-kernel over the
+//! same input windows, so all phases run as one GEMM with the phases stacked as rows (no
+//! multiply by inserted zeros, one im2col per layer).
 //!
 //! Weights come from a safetensors file in the layout of the Keras HDF5 file (names
 //! `<layer>/<layer>/kernel` and `.../bias`, kernels H,W,in,out for convolutions and H,W,out,in
@@ -43,26 +44,19 @@ struct Conv {
     b: Vec<f32>,
 }
 
-/// One sub-pixel phase of a transposed convolution: the output pixels o with
-/// `(o + pad) mod s = r` receive only the kernel taps `r, r + s, r + 2s, …`.
-#[derive(Debug, Clone)]
-struct Phase {
-    ry: usize,
-    rx: usize,
-    jy: usize,
-    jx: usize,
-    /// `[out][in][jy][jx]`, tap (jy, jx) is kernel element (ry + jy s, rx + jx s).
-    w: Vec<f32>,
-}
-
-/// One transposed-convolution layer.
+/// One transposed-convolution layer. Output pixel o with `(o + pad) mod s = r` (its sub-pixel
+/// phase r) receives only the kernel taps `r, r + s, r + 2s, …`; the weights are stored as one
+/// stacked GEMM LHS `[(ry, rx, out)][(in, a, b)]` whose row block (ry, rx) holds tap
+/// (ry + a s, rx + b s), zero where that lies outside the kernel.
 #[derive(Debug, Clone)]
 struct ConvT {
     cin: usize,
     cout: usize,
     k: usize,
     s: usize,
-    phases: Vec<Phase>,
+    /// Taps per phase and axis, `ceil(k / s)`.
+    j: usize,
+    w: Vec<f32>,
     b: Vec<f32>,
 }
 
@@ -96,7 +90,7 @@ pub struct GgCnn {
     /// The four 2×2 heads stacked as one 4-output convolution: pos, cos, sin, width.
     heads: Conv,
     cols: Vec<f32>,
-    phase_out: Vec<f32>,
+    stacked: Vec<f32>,
     acts: [Tensor; 7],
 }
 
@@ -151,55 +145,114 @@ fn conv_from_hwio(hwio: &[f32], cin: usize, cout: usize, k: usize) -> Vec<f32> {
     w
 }
 
-/// Keras Conv2DTranspose kernel `[kh][kw][out][in]` → one `[out][in][jy][jx]` sub-kernel per
-/// sub-pixel phase (ry, rx) ∈ [0, s)².
-fn phases_from_hwoi(hwoi: &[f32], cin: usize, cout: usize, k: usize, s: usize) -> Vec<Phase> {
-    let mut phases = Vec::with_capacity(s * s);
+/// Keras Conv2DTranspose kernel `[kh][kw][out][in]` → the phase-stacked GEMM LHS of
+/// [`ConvT`]; returns `(j, w)`.
+fn stack_phases(hwoi: &[f32], cin: usize, cout: usize, k: usize, s: usize) -> (usize, Vec<f32>) {
+    let j = k.div_ceil(s);
+    let kdim = cin * j * j;
+    let mut w = vec![0.0; s * s * cout * kdim];
     for ry in 0..s {
         for rx in 0..s {
-            let jy = (k - ry).div_ceil(s);
-            let jx = (k - rx).div_ceil(s);
-            let mut w = vec![0.0; cout * cin * jy * jx];
             for co in 0..cout {
                 for ci in 0..cin {
-                    for a in 0..jy {
-                        for b in 0..jx {
+                    for a in 0..j {
+                        for b in 0..j {
                             let (kh, kw) = (ry + a * s, rx + b * s);
-                            w[((co * cin + ci) * jy + a) * jx + b] =
-                                hwoi[((kh * k + kw) * cout + co) * cin + ci];
+                            if kh < k && kw < k {
+                                w[((ry * s + rx) * cout + co) * kdim + (ci * j + a) * j + b] =
+                                    hwoi[((kh * k + kw) * cout + co) * cin + ci];
+                            }
                         }
                     }
                 }
             }
-            phases.push(Phase { ry, rx, jy, jx, w });
         }
     }
-    phases
+    (j, w)
 }
 
-/// `C[m×n] = A[m×k] · B[k×n]` (+ `C` when `accumulate`), all row-major with the given row
-/// strides; one thread.
-#[allow(clippy::too_many_arguments)]
+/// `C[m×n] = A[m×k] · B[k×n]`, all row-major, C with row stride `ldc`; one thread
+/// (`gemm` crate, runtime-dispatched to AVX-512/AVX2/SSE kernels).
 fn sgemm(m: usize, k: usize, n: usize, a: &[f32], b: &[f32], c: &mut [f32], ldc: usize) {
     assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= (m - 1) * ldc + n);
+    // gemm's strides are (column, row): A row-major is (1, k), B (1, n), C (1, ldc).
     // SAFETY: the assertion above keeps every index the kernel touches inside the slices.
     unsafe {
-        matrixmultiply::sgemm(
-            m,
-            k,
-            n,
-            1.0,
-            a.as_ptr(),
-            k as isize,
-            1,
-            b.as_ptr(),
-            n as isize,
-            1,
-            0.0,
-            c.as_mut_ptr(),
-            ldc as isize,
-            1,
-        );
+        if m < 8 {
+            // Few rows (the heads): compute Cᵀ = Bᵀ Aᵀ so the long side runs down the kernel.
+            gemm::gemm(
+                n,
+                m,
+                k,
+                c.as_mut_ptr(),
+                ldc as isize,
+                1,
+                false,
+                b.as_ptr(),
+                n as isize,
+                1,
+                a.as_ptr(),
+                k as isize,
+                1,
+                0.0,
+                1.0,
+                false,
+                false,
+                false,
+                gemm::Parallelism::None,
+            );
+        } else {
+            gemm::gemm(
+                m,
+                n,
+                k,
+                c.as_mut_ptr(),
+                1,
+                ldc as isize,
+                false,
+                a.as_ptr(),
+                1,
+                k as isize,
+                b.as_ptr(),
+                1,
+                n as isize,
+                0.0,
+                1.0,
+                false,
+                false,
+                false,
+                gemm::Parallelism::None,
+            );
+        }
+    }
+}
+
+/// Largest im2col block in floats (512 KiB): written once and read at once by the GEMM's
+/// packing, it should not leave the L2 cache.
+const COLS_TILE_FLOATS: usize = 1 << 17;
+
+/// One im2col row segment: `dst[o] = src[o·s + off]` where that index is inside `src`, else 0
+/// (the zero padding).
+fn gather_row(dst: &mut [f32], src: &[f32], s: usize, off: isize) {
+    let (n, w, si) = (dst.len() as isize, src.len() as isize, s as isize);
+    // Valid o: 0 ≤ o·s + off ≤ w − 1.
+    let lo = if off >= 0 { 0 } else { (-off + si - 1) / si }.min(n);
+    let hi = if w - 1 - off < 0 {
+        0
+    } else {
+        (w - 1 - off) / si + 1
+    }
+    .clamp(lo, n);
+    let (lo, hi) = (lo as usize, hi as usize);
+    dst[..lo].fill(0.0);
+    dst[hi..].fill(0.0);
+    let start = (lo as isize * si + off) as usize;
+    if s == 1 {
+        dst[lo..hi].copy_from_slice(&src[start..start + (hi - lo)]);
+    } else {
+        for (i, d) in dst[lo..hi].iter_mut().enumerate() {
+            *d = src[start + i * s];
+        }
     }
 }
 
@@ -210,8 +263,8 @@ fn conv2d_same(x: &Tensor, conv: &Conv, relu: bool, cols: &mut Vec<f32>, out: &m
     let (wo, pad_x) = tf_same_padding(x.w, conv.k, conv.s);
     let (k, s) = (conv.k, conv.s);
     let kdim = conv.cin * k * k;
-    // Tile over output rows so the im2col buffer stays about 4 MB.
-    let rows_per_tile = (1 << 20) / (kdim * wo).max(1);
+    // Tile over output rows so the im2col block stays in the L2 cache.
+    let rows_per_tile = COLS_TILE_FLOATS / (kdim * wo).max(1);
     let rows_per_tile = rows_per_tile.clamp(1, ho);
     out.c = conv.cout;
     out.h = ho;
@@ -235,14 +288,7 @@ fn conv2d_same(x: &Tensor, conv: &Conv, relu: bool, cols: &mut Vec<f32>, out: &m
                             continue;
                         }
                         let src = &plane[iy as usize * x.w..][..x.w];
-                        for (ox, d) in dst.iter_mut().enumerate() {
-                            let ix = (ox * s + kw) as isize - pad_x as isize;
-                            *d = if ix >= 0 && (ix as usize) < x.w {
-                                src[ix as usize]
-                            } else {
-                                0.0
-                            };
-                        }
+                        gather_row(dst, src, s, kw as isize - pad_x as isize);
                     }
                 }
             }
@@ -274,17 +320,19 @@ fn bias_activation(t: &mut Tensor, bias: &[f32], relu: bool) {
 
 /// Transposed convolution with TensorFlow 'same' padding (the gradient of a 'same' convolution
 /// from `in·s` samples to `in`): output `in·s`, and output o collects input i through kernel tap
-/// `kk = o + pad − i s`, where `pad` is the forward convolution's leading padding. Grouping the
-/// outputs by phase `r = (o + pad) mod s`, each group is a stride-1 correlation of the input
-/// with taps `r + j s`, at input `q − j` for `q = (o + pad) div s`.
+/// `kk = o + pad − i s`, where `pad` is the forward convolution's leading padding. Writing
+/// `o + pad = q s + r`, the taps are `r + a s` at input `q − a`: for every phase r a stride-1
+/// correlation over the same input windows. So one im2col of the windows `x[q − a, q − b]`
+/// and one GEMM with all s² phases stacked as rows give every output, which is then scattered
+/// to `o = q s + r − pad` (bias, ReLU).
 fn conv2d_transpose_same(
     x: &Tensor,
     layer: &ConvT,
     cols: &mut Vec<f32>,
-    phase_out: &mut Vec<f32>,
+    stacked: &mut Vec<f32>,
     out: &mut Tensor,
 ) {
-    let (s, k) = (layer.s, layer.k);
+    let (s, k, j) = (layer.s, layer.k, layer.j);
     let (ho, wo) = (x.h * s, x.w * s);
     let (_, pad_y) = tf_same_padding(ho, k, s);
     let (_, pad_x) = tf_same_padding(wo, k, s);
@@ -292,59 +340,61 @@ fn conv2d_transpose_same(
     out.h = ho;
     out.w = wo;
     out.data.resize(layer.cout * ho * wo, 0.0);
-    for ph in &layer.phases {
-        // Output coordinates of this phase: o = q s + r − pad for the q that land in [0, out).
-        let qs = |r: usize, pad: usize, len: usize| -> (usize, usize) {
-            let q0 = pad.saturating_sub(r).div_ceil(s);
-            let q1 = (len - 1 + pad - r) / s; // inclusive; r ≤ pad + len − 1 always here
-            (q0, q1 + 1)
-        };
-        let (qy0, qy1) = qs(ph.ry, pad_y, ho);
-        let (qx0, qx1) = qs(ph.rx, pad_x, wo);
-        let (ny, nx) = (qy1 - qy0, qx1 - qx0);
-        let n = ny * nx;
-        let kdim = layer.cin * ph.jy * ph.jx;
+    // The q grid covering every output: q ∈ [0, (len − 1 + pad) / s].
+    let (qh, qw) = ((ho - 1 + pad_y) / s + 1, (wo - 1 + pad_x) / s + 1);
+    let kdim = layer.cin * j * j;
+    let m = s * s * layer.cout;
+    // Tile over q rows so the im2col block stays in the L2 cache.
+    let rows_per_tile = (COLS_TILE_FLOATS / (kdim * qw)).clamp(1, qh);
+    let mut ty0 = 0;
+    while ty0 < qh {
+        let ty1 = (ty0 + rows_per_tile).min(qh);
+        let n = (ty1 - ty0) * qw;
         cols.resize(kdim * n, 0.0);
         for ci in 0..layer.cin {
             let plane = &x.data[ci * x.h * x.w..(ci + 1) * x.h * x.w];
-            for a in 0..ph.jy {
-                for b in 0..ph.jx {
-                    let row = &mut cols[((ci * ph.jy + a) * ph.jx + b) * n..][..n];
-                    for (yi, qy) in (qy0..qy1).enumerate() {
-                        let dst = &mut row[yi * nx..][..nx];
+            for a in 0..j {
+                for b in 0..j {
+                    let row = &mut cols[((ci * j + a) * j + b) * n..][..n];
+                    for (yi, qy) in (ty0..ty1).enumerate() {
+                        let dst = &mut row[yi * qw..][..qw];
                         let iy = qy as isize - a as isize;
                         if iy < 0 || iy >= x.h as isize {
                             dst.fill(0.0);
                             continue;
                         }
-                        let src = &plane[iy as usize * x.w..][..x.w];
-                        for (xi, d) in dst.iter_mut().enumerate() {
-                            let ix = (qx0 + xi) as isize - b as isize;
-                            *d = if ix >= 0 && (ix as usize) < x.w {
-                                src[ix as usize]
-                            } else {
-                                0.0
-                            };
+                        gather_row(dst, &plane[iy as usize * x.w..][..x.w], 1, -(b as isize));
+                    }
+                }
+            }
+        }
+        stacked.resize(m * n, 0.0);
+        sgemm(m, kdim, n, &layer.w, &cols[..kdim * n], stacked, n);
+        for ry in 0..s {
+            for rx in 0..s {
+                // Valid q along x: 0 ≤ q s + rx − pad_x < wo.
+                let qx0 = pad_x.saturating_sub(rx).div_ceil(s);
+                let qx1 = ((wo - 1 + pad_x - rx) / s + 1).min(qw);
+                let ox0 = qx0 * s + rx - pad_x;
+                for co in 0..layer.cout {
+                    let bias = layer.b[co];
+                    let src = &stacked[((ry * s + rx) * layer.cout + co) * n..][..n];
+                    let dst = &mut out.data[co * ho * wo..(co + 1) * ho * wo];
+                    for (yi, qy) in (ty0..ty1).enumerate() {
+                        let oy = (qy * s + ry) as isize - pad_y as isize;
+                        if oy < 0 || oy >= ho as isize {
+                            continue;
+                        }
+                        let drow = &mut dst[oy as usize * wo..][..wo];
+                        let srow = &src[yi * qw + qx0..yi * qw + qx1];
+                        for (d, v) in drow[ox0..].iter_mut().step_by(s).zip(srow) {
+                            *d = (v + bias).max(0.0);
                         }
                     }
                 }
             }
         }
-        phase_out.resize(layer.cout * n, 0.0);
-        sgemm(layer.cout, kdim, n, &ph.w, &cols[..kdim * n], phase_out, n);
-        for co in 0..layer.cout {
-            let bias = layer.b[co];
-            let src = &phase_out[co * n..(co + 1) * n];
-            let dst = &mut out.data[co * ho * wo..(co + 1) * ho * wo];
-            for yi in 0..ny {
-                let oy = (qy0 + yi) * s + ph.ry - pad_y;
-                let drow = &mut dst[oy * wo..(oy + 1) * wo];
-                for xi in 0..nx {
-                    let ox = (qx0 + xi) * s + ph.rx - pad_x;
-                    drow[ox] = (src[yi * nx + xi] + bias).max(0.0);
-                }
-            }
-        }
+        ty0 = ty1;
     }
 }
 
@@ -385,12 +435,14 @@ impl GgCnn {
         };
         let convt = |(name, cin, cout, k, s): (&str, usize, usize, usize, usize)| {
             let hwoi = read_tensor(&st, &kernel(name), &[k, k, cout, cin])?;
+            let (j, w) = stack_phases(&hwoi, cin, cout, k, s);
             Ok::<_, GraspError>(ConvT {
                 cin,
                 cout,
                 k,
                 s,
-                phases: phases_from_hwoi(&hwoi, cin, cout, k, s),
+                j,
+                w,
                 b: read_tensor(&st, &bias(name), &[cout])?,
             })
         };
@@ -417,7 +469,7 @@ impl GgCnn {
                 b: head_b,
             },
             cols: Vec::new(),
-            phase_out: Vec::new(),
+            stacked: Vec::new(),
             acts: Default::default(),
         })
     }
@@ -452,7 +504,7 @@ impl GgCnn {
         a0.w = INPUT_SIZE;
         a0.data.clear();
         a0.data.extend_from_slice(input);
-        let (cols, ph) = (&mut self.cols, &mut self.phase_out);
+        let (cols, ph) = (&mut self.cols, &mut self.stacked);
         conv2d_same(a0, &self.conv1, true, cols, a1);
         conv2d_same(a1, &self.conv2, true, cols, a2);
         conv2d_same(a2, &self.conv3, true, cols, a3);
@@ -649,7 +701,7 @@ mod tests {
     #[test]
     fn im2col_conv_matches_direct_convolution() {
         for &(cin, cout, k, s, h, w) in &[
-            (1, 4, 9, 3, 20, 17),
+            (1, 9, 9, 3, 20, 17),
             (3, 5, 5, 2, 11, 12),
             (2, 3, 2, 1, 6, 7),
         ] {
@@ -690,12 +742,14 @@ mod tests {
             };
             let hwoi = pseudo_random(k * k * cout * cin, 5);
             let bias = pseudo_random(cout, 6);
+            let (j, w) = stack_phases(&hwoi, cin, cout, k, s);
             let layer = ConvT {
                 cin,
                 cout,
                 k,
                 s,
-                phases: phases_from_hwoi(&hwoi, cin, cout, k, s),
+                j,
+                w,
                 b: bias.clone(),
             };
             let (mut cols, mut ph, mut out) = (Vec::new(), Vec::new(), Tensor::default());
