@@ -1,0 +1,109 @@
+//! Grasp synthesis timings on one core: pre-processing, inference and post-processing
+//! separately and together, for GG-CNN and for the antipodal synthesiser.
+//!
+//! The matrix products are single-threaded (`gemm` with `Parallelism::None`)
+//! and OpenCV is told to use one thread. Run pinned to one core:
+//! `RAYON_NUM_THREADS=1 taskset -c 0 cargo bench -p vsgrasp --bench grasp`.
+//! GG-CNN needs the weights (`$VSGRASP_GGCNN_DIR` or `<root>/../shared/models/ggcnn/`);
+//! without them only the antipodal synthesiser is measured.
+
+use criterion::{black_box, criterion_group, criterion_main, Criterion};
+use hal::{DepthImage, Intrinsics};
+use std::path::PathBuf;
+use vsgrasp::grasp::ggcnn::{GgCnn, RawOutputs};
+use vsgrasp::grasp::postprocess::{postprocess, PostprocessConfig};
+use vsgrasp::grasp::preprocess::{preprocess, PreprocessConfig};
+use vsgrasp::grasp::{AntipodalSynthesizer, GgCnnSynthesizer, GraspSynthesizer};
+
+/// A D415 frame of a 90 × 45 × 50 mm box, rotated 30°, on a table 0.5 m away, with sensor
+/// noise and the invalid-depth shadows a RealSense leaves beside depth edges.
+fn scene(k: &Intrinsics) -> DepthImage {
+    let mut d = DepthImage::new(k.width_px, k.height_px);
+    let (table, top, beta) = (0.5f64, 0.45f64, 30f64.to_radians());
+    let mut noise = 12345u32;
+    for v in 0..k.height_px {
+        for u in 0..k.width_px {
+            let ray = k.pixel_ray(u as f64, v as f64);
+            let (x, y) = (ray.x * top - 0.01, ray.y * top + 0.01);
+            let a = x * beta.cos() + y * beta.sin();
+            let b = -x * beta.sin() + y * beta.cos();
+            noise ^= noise << 13;
+            noise ^= noise >> 17;
+            noise ^= noise << 5;
+            let n = (noise as f64 / u32::MAX as f64 - 0.5) * 0.002;
+            let z = if a.abs() <= 0.0225 && b.abs() <= 0.045 {
+                top
+            } else if a > 0.0225 && a < 0.03 && b.abs() <= 0.045 {
+                f64::NAN // shadow on one side of the box
+            } else {
+                table
+            };
+            d.data_m[(v * k.width_px + u) as usize] = (z + n) as f32;
+        }
+    }
+    d
+}
+
+fn weights() -> Option<PathBuf> {
+    let dir = std::env::var_os("VSGRASP_GGCNN_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| {
+            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/models/ggcnn")
+        });
+    let p = dir.join("ggcnn_epoch_29_weights.safetensors");
+    if p.is_file() {
+        Some(p)
+    } else {
+        println!("SKIPPED GG-CNN benchmarks: no weights at {}", p.display());
+        None
+    }
+}
+
+fn bench(c: &mut Criterion) {
+    opencv::core::set_num_threads(1).expect("OpenCV thread count");
+    let k = Intrinsics::d415_640x480();
+    let depth = scene(&k);
+
+    if let Some(path) = weights() {
+        let pre_cfg = PreprocessConfig::default();
+        let post_cfg = PostprocessConfig::default();
+        let pre = preprocess(&depth, &pre_cfg).unwrap();
+        let mut net = GgCnn::load(&path).unwrap();
+        let mut raw = RawOutputs::default();
+        net.forward_into(&pre.input, &mut raw).unwrap();
+        let mut g = c.benchmark_group("ggcnn");
+        g.bench_function("preprocess", |b| {
+            b.iter(|| preprocess(black_box(&depth), &pre_cfg).unwrap())
+        });
+        g.bench_function("inference", |b| {
+            b.iter(|| net.forward_into(black_box(&pre.input), &mut raw).unwrap())
+        });
+        g.bench_function("postprocess", |b| {
+            b.iter(|| postprocess(black_box(&raw), &pre, &post_cfg).unwrap())
+        });
+        let mut syn = GgCnnSynthesizer::load(&path).unwrap();
+        g.bench_function("synthesize", |b| {
+            b.iter(|| syn.synthesize(black_box(&depth), &k).unwrap())
+        });
+        g.finish();
+    }
+
+    let mut syn = AntipodalSynthesizer::default();
+    let hm = syn.height_map(&depth, &k).unwrap();
+    let chords = syn.chords(&hm, &k);
+    let mut g = c.benchmark_group("antipodal");
+    g.bench_function("height_map", |b| {
+        b.iter(|| syn.height_map(black_box(&depth), &k).unwrap())
+    });
+    g.bench_function("chords", |b| b.iter(|| syn.chords(black_box(&hm), &k)));
+    g.bench_function("select", |b| {
+        b.iter(|| syn.select(black_box(&hm), &chords, &k).unwrap())
+    });
+    g.bench_function("synthesize", |b| {
+        b.iter(|| syn.synthesize(black_box(&depth), &k).unwrap())
+    });
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
