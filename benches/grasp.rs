@@ -6,8 +6,13 @@
 //! `RAYON_NUM_THREADS=1 taskset -c 0 cargo bench -p vsgrasp --bench grasp`.
 //! GG-CNN needs the weights (`$VSGRASP_GGCNN_DIR` or `<root>/../shared/models/ggcnn/`);
 //! without them only the antipodal synthesiser is measured.
+//!
+//! Each benchmark runs twice: in wall time (`wall/…`) and in the thread's CPU time
+//! (`cpu/…`, `CLOCK_THREAD_CPUTIME_ID`), which leaves out the time the thread waits for a core
+//! on a machine shared with other builds.
 
-use criterion::{black_box, criterion_group, criterion_main, Criterion};
+use criterion::measurement::{Measurement, ValueFormatter, WallTime};
+use criterion::{black_box, criterion_group, criterion_main, Criterion, Throughput};
 use hal::{DepthImage, Intrinsics};
 use std::path::PathBuf;
 use vsgrasp::grasp::ggcnn::{GgCnn, RawOutputs};
@@ -44,6 +49,66 @@ fn scene(k: &Intrinsics) -> DepthImage {
     d
 }
 
+/// CPU time of the calling thread.
+fn thread_cpu_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: a valid out-pointer to a timespec on the stack.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    assert_eq!(rc, 0, "clock_gettime(CLOCK_THREAD_CPUTIME_ID) failed");
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// Criterion measurement in thread CPU time, nanoseconds.
+struct ThreadCpu;
+
+impl Measurement for ThreadCpu {
+    type Intermediate = u64;
+    type Value = u64;
+    fn start(&self) -> u64 {
+        thread_cpu_ns()
+    }
+    fn end(&self, start: u64) -> u64 {
+        thread_cpu_ns() - start
+    }
+    fn add(&self, a: &u64, b: &u64) -> u64 {
+        a + b
+    }
+    fn zero(&self) -> u64 {
+        0
+    }
+    fn to_f64(&self, v: &u64) -> f64 {
+        *v as f64
+    }
+    fn formatter(&self) -> &dyn ValueFormatter {
+        &CpuMs
+    }
+}
+
+/// Shows CPU nanoseconds as milliseconds.
+struct CpuMs;
+
+impl ValueFormatter for CpuMs {
+    fn scale_values(&self, _typical: f64, values: &mut [f64]) -> &'static str {
+        values.iter_mut().for_each(|v| *v /= 1e6);
+        "ms (cpu)"
+    }
+    fn scale_throughputs(
+        &self,
+        _typical: f64,
+        _t: &Throughput,
+        values: &mut [f64],
+    ) -> &'static str {
+        values.iter_mut().for_each(|v| *v = 1e9 / *v);
+        "runs/s (cpu)"
+    }
+    fn scale_for_machines(&self, _values: &mut [f64]) -> &'static str {
+        "ns"
+    }
+}
+
 fn weights() -> Option<PathBuf> {
     let dir = std::env::var_os("VSGRASP_GGCNN_DIR")
         .map(PathBuf::from)
@@ -59,7 +124,7 @@ fn weights() -> Option<PathBuf> {
     }
 }
 
-fn bench(c: &mut Criterion) {
+fn bench<M: Measurement>(c: &mut Criterion<M>, clock: &str) {
     opencv::core::set_num_threads(1).expect("OpenCV thread count");
     let k = Intrinsics::d415_640x480();
     let depth = scene(&k);
@@ -71,7 +136,7 @@ fn bench(c: &mut Criterion) {
         let mut net = GgCnn::load(&path).unwrap();
         let mut raw = RawOutputs::default();
         net.forward_into(&pre.input, &mut raw).unwrap();
-        let mut g = c.benchmark_group("ggcnn");
+        let mut g = c.benchmark_group(format!("{clock}/ggcnn"));
         g.bench_function("preprocess", |b| {
             b.iter(|| preprocess(black_box(&depth), &pre_cfg).unwrap())
         });
@@ -91,7 +156,7 @@ fn bench(c: &mut Criterion) {
     let mut syn = AntipodalSynthesizer::default();
     let hm = syn.height_map(&depth, &k).unwrap();
     let chords = syn.chords(&hm, &k);
-    let mut g = c.benchmark_group("antipodal");
+    let mut g = c.benchmark_group(format!("{clock}/antipodal"));
     g.bench_function("height_map", |b| {
         b.iter(|| syn.height_map(black_box(&depth), &k).unwrap())
     });
@@ -105,5 +170,18 @@ fn bench(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench);
-criterion_main!(benches);
+fn wall(c: &mut Criterion<WallTime>) {
+    bench(c, "wall");
+}
+
+fn cpu(c: &mut Criterion<ThreadCpu>) {
+    bench(c, "cpu");
+}
+
+criterion_group!(wall_benches, wall);
+criterion_group! {
+    name = cpu_benches;
+    config = Criterion::default().with_measurement(ThreadCpu);
+    targets = cpu
+}
+criterion_main!(wall_benches, cpu_benches);
