@@ -1,6 +1,8 @@
-#![allow(non_snake_case)]
+//! The `vsgrasp` command line.
+
 use clap::{Parser, Subcommand};
-use vsgrasp::grasp;
+use std::process::ExitCode;
+use vsgrasp::{grasp, sim_view};
 
 /// Closed-loop visual grasping of moving objects (Haviland, Dayoub, Corke).
 #[derive(Debug, Parser)]
@@ -12,17 +14,27 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Render the simulated world (colour + false-colour depth PNGs) from a chosen height.
+    SimView(sim_view::SimViewArgs),
     /// Run a grasp synthesiser on a saved depth image; write Q/Φ/W maps and print the best grasp.
     GraspMaps(grasp::cli::GraspMapsArgs),
 }
 
-fn main() {
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_writer(std::io::stderr)
+        .init();
     let cli = Cli::parse();
     let result = match &cli.command {
+        Command::SimView(args) => sim_view::run(args),
         Command::GraspMaps(args) => grasp::cli::run(args),
     };
-    if let Err(e) = result {
-        eprintln!("error: {e}");
-        std::process::exit(1);
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
     }
 }

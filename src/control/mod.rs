@@ -1,0 +1,10 @@
+//! The paper's control laws: PBVS towards the grasp, goal-feature prediction at Handover, IBVS
+//! to the predicted goal, and the blend that keeps velocity continuous at the switch.
+
+pub mod goal_prediction;
+pub mod ibvs;
+pub mod pbvs;
+
+pub use goal_prediction::{
+    goal_camera_pose, goal_footprint, predict_goal_features, GoalFeature, GoalPrediction,
+};
