@@ -1,5 +1,6 @@
 //! The Rust GG-CNN against TensorFlow 2.15 on the three reference cases shipped with the
-//! weights: raw head outputs must agree to max |Δ| ≤ 1e-4.
+//! weights: raw head outputs must agree to max |Δ| ≤ 1e-4; pre-processing must reproduce the
+//! reference inputs; and end to end, a thin bar must be grasped across (angle convention).
 //!
 //! The weights are not part of the repository: they are looked up in `$VSGRASP_GGCNN_DIR`, or
 //! `<project root>/../shared/models/ggcnn/`. Without them the tests print why and pass.
@@ -83,5 +84,47 @@ fn preprocessing_reproduces_the_reference_input() {
         let d = max_abs_diff(&pre.input, &want);
         println!("case{case} input: max |Δ| = {d:.3e}");
         assert!(d <= 1e-5, "case{case} input: max |Δ| = {d:e}");
+    }
+}
+
+/// End to end through pre-processing, network and post-processing: a 140 × 24 mm bar on a
+/// table seen from 0.5 m at six orientations. GG-CNN must grasp the bar across it, which also
+/// pins down the angle convention of `Grasp::theta_rad`: a bar along camera direction
+/// (cos β, sin β) needs the jaw along (−sin β, cos β), i.e. θ = atan2(−cos β, −sin β) (mod π).
+#[test]
+fn thin_bar_is_grasped_across_at_every_orientation() {
+    use hal::Intrinsics;
+    use vsgrasp::grasp::{GgCnnSynthesizer, GraspSynthesizer};
+    let Some(dir) = model_dir() else { return };
+    let k = Intrinsics::d415_640x480();
+    let mut syn = GgCnnSynthesizer::load(&dir.join("ggcnn_epoch_29_weights.safetensors")).unwrap();
+    let (table_m, top_m, y0_m) = (0.5, 0.46, 0.06);
+    for deg in [0.0f64, 30.0, 60.0, 90.0, 120.0, 150.0] {
+        let b = deg.to_radians();
+        let frame = |x: f64, y: f64| (x * b.cos() + y * b.sin(), -x * b.sin() + y * b.cos());
+        let mut depth = DepthImage::new(k.width_px, k.height_px);
+        for v in 0..k.height_px {
+            for u in 0..k.width_px {
+                let r = k.pixel_ray(u as f64, v as f64);
+                let (along, across) = frame(r.x * top_m, r.y * top_m - y0_m);
+                let on = along.abs() < 0.07 && across.abs() < 0.012;
+                depth.data_m[(v * k.width_px + u) as usize] =
+                    if on { top_m } else { table_m } as f32;
+            }
+        }
+        let (_, g) = syn.synthesize(&depth, &k).unwrap();
+        let want = (-b.cos()).atan2(-b.sin());
+        let d = (g.theta_rad - want).rem_euclid(std::f64::consts::PI);
+        let err_deg = d.min(std::f64::consts::PI - d).to_degrees();
+        let (along, across) = frame(g.cam_P_s.x, g.cam_P_s.y - y0_m);
+        println!("bar at {deg:5.1}°: θ {:+6.1}°, error {err_deg:4.1}°, centre ({along:+.3}, {across:+.3}) m", g.theta_rad.to_degrees());
+        assert!(
+            err_deg <= 25.0,
+            "bar at {deg}°: jaw {err_deg:.1}° off the bar's normal"
+        );
+        assert!(
+            along.abs() < 0.07 && across.abs() < 0.012,
+            "bar at {deg}°: grasp centre off the bar"
+        );
     }
 }
