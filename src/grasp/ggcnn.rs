@@ -178,52 +178,27 @@ fn sgemm(m: usize, k: usize, n: usize, a: &[f32], b: &[f32], c: &mut [f32], ldc:
     // gemm's strides are (column, row): A row-major is (1, k), B (1, n), C (1, ldc).
     // SAFETY: the assertion above keeps every index the kernel touches inside the slices.
     unsafe {
-        if m < 8 {
-            // Few rows (the heads): compute Cᵀ = Bᵀ Aᵀ so the long side runs down the kernel.
-            gemm::gemm(
-                n,
-                m,
-                k,
-                c.as_mut_ptr(),
-                ldc as isize,
-                1,
-                false,
-                b.as_ptr(),
-                n as isize,
-                1,
-                a.as_ptr(),
-                k as isize,
-                1,
-                0.0,
-                1.0,
-                false,
-                false,
-                false,
-                gemm::Parallelism::None,
-            );
-        } else {
-            gemm::gemm(
-                m,
-                n,
-                k,
-                c.as_mut_ptr(),
-                1,
-                ldc as isize,
-                false,
-                a.as_ptr(),
-                1,
-                k as isize,
-                b.as_ptr(),
-                1,
-                n as isize,
-                0.0,
-                1.0,
-                false,
-                false,
-                false,
-                gemm::Parallelism::None,
-            );
-        }
+        gemm::gemm(
+            m,
+            n,
+            k,
+            c.as_mut_ptr(),
+            1,
+            ldc as isize,
+            false,
+            a.as_ptr(),
+            1,
+            k as isize,
+            b.as_ptr(),
+            1,
+            n as isize,
+            0.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
     }
 }
 
@@ -305,6 +280,76 @@ fn conv2d_same(x: &Tensor, conv: &Conv, relu: bool, cols: &mut Vec<f32>, out: &m
         oy0 = oy1;
     }
     bias_activation(out, &conv.b, relu);
+}
+
+/// Stride-1 convolution whose 'same' padding is all at the end (the 2×2 heads): no im2col.
+/// Tap (kh, kw) adds `W_tap · x` with x read in place, shifted by `kh·w + kw` — one GEMM per
+/// tap over the flattened planes. Outputs whose window runs off the bottom are simply not
+/// reached (the zero padding); those whose window runs off the right edge would read the next
+/// row's first pixels, so that wrapped contribution is subtracted again.
+fn conv2d_same_s1_tail_padded(x: &Tensor, conv: &Conv, out: &mut Tensor) {
+    let (k, cin, cout) = (conv.k, conv.cin, conv.cout);
+    let hw = x.h * x.w;
+    out.c = cout;
+    out.h = x.h;
+    out.w = x.w;
+    out.data.clear();
+    out.data.resize(cout * hw, 0.0);
+    let kk = k * k;
+    for kh in 0..k {
+        for kw in 0..k {
+            let shift = kh * x.w + kw;
+            if shift >= hw {
+                continue;
+            }
+            let n = hw - shift;
+            // Cᵀ[p, co] += Σ_ci x[ci, p + shift] · W[co, ci, kh, kw], the long side down the kernel.
+            // SAFETY: the largest index read is (cin − 1)·hw + (n − 1) + shift < cin·hw, the
+            // largest weight index (cout − 1)·cin·kk + (cin − 1)·kk + kh·k + kw < cout·cin·kk,
+            // and the largest written (cout − 1)·hw + n − 1 < cout·hw.
+            unsafe {
+                gemm::gemm(
+                    n,
+                    cout,
+                    cin,
+                    out.data.as_mut_ptr(),
+                    hw as isize,
+                    1,
+                    true,
+                    x.data.as_ptr().add(shift),
+                    hw as isize,
+                    1,
+                    conv.w.as_ptr().add(kh * k + kw),
+                    (cin * kk) as isize,
+                    kk as isize,
+                    1.0,
+                    1.0,
+                    false,
+                    false,
+                    false,
+                    gemm::Parallelism::None,
+                );
+            }
+            // Undo the wrap: outputs with x + kw ≥ w that the GEMM reached.
+            for y in 0..x.h {
+                for xo in x.w.saturating_sub(kw)..x.w {
+                    let p = y * x.w + xo;
+                    if p + shift >= hw {
+                        continue;
+                    }
+                    for co in 0..cout {
+                        let wrap: f32 = (0..cin)
+                            .map(|ci| {
+                                conv.w[(co * cin + ci) * kk + kh * k + kw]
+                                    * x.data[ci * hw + p + shift]
+                            })
+                            .sum();
+                        out.data[co * hw + p] -= wrap;
+                    }
+                }
+            }
+        }
+    }
 }
 
 /// Adds the per-channel bias and applies ReLU if asked.
@@ -512,7 +557,8 @@ impl GgCnn {
         conv2d_transpose_same(a4, &self.convt2, cols, ph, a5);
         conv2d_transpose_same(a5, &self.convt3, cols, ph, a6);
         // Heads: reuse a1 as the 4-channel output buffer.
-        conv2d_same(a6, &self.heads, false, cols, a1);
+        conv2d_same_s1_tail_padded(a6, &self.heads, a1);
+        bias_activation(a1, &self.heads.b, false);
         let plane = INPUT_SIZE * INPUT_SIZE;
         for (i, dst) in [&mut raw.pos, &mut raw.cos, &mut raw.sin, &mut raw.width]
             .into_iter()
@@ -726,6 +772,34 @@ mod tests {
             let want = direct_conv(&x, &hwio, &bias, cout, k, s);
             assert_eq!((out.h, out.w), (want.h, want.w));
             assert!(max_abs_diff(&out.data, &want.data) < 1e-5, "k{k} s{s}");
+        }
+    }
+
+    #[test]
+    fn in_place_stride1_conv_matches_direct_convolution() {
+        for &(cin, cout, h, w) in &[(32, 4, 9, 11), (3, 9, 5, 4), (1, 1, 1, 3)] {
+            let k = 2;
+            assert_eq!(tf_same_padding(h, k, 1), (h, 0));
+            let x = Tensor {
+                c: cin,
+                h,
+                w,
+                data: pseudo_random(cin * h * w, 7),
+            };
+            let hwio = pseudo_random(k * k * cin * cout, 8);
+            let conv = Conv {
+                cin,
+                cout,
+                k,
+                s: 1,
+                w: conv_from_hwio(&hwio, cin, cout, k),
+                b: vec![0.0; cout],
+            };
+            let mut out = Tensor::default();
+            conv2d_same_s1_tail_padded(&x, &conv, &mut out);
+            let want = direct_conv(&x, &hwio, &vec![0.0; cout], cout, k, 1);
+            assert_eq!((out.c, out.h, out.w), (want.c, want.h, want.w));
+            assert!(max_abs_diff(&out.data, &want.data) < 1e-5, "{cin}x{h}x{w}");
         }
     }
 
