@@ -516,4 +516,54 @@ mod tests {
         let e = read_depth(Path::new("Cargo.toml"), None).unwrap_err();
         assert!(e.contains("unknown depth format"), "{e}");
     }
+
+    fn args(depth: PathBuf, out: PathBuf) -> GraspMapsArgs {
+        GraspMapsArgs {
+            depth,
+            tensor: None,
+            weights: None,
+            intrinsics: None,
+            out,
+            dump_raw: None,
+            preprocessed: false,
+        }
+    }
+
+    #[test]
+    fn run_writes_maps_for_a_png_depth_and_reports_bad_options() {
+        // A 640x480 frame in millimetres: table at 500 mm, a 60 x 40 mm box top at 450 mm.
+        let k = Intrinsics::d415_640x480();
+        let mut mm = vec![500u16; 640 * 480];
+        for v in 0..480u32 {
+            for u in 0..640u32 {
+                let r = k.pixel_ray(u as f64, v as f64);
+                if (r.x * 0.45).abs() < 0.03 && (r.y * 0.45 + 0.02).abs() < 0.02 {
+                    mm[(v * 640 + u) as usize] = 450;
+                }
+            }
+        }
+        let dir = std::env::temp_dir().join(format!("vsgrasp_cli_{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let png = dir.join("depth.png");
+        image::ImageBuffer::<image::Luma<u16>, _>::from_raw(640, 480, mm)
+            .unwrap()
+            .save(&png)
+            .unwrap();
+        let out = dir.join("maps");
+        run(&args(png.clone(), out.clone())).unwrap();
+        for f in ["quality.png", "angle.png", "width.png"] {
+            let img = image::open(out.join(f)).unwrap();
+            assert_eq!((img.width(), img.height()), (300, 300), "{f}");
+        }
+        let mut a = args(png.clone(), out.clone());
+        a.dump_raw = Some(dir.join("raw.safetensors"));
+        assert!(run(&a).unwrap_err().contains("--dump-raw needs --weights"));
+        let mut a = args(png.clone(), out.clone());
+        a.weights = Some(dir.join("missing.safetensors"));
+        assert!(run(&a).unwrap_err().contains("missing.safetensors"));
+        let mut a = args(png, out);
+        a.preprocessed = true;
+        assert!(run(&a).unwrap_err().contains("needs --weights"));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }
