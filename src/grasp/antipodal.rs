@@ -177,11 +177,17 @@ const BACKGROUND: u8 = 0;
 const OBJECT: u8 = 1;
 const OUTSIDE: u8 = 2;
 
-/// Chords along canvas rows: for every object cell, the columns where its run of object cells
-/// starts and ends (`first`, `last`); −1 for non-object cells and for runs that touch the
+/// Chords along canvas rows `rows`: for every object cell, the columns where its run of object
+/// cells starts and ends (`first`, `last`); −1 for non-object cells and for runs that touch the
 /// window's edge (their true length is unknown).
-fn row_chords(state: &[u8], d: usize, first: &mut [i16], last: &mut [i16]) {
-    for y in 0..d {
+fn row_chords(
+    state: &[u8],
+    d: usize,
+    rows: std::ops::Range<usize>,
+    first: &mut [i16],
+    last: &mut [i16],
+) {
+    for y in rows {
         let row = &state[y * d..(y + 1) * d];
         let (f, l) = (
             &mut first[y * d..(y + 1) * d],
@@ -523,7 +529,14 @@ impl AntipodalSynthesizer {
         let mut first = vec![-1i16; d * d];
         let mut last = vec![-1i16; d * d];
         for (k, rot) in self.rotations.iter().enumerate() {
-            for (s, &w) in state.iter_mut().zip(&rot.to_window) {
+            // Only the canvas rows holding object cells, and `delta` either side, are needed.
+            let (ymin, ymax) = hm.object_px.iter().fold((d, 0), |(lo, hi), &i| {
+                let y = rot.to_canvas[i] as usize / d;
+                (lo.min(y), hi.max(y))
+            });
+            let rows = ymin.saturating_sub(delta)..(ymax + delta + 1).min(d);
+            let span = rows.start * d..rows.end * d;
+            for (s, &w) in state[span.clone()].iter_mut().zip(&rot.to_window[span]) {
                 *s = if w == NONE {
                     OUTSIDE
                 } else if is_object[w as usize] {
@@ -532,7 +545,7 @@ impl AntipodalSynthesizer {
                     BACKGROUND
                 };
             }
-            row_chords(&state, d, &mut first, &mut last);
+            row_chords(&state, d, rows, &mut first, &mut last);
             for (j, &i) in hm.object_px.iter().enumerate() {
                 let ci = rot.to_canvas[i] as usize;
                 let (x, y) = (ci % d, ci / d);
@@ -783,7 +796,7 @@ mod tests {
         let mut state = vec![OUTSIDE; 81];
         state[..9].copy_from_slice(&row);
         let (mut first, mut last) = (vec![0i16; 81], vec![0i16; 81]);
-        row_chords(&state, 9, &mut first, &mut last);
+        row_chords(&state, 9, 0..9, &mut first, &mut last);
         assert_eq!(&first[..9], &[-1, -1, 2, 2, 2, -1, -1, -1, -1]);
         assert_eq!(&last[..9], &[-1, -1, 4, 4, 4, -1, -1, -1, -1]);
         assert_eq!(centredness(3, 2, 4), 1.0);
@@ -803,7 +816,7 @@ mod tests {
             }
         }
         let (mut first, mut last) = (vec![0i16; d * d], vec![0i16; d * d]);
-        row_chords(&state, d, &mut first, &mut last);
+        row_chords(&state, d, 0..d, &mut first, &mut last);
         let a = antipodality(&first, &last, d, 10, 10, 4, 0.5);
         assert!((a - (1.0 - 0.25 / 0.5)).abs() < 1e-12, "{a}");
         // Too close to the end of the faces for a pad: 0.
@@ -814,7 +827,7 @@ mod tests {
                 corner[y * d + x] = OBJECT;
             }
         }
-        row_chords(&corner, d, &mut first, &mut last);
+        row_chords(&corner, d, 0..d, &mut first, &mut last);
         assert_eq!(antipodality(&first, &last, d, 10, 5, 2, 0.5), 0.0);
     }
 
