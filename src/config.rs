@@ -53,6 +53,10 @@ pub struct ControllerConfig {
     pub synthesizer_depth_along_normal: bool,
     /// Smoothing of the grasp's jaw direction across frames (weight of the new one).
     pub jaw_smoothing: f64,
+    /// Smoothing of the grasp position in the base frame (weight of the new one), and the
+    /// largest frame-to-frame move accepted as the object moving (m).
+    pub grasp_smoothing: f64,
+    pub max_grasp_jump_m: f64,
     /// Speeds the IBVS command may not exceed (scaled as a whole).
     pub ibvs_max_linear_m_s: f64,
     pub ibvs_max_angular_rad_s: f64,
@@ -119,9 +123,11 @@ impl Default for ControllerConfig {
             pbvs_gains: PbvsGains::default(),
             synthesizer_depth_along_normal: true,
             jaw_smoothing: 0.3,
+            grasp_smoothing: 0.5,
+            max_grasp_jump_m: 0.02,
             ibvs_max_linear_m_s: 0.2,
             ibvs_max_angular_rad_s: 0.6,
-            min_grasp_quality: 0.1,
+            min_grasp_quality: 0.02,
             min_valid_range_m: 0.25,
             max_invalid_depth_fraction: 0.5,
             depth_window_px: 20,
@@ -212,8 +218,13 @@ impl ControllerConfig {
         if !(0.0..=1.0).contains(&self.max_invalid_depth_fraction) {
             return Err("max_invalid_depth_fraction must be in [0, 1]".into());
         }
-        if !(self.jaw_smoothing > 0.0 && self.jaw_smoothing <= 1.0) {
-            return Err("jaw_smoothing must be in (0, 1]".into());
+        for (name, v) in [("jaw_smoothing", self.jaw_smoothing), ("grasp_smoothing", self.grasp_smoothing)] {
+            if !(v > 0.0 && v <= 1.0) {
+                return Err(format!("{name} = {v} must be in (0, 1]"));
+            }
+        }
+        if !(self.max_grasp_jump_m.is_finite() && self.max_grasp_jump_m > 0.0) {
+            return Err("max_grasp_jump_m must be a positive number of metres".into());
         }
         if !(0.0..=1.0).contains(&self.ff_smoothing) {
             return Err("ff_smoothing must be in [0, 1]".into());

@@ -1,5 +1,6 @@
 //! Position-based visual servoing towards the synthesised grasp (paper §III-A.2).
 
+use crate::control::ibvs::cam_twist_to_base_ee_twist;
 use hal::Twist;
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
@@ -55,19 +56,33 @@ pub fn pbvs_velocity(
     Twist::new(v * k, w * k)
 }
 
-/// PBVS of the camera (the paper's `e = ᶜξ_c*`): the camera moves straight to its goal pose and
-/// turns about its own centre, which keeps the object in view far better than turning about
-/// the TCP 10 cm away. Returned as the end-effector twist (base frame, about the TCP).
+/// PBVS of the camera (the paper's `e = ᶜξ_c*`), in the variant that keeps the grasp point in
+/// view: the camera turns towards its goal orientation (`ω = λ_ω θu`) while its translation
+/// cancels the sweep that turning about its own centre would cause, so the grasp point moves on
+/// a straight line in the camera frame (`ᶜṖ = −λ_v (ᶜP − ᶜ*P)`, Chaumette & Hutchinson's
+/// PBVS with the target centre kept straight). Turning a tilted wrist camera about itself would
+/// otherwise swing an object 10–20 cm off its axis out of the image. Returned as the
+/// end-effector twist (base frame, about the TCP).
 pub fn pbvs_camera_velocity(
     base_T_ee: &Isometry3<f64>,
     ee_T_cam: &Isometry3<f64>,
     base_T_grasp: &Isometry3<f64>,
+    base_P_target: &Point3<f64>,
     gains: &PbvsGains,
 ) -> Twist {
     let base_T_cam = base_T_ee * ee_T_cam;
     let base_T_cam_goal = base_T_grasp * ee_T_cam;
-    let cam = pbvs_velocity(&base_T_cam, &base_T_cam_goal, gains);
-    cam.shifted_origin(&(base_T_ee.translation.vector - base_T_cam.translation.vector))
+    let cam_T_goal = base_T_cam.inverse() * base_T_cam_goal;
+    let theta_u = cam_T_goal.rotation.scaled_axis();
+    let cam_p = base_T_cam.inverse() * base_P_target;
+    let goal_p = base_T_cam_goal.inverse() * base_P_target;
+    let w = Vector3::from(gains.angular_per_s).component_mul(&theta_u);
+    let v = Vector3::from(gains.linear_per_s).component_mul(&(cam_p - goal_p)) - w.cross(&cam_p.coords);
+    let k = (gains.max_linear_m_s / v.norm().max(1e-12))
+        .min(gains.max_angular_rad_s / w.norm().max(1e-12))
+        .min(1.0);
+    let cam_twist = Twist::new(v * k, w * k);
+    cam_twist_to_base_ee_twist(&cam_twist, &base_T_cam, base_T_ee)
 }
 
 /// Paper eq. (m:posediff): the camera pose that makes the end-effector coincide with the grasp,
@@ -171,39 +186,29 @@ mod tests {
     }
 
     #[test]
-    fn camera_pbvs_moves_the_camera_straight_to_its_goal() {
-        let ee_T_cam = Isometry3::from_parts(
-            Translation3::new(0.045, 0.0, -0.085),
-            UnitQuaternion::from_euler_angles(0.0, -0.44, 0.0),
-        );
-        let grasp = Isometry3::from_parts(
-            Translation3::new(0.5, 0.05, 0.05),
-            UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.9),
-        );
-        let mut ee = Isometry3::from_parts(
-            Translation3::new(0.35, -0.1, 0.35),
-            UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0),
-        );
-        let cam0 = (ee * ee_T_cam).translation.vector;
-        let cam_goal = (grasp * ee_T_cam).translation.vector;
+    fn camera_pbvs_keeps_the_grasp_point_on_a_straight_line_and_arrives() {
+        let ee_T_cam = Isometry3::from_parts(Translation3::new(0.035, 0.0, -0.085), UnitQuaternion::from_euler_angles(0.0, -0.26, 0.0));
+        let grasp = Isometry3::from_parts(Translation3::new(0.5, 0.05, 0.05), UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 1.2));
+        let target = Point3::new(0.5, 0.05, 0.068);
+        let mut ee = Isometry3::from_parts(Translation3::new(0.35, -0.1, 0.35), UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0));
+        let p0 = (ee * ee_T_cam).inverse() * target;
+        let p_goal = (grasp * ee_T_cam).inverse() * target;
         let dt = 0.002;
         let mut max_off: f64 = 0.0;
         for _ in 0..20000 {
-            let tw = pbvs_camera_velocity(&ee, &ee_T_cam, &grasp, &PbvsGains::default());
+            let tw = pbvs_camera_velocity(&ee, &ee_T_cam, &grasp, &target, &PbvsGains::default());
             ee = Isometry3::from_parts(
                 Translation3::from(ee.translation.vector + tw.linear_m_s * dt),
                 UnitQuaternion::from_scaled_axis(tw.angular_rad_s * dt) * ee.rotation,
             );
-            let c = (ee * ee_T_cam).translation.vector;
-            let d = (cam_goal - cam0).normalize();
-            max_off = max_off.max(((c - cam0) - d * (c - cam0).dot(&d)).norm());
+            // The target in the camera frame stays on the segment from its start to its goal.
+            let p = (ee * ee_T_cam).inverse() * target;
+            let d = (p_goal - p0).normalize();
+            max_off = max_off.max(((p - p0) - d * (p - p0).dot(&d)).norm());
         }
-        assert!(((ee * ee_T_cam).translation.vector - cam_goal).norm() < 1e-4);
         assert!((ee.translation.vector - grasp.translation.vector).norm() < 1e-4);
-        assert!(
-            max_off < 2e-3,
-            "camera left the straight line by {max_off} m"
-        );
+        assert!((ee.rotation.angle_to(&grasp.rotation)) < 1e-4);
+        assert!(max_off < 2e-3, "target left the straight line by {max_off} m");
     }
 
     #[test]

@@ -4,7 +4,9 @@
 //! 1. the table plane is taken from the caller or estimated from the frame (RANSAC on a pixel
 //!    grid, a candidate scored by its inliers minus the points *behind* it, so the farthest
 //!    large plane, the table, wins over an object's top face; then a least-squares refit);
-//! 2. pixels more than `min_height_m` above it form the object mask;
+//! 2. pixels more than `min_height_m` above it form the object mask, each connected region
+//!    trimmed to its top surface (within `top_band_m` of its top height), so the side walls an
+//!    oblique wrist camera sees do not widen the chords;
 //! 3. for each of `num_angles` jaw angles θ, the chord of the mask through the pixel along the
 //!    jaw axis gives the jaw width there and how far off-centre the pixel sits on it; the
 //!    chords half a finger pad to either side tell how the object's faces at the chord ends are
@@ -14,7 +16,8 @@
 //!    is chosen; quality = centredness along the jaw × centredness along the perpendicular ×
 //!    antipodality × flatness of the top surface.
 //!
-//! Limits, honestly: it assumes a roughly top-down view of objects standing on one dominant
+//! Limits, honestly: it assumes flat-topped objects (a sloped or rounded top loses the part
+//! lower than `top_band_m` below its highest point), viewed from above, standing on one dominant
 //! plane, each separated from its neighbours by a drop of at least `min_height_m` (touching
 //! objects merge into one); it sees only the silhouette of the top surface (handles, lids,
 //! overhangs and concavities in the side walls are not modelled) and does not check that the
@@ -79,6 +82,9 @@ pub struct AntipodalConfig {
     pub table_plane: TablePlane,
     /// Pixels higher than this above the table belong to an object.
     pub min_height_m: f64,
+    /// Of an object's pixels, those within this of its top height (90th percentile) form the
+    /// top surface the fingers close on.
+    pub top_band_m: f64,
     /// Jaw angles tried over 180° (even, so each has its perpendicular).
     pub num_angles: usize,
     /// The hand's maximum opening (Franka Hand: 80 mm).
@@ -106,6 +112,7 @@ impl Default for AntipodalConfig {
             crop_offset_px: pre.crop_offset_px,
             table_plane: TablePlane::Estimate,
             min_height_m: 0.01,
+            top_band_m: 0.015,
             num_angles: 12,
             max_width_m: hal::panda::HAND_MAX_WIDTH_M,
             finger_clearance_m: 0.005,
@@ -427,6 +434,54 @@ pub struct HeightMap {
     pub object_px: Vec<usize>,
 }
 
+/// The pixels of each object's top surface: connected regions (4-neighbours) higher than
+/// `min_height_m`, each trimmed to the pixels within `top_band_m` of its 90th-percentile height.
+/// A camera that is not straight overhead also sees the side walls, which would widen every
+/// chord by their foreshortened height; the fingers close on the top's silhouette.
+fn top_surface(height_m: &[f64], n: usize, min_height_m: f64, top_band_m: f64) -> Vec<usize> {
+    let above = |i: usize| height_m[i] > min_height_m;
+    let mut label = vec![u32::MAX; n * n];
+    let mut keep = Vec::new();
+    let mut stack = Vec::new();
+    let mut region = Vec::new();
+    for seed in 0..n * n {
+        if !above(seed) || label[seed] != u32::MAX {
+            continue;
+        }
+        region.clear();
+        label[seed] = seed as u32;
+        stack.push(seed);
+        while let Some(i) = stack.pop() {
+            region.push(i);
+            let (r, c) = (i / n, i % n);
+            let mut visit = |j: usize| {
+                if above(j) && label[j] == u32::MAX {
+                    label[j] = seed as u32;
+                    stack.push(j);
+                }
+            };
+            if r > 0 {
+                visit(i - n);
+            }
+            if r + 1 < n {
+                visit(i + n);
+            }
+            if c > 0 {
+                visit(i - 1);
+            }
+            if c + 1 < n {
+                visit(i + 1);
+            }
+        }
+        let mut hs: Vec<f64> = region.iter().map(|&i| height_m[i]).collect();
+        let k = ((hs.len() * 9) / 10).min(hs.len() - 1);
+        let h90 = *hs.select_nth_unstable_by(k, f64::total_cmp).1;
+        keep.extend(region.iter().copied().filter(|&i| height_m[i] >= h90 - top_band_m));
+    }
+    keep.sort_unstable();
+    keep
+}
+
 /// Stage 2 output: per angle k and object pixel j (index `k · object_px.len() + j`).
 #[derive(Debug, Clone)]
 pub struct Chords {
@@ -489,9 +544,7 @@ impl AntipodalSynthesizer {
             .iter()
             .map(|p| p.map_or(f64::NAN, |p| plane.height_m(&p)))
             .collect();
-        let object_px = (0..n * n)
-            .filter(|&i| height_m[i] > cfg.min_height_m)
-            .collect();
+        let object_px = top_surface(&height_m, n, cfg.min_height_m, cfg.top_band_m);
         Ok(HeightMap {
             crop,
             size: n,

@@ -130,9 +130,25 @@ impl Approach {
         }
         self.no_grasp_since_s = None;
         self.range_m = grasp.cam_P_s.z;
-        let Some(base_T_grasp) = self.base_T_grasp(&grasp, &base_T_cam, input, ctx) else {
+        let Some(raw_T_grasp) = self.base_T_grasp(&grasp, &base_T_cam, input, ctx) else {
             ctx.log.push(log);
             return self.no_grasp(input, ctx);
+        };
+        // Frame-to-frame the grasp moves by millimetres (a 15 cm/s object: 5 mm); a jump of
+        // centimetres is the synthesiser losing part of the object at the image border, not
+        // the object moving. Such a frame keeps the previous grasp; others are smoothed.
+        let base_T_grasp = match self.last_grasp {
+            Some((prev, _, _)) => {
+                let jump = (raw_T_grasp.translation.vector - prev.translation.vector).norm();
+                if jump > ctx.cfg.max_grasp_jump_m {
+                    prev
+                } else {
+                    let w = ctx.cfg.grasp_smoothing;
+                    let p = prev.translation.vector * (1.0 - w) + raw_T_grasp.translation.vector * w;
+                    Isometry3::from_parts(p.into(), raw_T_grasp.rotation)
+                }
+            }
+            None => raw_T_grasp,
         };
         self.last_grasp = Some((base_T_grasp, grasp.width_m, grasp.image_uv_px));
         let g = base_T_grasp.translation.vector;
@@ -145,10 +161,12 @@ impl Approach {
             base_goal_yaw_rad: yaw_of_y(&base_T_grasp),
             base_hand_yaw_rad: yaw_of_y(&input.base_T_ee),
         });
+        let base_P_s = base_T_cam * grasp.cam_P_s;
         let mut twist = pbvs_camera_velocity(
             &input.base_T_ee,
             &ctx.ee_T_cam,
             &base_T_grasp,
+            &base_P_s,
             &ctx.cfg.pbvs_gains,
         );
         if ctx.cfg.controller == ControllerKind::SwitchingFf {
