@@ -600,7 +600,8 @@ impl GgCnnSynthesizer {
         &self.raw
     }
 
-    /// Pre-processing, inference and post-processing on a pre-processed frame.
+    /// Inference and post-processing on an already pre-processed frame (the raw outputs are
+    /// kept for [`GgCnnSynthesizer::last_raw`]).
     pub fn maps_from_preprocessed(&mut self, pre: &Preprocessed) -> Result<GraspMaps, GraspError> {
         self.net.forward_into(&pre.input, &mut self.raw)?;
         postprocess(&self.raw, pre, &self.postprocess)
