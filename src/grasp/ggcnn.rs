@@ -288,35 +288,54 @@ fn conv2d_same(x: &Tensor, conv: &Conv, relu: bool, cols: &mut Vec<f32>, out: &m
 /// reached (the zero padding); those whose window runs off the right edge would read the next
 /// row's first pixels, so that wrapped contribution is subtracted again.
 fn conv2d_same_s1_tail_padded(x: &Tensor, conv: &Conv, out: &mut Tensor) {
+    alloc_zeroed(out, conv.cout, x.h, x.w);
+    conv2d_same_s1_tail_padded_rows(x, conv, out, 0..x.h);
+}
+
+/// Sets a tensor's shape and zeroes it.
+fn alloc_zeroed(t: &mut Tensor, c: usize, h: usize, w: usize) {
+    t.c = c;
+    t.h = h;
+    t.w = w;
+    t.data.clear();
+    t.data.resize(c * h * w, 0.0);
+}
+
+/// [`conv2d_same_s1_tail_padded`] for the output rows `rows` only, adding into `out` (already
+/// shaped, those rows zero); reads input rows `rows.start ..= rows.end` (the last only if it
+/// exists).
+fn conv2d_same_s1_tail_padded_rows(
+    x: &Tensor,
+    conv: &Conv,
+    out: &mut Tensor,
+    rows: std::ops::Range<usize>,
+) {
     let (k, cin, cout) = (conv.k, conv.cin, conv.cout);
     let hw = x.h * x.w;
-    out.c = cout;
-    out.h = x.h;
-    out.w = x.w;
-    out.data.clear();
-    out.data.resize(cout * hw, 0.0);
     let kk = k * k;
+    let p0 = rows.start * x.w;
     for kh in 0..k {
         for kw in 0..k {
             let shift = kh * x.w + kw;
-            if shift >= hw {
+            let p1 = (rows.end * x.w).min(hw.saturating_sub(shift));
+            if p1 <= p0 {
                 continue;
             }
-            let n = hw - shift;
+            let n = p1 - p0;
             // Cᵀ[p, co] += Σ_ci x[ci, p + shift] · W[co, ci, kh, kw], the long side down the kernel.
-            // SAFETY: the largest index read is (cin − 1)·hw + (n − 1) + shift < cin·hw, the
+            // SAFETY: the largest index read is (cin − 1)·hw + p1 − 1 + shift < cin·hw, the
             // largest weight index (cout − 1)·cin·kk + (cin − 1)·kk + kh·k + kw < cout·cin·kk,
-            // and the largest written (cout − 1)·hw + n − 1 < cout·hw.
+            // and the largest written (cout − 1)·hw + p1 − 1 < cout·hw.
             unsafe {
                 gemm::gemm(
                     n,
                     cout,
                     cin,
-                    out.data.as_mut_ptr(),
+                    out.data.as_mut_ptr().add(p0),
                     hw as isize,
                     1,
                     true,
-                    x.data.as_ptr().add(shift),
+                    x.data.as_ptr().add(p0 + shift),
                     hw as isize,
                     1,
                     conv.w.as_ptr().add(kh * k + kw),
@@ -331,7 +350,7 @@ fn conv2d_same_s1_tail_padded(x: &Tensor, conv: &Conv, out: &mut Tensor) {
                 );
             }
             // Undo the wrap: outputs with x + kw ≥ w that the GEMM reached.
-            for y in 0..x.h {
+            for y in rows.clone() {
                 for xo in x.w.saturating_sub(kw)..x.w {
                     let p = y * x.w + xo;
                     if p + shift >= hw {
@@ -370,12 +389,16 @@ fn bias_activation(t: &mut Tensor, bias: &[f32], relu: bool) {
 /// correlation over the same input windows. So one im2col of the windows `x[q − a, q − b]`
 /// and one GEMM with all s² phases stacked as rows give every output, which is then scattered
 /// to `o = q s + r − pad` (bias, ReLU).
+///
+/// After each tile of rows, `rows_done(out, n)` is told that output rows `0..n` are final, so
+/// a following layer can consume them while they are still in cache.
 fn conv2d_transpose_same(
     x: &Tensor,
     layer: &ConvT,
     cols: &mut Vec<f32>,
     stacked: &mut Vec<f32>,
     out: &mut Tensor,
+    mut rows_done: impl FnMut(&Tensor, usize),
 ) {
     let (s, k, j) = (layer.s, layer.k, layer.j);
     let (ho, wo) = (x.h * s, x.w * s);
@@ -439,6 +462,7 @@ fn conv2d_transpose_same(
                 }
             }
         }
+        rows_done(out, (ty1 * s).saturating_sub(pad_y).min(ho));
         ty0 = ty1;
     }
 }
@@ -553,11 +577,23 @@ impl GgCnn {
         conv2d_same(a0, &self.conv1, true, cols, a1);
         conv2d_same(a1, &self.conv2, true, cols, a2);
         conv2d_same(a2, &self.conv3, true, cols, a3);
-        conv2d_transpose_same(a3, &self.convt1, cols, ph, a4);
-        conv2d_transpose_same(a4, &self.convt2, cols, ph, a5);
-        conv2d_transpose_same(a5, &self.convt3, cols, ph, a6);
-        // Heads: reuse a1 as the 4-channel output buffer.
-        conv2d_same_s1_tail_padded(a6, &self.heads, a1);
+        conv2d_transpose_same(a3, &self.convt1, cols, ph, a4, |_, _| {});
+        conv2d_transpose_same(a4, &self.convt2, cols, ph, a5, |_, _| {});
+        // The heads (into a1, reused) run on each band of convt3's output as soon as the band
+        // and the row below it are final, while it is still in cache.
+        alloc_zeroed(a1, self.heads.cout, INPUT_SIZE, INPUT_SIZE);
+        let (heads, mut done) = (&self.heads, 0);
+        conv2d_transpose_same(a5, &self.convt3, cols, ph, a6, |t, complete| {
+            let ready = if complete == t.h {
+                t.h
+            } else {
+                complete.saturating_sub(1)
+            };
+            if ready > done {
+                conv2d_same_s1_tail_padded_rows(t, heads, a1, done..ready);
+                done = ready;
+            }
+        });
         bias_activation(a1, &self.heads.b, false);
         let plane = INPUT_SIZE * INPUT_SIZE;
         for (i, dst) in [&mut raw.pos, &mut raw.cos, &mut raw.sin, &mut raw.width]
@@ -801,6 +837,16 @@ mod tests {
             let want = direct_conv(&x, &hwio, &vec![0.0; cout], cout, k, 1);
             assert_eq!((out.c, out.h, out.w), (want.c, want.h, want.w));
             assert!(max_abs_diff(&out.data, &want.data) < 1e-5, "{cin}x{h}x{w}");
+            // Band by band, as the heads run on convt3's tiles.
+            let mut banded = Tensor::default();
+            alloc_zeroed(&mut banded, cout, h, w);
+            for rows in [0..h / 2, h / 2..h] {
+                conv2d_same_s1_tail_padded_rows(&x, &conv, &mut banded, rows);
+            }
+            assert!(
+                max_abs_diff(&banded.data, &want.data) < 1e-5,
+                "banded {cin}x{h}x{w}"
+            );
         }
     }
 
@@ -828,7 +874,11 @@ mod tests {
                 b: bias.clone(),
             };
             let (mut cols, mut ph, mut out) = (Vec::new(), Vec::new(), Tensor::default());
-            conv2d_transpose_same(&x, &layer, &mut cols, &mut ph, &mut out);
+            let mut reported = Vec::new();
+            conv2d_transpose_same(&x, &layer, &mut cols, &mut ph, &mut out, |_, n| {
+                reported.push(n)
+            });
+            assert_eq!(reported.last(), Some(&(h * s)), "all rows reported final");
             let want = scatter_convt(&x, &hwoi, &bias, cout, k, s);
             assert_eq!((out.h, out.w), (want.h, want.w));
             assert!(max_abs_diff(&out.data, &want.data) < 1e-5, "k{k} s{s}");
