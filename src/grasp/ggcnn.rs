@@ -282,16 +282,6 @@ fn conv2d_same(x: &Tensor, conv: &Conv, relu: bool, cols: &mut Vec<f32>, out: &m
     bias_activation(out, &conv.b, relu);
 }
 
-/// Stride-1 convolution whose 'same' padding is all at the end (the 2×2 heads): no im2col.
-/// Tap (kh, kw) adds `W_tap · x` with x read in place, shifted by `kh·w + kw` — one GEMM per
-/// tap over the flattened planes. Outputs whose window runs off the bottom are simply not
-/// reached (the zero padding); those whose window runs off the right edge would read the next
-/// row's first pixels, so that wrapped contribution is subtracted again.
-fn conv2d_same_s1_tail_padded(x: &Tensor, conv: &Conv, out: &mut Tensor) {
-    alloc_zeroed(out, conv.cout, x.h, x.w);
-    conv2d_same_s1_tail_padded_rows(x, conv, out, 0..x.h);
-}
-
 /// Sets a tensor's shape and zeroes it.
 fn alloc_zeroed(t: &mut Tensor, c: usize, h: usize, w: usize) {
     t.c = c;
@@ -301,9 +291,14 @@ fn alloc_zeroed(t: &mut Tensor, c: usize, h: usize, w: usize) {
     t.data.resize(c * h * w, 0.0);
 }
 
-/// [`conv2d_same_s1_tail_padded`] for the output rows `rows` only, adding into `out` (already
-/// shaped, those rows zero); reads input rows `rows.start ..= rows.end` (the last only if it
-/// exists).
+/// Stride-1 convolution whose 'same' padding is all at the end (the 2×2 heads): no im2col.
+/// Tap (kh, kw) adds `W_tap · x` with x read in place, shifted by `kh·w + kw` — one GEMM per
+/// tap over the flattened planes. Outputs whose window runs off the bottom are simply not
+/// reached (the zero padding); those whose window runs off the right edge would read the next
+/// row's first pixels, so that wrapped contribution is subtracted again.
+///
+/// Computes the output rows `rows` only, adding into `out` (already shaped, those rows zero);
+/// reads input rows `rows.start ..= rows.end` (the last only if it exists).
 fn conv2d_same_s1_tail_padded_rows(
     x: &Tensor,
     conv: &Conv,
@@ -810,6 +805,12 @@ mod tests {
             assert_eq!((out.h, out.w), (want.h, want.w));
             assert!(max_abs_diff(&out.data, &want.data) < 1e-5, "k{k} s{s}");
         }
+    }
+
+    /// The whole output of [`conv2d_same_s1_tail_padded_rows`] at once.
+    fn conv2d_same_s1_tail_padded(x: &Tensor, conv: &Conv, out: &mut Tensor) {
+        alloc_zeroed(out, conv.cout, x.h, x.w);
+        conv2d_same_s1_tail_padded_rows(x, conv, out, 0..x.h);
     }
 
     #[test]
