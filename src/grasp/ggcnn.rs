@@ -6,7 +6,8 @@
 //! copy followed by one single-threaded SGEMM; each transposed convolution is split into its
 //! stride² sub-pixel phases, each an ordinary stride-1 correlation with a sub-kernel over the
 //! same input windows, so all phases run as one GEMM with the phases stacked as rows (no
-//! multiply by inserted zeros, one im2col per layer).
+//! multiply by inserted zeros, one im2col per layer). The 2×2 heads read the last layer's
+//! planes in place, one GEMM per tap, band by band as that layer finishes its rows.
 //!
 //! Weights come from a safetensors file in the layout of the Keras HDF5 file (names
 //! `<layer>/<layer>/kernel` and `.../bias`, kernels H,W,in,out for convolutions and H,W,out,in
