@@ -218,7 +218,10 @@ impl ControllerConfig {
         if !(0.0..=1.0).contains(&self.max_invalid_depth_fraction) {
             return Err("max_invalid_depth_fraction must be in [0, 1]".into());
         }
-        for (name, v) in [("jaw_smoothing", self.jaw_smoothing), ("grasp_smoothing", self.grasp_smoothing)] {
+        for (name, v) in [
+            ("jaw_smoothing", self.jaw_smoothing),
+            ("grasp_smoothing", self.grasp_smoothing),
+        ] {
             if !(v > 0.0 && v <= 1.0) {
                 return Err(format!("{name} = {v} must be in (0, 1]"));
             }

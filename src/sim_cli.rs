@@ -124,7 +124,11 @@ pub fn run_sim_trial(
         summary,
         truth_object_xy_yaw: {
             let p = world.object_pose();
-            [p.translation.x, p.translation.y, p.rotation.euler_angles().2]
+            [
+                p.translation.x,
+                p.translation.y,
+                p.rotation.euler_angles().2,
+            ]
         },
         truth_held: world.object_held(),
         truth_grasp_verdict: world.grasp_verdict(),

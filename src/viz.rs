@@ -114,7 +114,7 @@ impl FrameStrip {
         log: &crate::machine::FrameLog,
     ) -> Result<(), String> {
         self.count += 1;
-        if (self.count - 1) % self.every != 0 {
+        if !(self.count - 1).is_multiple_of(self.every) {
             return Ok(());
         }
         let mut img = frame.color.clone();

@@ -513,7 +513,8 @@ impl SimWorld {
                     &self.scene.objects[0],
                     self.knocked,
                 );
-                if !matches!(contact, Contact::None) && self.stats.contact_tcp_in_object_m.is_none() {
+                if !matches!(contact, Contact::None) && self.stats.contact_tcp_in_object_m.is_none()
+                {
                     let p = obj_T_ee.translation.vector;
                     let a = obj_T_ee.rotation * Vector3::y();
                     self.stats.contact_tcp_in_object_m = Some([p.x, p.y, p.z]);

@@ -355,12 +355,12 @@ impl CommandShaper {
     /// from the last one by at most `jerk · dt`, and stays within the acceleration limit.
     fn limit_joint_rates(&mut self, dq_des: [f64; DOF], dt: f64) -> [f64; DOF] {
         let f = self.cfg.joint_limit_fraction;
-        for i in 0..DOF {
+        for (i, &want) in dq_des.iter().enumerate() {
             let a_max = panda::DDQ_MAX_RAD_S2[i] * f;
             let j_step = panda::DDDQ_MAX_RAD_S3[i] * f * dt;
             // Track the resolved velocity within a few ticks, braking early enough that the
             // jerk limit can bring the acceleration back to zero on arrival (no overshoot).
-            let err = dq_des[i] - self.dq[i];
+            let err = want - self.dq[i];
             let brake = (2.0 * panda::DDDQ_MAX_RAD_S3[i] * f * err.abs()).sqrt();
             let a_des = (err / JOINT_TRACKING_S).clamp(-brake, brake);
             let a = a_des

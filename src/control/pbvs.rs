@@ -77,7 +77,8 @@ pub fn pbvs_camera_velocity(
     let cam_p = base_T_cam.inverse() * base_P_target;
     let goal_p = base_T_cam_goal.inverse() * base_P_target;
     let w = Vector3::from(gains.angular_per_s).component_mul(&theta_u);
-    let v = Vector3::from(gains.linear_per_s).component_mul(&(cam_p - goal_p)) - w.cross(&cam_p.coords);
+    let v =
+        Vector3::from(gains.linear_per_s).component_mul(&(cam_p - goal_p)) - w.cross(&cam_p.coords);
     let k = (gains.max_linear_m_s / v.norm().max(1e-12))
         .min(gains.max_angular_rad_s / w.norm().max(1e-12))
         .min(1.0);
@@ -187,10 +188,19 @@ mod tests {
 
     #[test]
     fn camera_pbvs_keeps_the_grasp_point_on_a_straight_line_and_arrives() {
-        let ee_T_cam = Isometry3::from_parts(Translation3::new(0.035, 0.0, -0.085), UnitQuaternion::from_euler_angles(0.0, -0.26, 0.0));
-        let grasp = Isometry3::from_parts(Translation3::new(0.5, 0.05, 0.05), UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 1.2));
+        let ee_T_cam = Isometry3::from_parts(
+            Translation3::new(0.035, 0.0, -0.085),
+            UnitQuaternion::from_euler_angles(0.0, -0.26, 0.0),
+        );
+        let grasp = Isometry3::from_parts(
+            Translation3::new(0.5, 0.05, 0.05),
+            UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 1.2),
+        );
         let target = Point3::new(0.5, 0.05, 0.068);
-        let mut ee = Isometry3::from_parts(Translation3::new(0.35, -0.1, 0.35), UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0));
+        let mut ee = Isometry3::from_parts(
+            Translation3::new(0.35, -0.1, 0.35),
+            UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0),
+        );
         let p0 = (ee * ee_T_cam).inverse() * target;
         let p_goal = (grasp * ee_T_cam).inverse() * target;
         let dt = 0.002;
@@ -208,7 +218,10 @@ mod tests {
         }
         assert!((ee.translation.vector - grasp.translation.vector).norm() < 1e-4);
         assert!((ee.rotation.angle_to(&grasp.rotation)) < 1e-4);
-        assert!(max_off < 2e-3, "target left the straight line by {max_off} m");
+        assert!(
+            max_off < 2e-3,
+            "target left the straight line by {max_off} m"
+        );
     }
 
     #[test]
@@ -219,11 +232,11 @@ mod tests {
         );
         let base_T_ee = Isometry3::from_parts(
             Translation3::new(0.4, 0.0, 0.4),
-            UnitQuaternion::from_euler_angles(3.14, 0.0, 0.3),
+            UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.3),
         );
         let base_T_grasp = Isometry3::from_parts(
             Translation3::new(0.5, 0.05, 0.05),
-            UnitQuaternion::from_euler_angles(3.14, 0.0, -0.4),
+            UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, -0.4),
         );
         let base_T_cam = base_T_ee * ee_T_cam;
         let cam_T_grasp = base_T_cam.inverse() * base_T_grasp;

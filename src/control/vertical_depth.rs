@@ -28,9 +28,13 @@ pub fn depth_along_normal(
 /// The camera-frame point that a synthesiser reported from normal-depth input (`cam_p` on the
 /// pixel's ray at "depth" `cam_p.z` measured along `cam_down`), moved to its true place on the
 /// ray: `P = p · p_z / (p · down)`.
-pub fn point_from_normal_depth(cam_p: &nalgebra::Point3<f64>, cam_down: &Vector3<f64>) -> Option<nalgebra::Point3<f64>> {
+pub fn point_from_normal_depth(
+    cam_p: &nalgebra::Point3<f64>,
+    cam_down: &Vector3<f64>,
+) -> Option<nalgebra::Point3<f64>> {
     let along = cam_p.coords.dot(cam_down);
-    (along > 1e-9 && cam_p.z > 0.0).then(|| nalgebra::Point3::from(cam_p.coords * (cam_p.z / along)))
+    (along > 1e-9 && cam_p.z > 0.0)
+        .then(|| nalgebra::Point3::from(cam_p.coords * (cam_p.z / along)))
 }
 
 #[cfg(test)]
@@ -71,7 +75,8 @@ mod tests {
         // wrong distance; the correction restores the true point.
         let (u, v) = (10.0, 40.0);
         let true_p = intr.pixel_ray(u, v) * depth.data_m[40 * 64 + 10] as f64;
-        let reported = nalgebra::Point3::from(intr.pixel_ray(u, v) * flat.data_m[40 * 64 + 10] as f64);
+        let reported =
+            nalgebra::Point3::from(intr.pixel_ray(u, v) * flat.data_m[40 * 64 + 10] as f64);
         let fixed = point_from_normal_depth(&reported, &cam_down).unwrap();
         assert!((fixed.coords - true_p).norm() < 1e-6);
     }

@@ -476,7 +476,12 @@ fn top_surface(height_m: &[f64], n: usize, min_height_m: f64, top_band_m: f64) -
         let mut hs: Vec<f64> = region.iter().map(|&i| height_m[i]).collect();
         let k = ((hs.len() * 9) / 10).min(hs.len() - 1);
         let h90 = *hs.select_nth_unstable_by(k, f64::total_cmp).1;
-        keep.extend(region.iter().copied().filter(|&i| height_m[i] >= h90 - top_band_m));
+        keep.extend(
+            region
+                .iter()
+                .copied()
+                .filter(|&i| height_m[i] >= h90 - top_band_m),
+        );
     }
     keep.sort_unstable();
     keep

@@ -8,8 +8,8 @@ use super::{
 use crate::config::ControllerKind;
 use crate::control::depth_validity::{depth_validity, DepthValidity};
 use crate::control::goal_footprint;
-use crate::control::vertical_depth::{depth_along_normal, point_from_normal_depth};
 use crate::control::pbvs::{desired_camera_pose, grasp_pose, pbvs_camera_velocity};
+use crate::control::vertical_depth::{depth_along_normal, point_from_normal_depth};
 use crate::grasp::{Grasp, GraspTracker, TrackerConfig};
 use crate::perception::features::{extract_features, ExtractionInput, MaskRule, Theta};
 use hal::{Intrinsics, Twist};
@@ -144,7 +144,8 @@ impl Approach {
                     prev
                 } else {
                     let w = ctx.cfg.grasp_smoothing;
-                    let p = prev.translation.vector * (1.0 - w) + raw_T_grasp.translation.vector * w;
+                    let p =
+                        prev.translation.vector * (1.0 - w) + raw_T_grasp.translation.vector * w;
                     Isometry3::from_parts(p.into(), raw_T_grasp.rotation)
                 }
             }
