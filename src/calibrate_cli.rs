@@ -45,10 +45,10 @@ pub struct CalibrateArgs {
     #[arg(long, default_value_t = 0.02)]
     pub square_m: f64,
     /// The mount as designed, translation in the TCP frame (m): only used to plan the poses.
-    #[arg(long, value_delimiter = ',', default_values_t = [0.045, 0.0, -0.085], allow_negative_numbers = true)]
+    #[arg(long, value_delimiter = ',', default_values_t = [0.035, 0.0, -0.085], allow_negative_numbers = true)]
     pub nominal_xyz_m: Vec<f64>,
     /// The mount as designed, roll, pitch, yaw (deg).
-    #[arg(long, value_delimiter = ',', default_values_t = [0.0, -25.0, 0.0], allow_negative_numbers = true)]
+    #[arg(long, value_delimiter = ',', default_values_t = [0.0, -15.0, 0.0], allow_negative_numbers = true)]
     pub nominal_rpy_deg: Vec<f64>,
     /// Refine the best closed-form answer on the reprojection error (better only when the arm's
     /// reported poses are very accurate).

@@ -134,7 +134,7 @@ impl Default for ControllerConfig {
             feature_range_m: 0.32,
             grasp_depth_below_surface_m: 0.018,
             table_height_m: 0.0,
-            ibvs_gain_per_s: 1.0,
+            ibvs_gain_per_s: 4.0,
             ibvs_depth: IbvsDepth::Fixed { depth_m: 0.05 },
             min_features: 4,
             max_condition: 1e4,

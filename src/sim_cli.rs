@@ -30,6 +30,10 @@ pub struct SimArgs {
     /// GG-CNN weights (safetensors); without them the weight-free antipodal synthesiser runs.
     #[arg(long)]
     pub weights: Option<PathBuf>,
+    /// Hand-eye calibration file (from `vsgrasp calibrate`): the controller uses its `ee_T_cam`
+    /// instead of the simulator's true mount.
+    #[arg(long)]
+    pub calibration: Option<PathBuf>,
     /// Controller configuration (TOML); defaults otherwise.
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -96,6 +100,7 @@ pub fn run_sim_trial(
     controller: ControllerKind,
     latency_s: f64,
     synthesizer: Box<dyn GraspSynthesizer>,
+    controller_ee_T_cam: Option<nalgebra::Isometry3<f64>>,
     observer: Option<crate::trial::FrameObserver<'_>>,
 ) -> Result<(SimTrialReport, Ctx), String> {
     cfg.controller = controller;
@@ -105,7 +110,7 @@ pub fn run_sim_trial(
     let mut world = SimWorld::new(sim)?;
     let detector = make_detector(&cfg.extraction.detector).map_err(|e| e.to_string())?;
     let mut ctx = Ctx {
-        ee_T_cam: world.ee_T_cam(),
+        ee_T_cam: controller_ee_T_cam.unwrap_or_else(|| world.ee_T_cam()),
         cfg,
         synthesizer,
         detector,
@@ -152,6 +157,10 @@ pub fn run(args: &SimArgs) -> Result<(), String> {
         None => ControllerConfig::default(),
     };
     let synth = synthesizer(args.weights.as_ref())?;
+    let ee_T_cam = match &args.calibration {
+        Some(p) => Some(calibration::CalibrationFile::load(p).map_err(|e| e.to_string())?.ee_T_cam),
+        None => None,
+    };
     let sim = sim_config(&args.object, args.seed, args.speed);
     let mut strip = args
         .out
@@ -172,6 +181,7 @@ pub fn run(args: &SimArgs) -> Result<(), String> {
         args.controller,
         args.latency_ms / 1000.0,
         synth,
+        ee_T_cam,
         Some(&mut obs),
     )?;
     if let Some(e) = write_errors.first() {

@@ -325,9 +325,55 @@ impl Approach {
                 Decision::stop(),
             );
         }
-        self.last_twist = Twist::ZERO;
-        (Phase::Approach(self), Decision::hold())
+        // Something stands on the table but no grasp fits in view (an object at the edge of
+        // the image): move the camera over it, keeping the height, until one does.
+        let twist = acquire_twist(input, ctx).unwrap_or(Twist::ZERO);
+        self.last_twist = twist;
+        (Phase::Approach(self), Decision::moving(twist))
     }
+}
+
+/// Lateral camera motion that brings the centroid of the above-table pixels (the object) under
+/// the optical axis: a proportional planar translation, capped at the approach speed. `None`
+/// when nothing stands on the table in view.
+fn acquire_twist(input: &FrameInput<'_>, ctx: &Ctx) -> Option<Twist> {
+    let frame = input.frame;
+    let intr = frame.intrinsics;
+    let base_T_cam = input.base_T_cam(&ctx.ee_T_cam);
+    let (w, h) = (intr.width_px as usize, intr.height_px as usize);
+    let (mut sum, mut n) = (Vector3::zeros(), 0usize);
+    // Every 4th pixel is plenty for a centroid.
+    for v in (0..h).step_by(4) {
+        for u in (0..w).step_by(4) {
+            let z = frame.depth.data_m[v * w + u];
+            if !(z.is_finite() && z > 0.0) {
+                continue;
+            }
+            let p = base_T_cam * nalgebra::Point3::from(intr.pixel_ray(u as f64, v as f64) * z as f64);
+            if p.z - ctx.cfg.table_height_m > 0.01 {
+                sum += p.coords;
+                n += 1;
+            }
+        }
+    }
+    if n < 20 {
+        return None;
+    }
+    let centroid = sum / n as f64;
+    let axis = base_T_cam.rotation * Vector3::z();
+    if axis.z > -0.1 {
+        return None;
+    }
+    // Where the optical axis meets the object's height.
+    let t = (centroid.z - base_T_cam.translation.z) / axis.z;
+    let seen = base_T_cam.translation.vector + axis * t;
+    let mut v = (centroid - seen) * ctx.cfg.pbvs_gains.linear_per_s[0];
+    v.z = 0.0;
+    let cap = ctx.cfg.pbvs_gains.max_linear_m_s;
+    if v.norm() > cap {
+        v *= cap / v.norm();
+    }
+    Some(Twist::new(v, Vector3::zeros()))
 }
 
 /// Heading of a frame's y axis (the closing axis) in the base x–y plane.

@@ -1,0 +1,73 @@
+//! The whole switching controller, closed loop on the simulated world: a static grasp end to
+//! end, velocity continuity at the PBVS → IBVS switch, the Panda's limits never crossed, and a
+//! grasp with a hand-eye calibration made by `vsgrasp calibrate` instead of the true mount.
+
+use std::process::Command;
+use vsgrasp::config::{ControllerConfig, ControllerKind};
+use vsgrasp::machine::Outcome;
+use vsgrasp::sim_cli::{run_sim_trial, sim_config, synthesizer, SimTrialReport};
+
+fn trial(object: &str, seed: u64, ee_T_cam: Option<nalgebra::Isometry3<f64>>) -> (SimTrialReport, Vec<vsgrasp::machine::FrameLog>) {
+    let (report, ctx) = run_sim_trial(
+        sim_config(object, seed, 0.0),
+        ControllerConfig::default(),
+        ControllerKind::Switching,
+        1.0 / 30.0,
+        synthesizer(None).unwrap(),
+        ee_T_cam,
+        None,
+    )
+    .unwrap();
+    (report, ctx.log)
+}
+
+#[test]
+#[allow(non_snake_case)]
+fn static_grasp_runs_every_state_within_the_limits_and_switches_without_a_step() {
+    let (r, log) = trial("tea_box", 3, None);
+    assert_eq!(r.summary.outcome, Outcome::Grasped, "{r:#?}");
+    assert!(r.truth_held, "the simulator does not see the object in the hand");
+    for state in ["approach", "servo", "close", "verify"] {
+        assert!(r.summary.time_in_state_s.contains_key(state), "never in {state}: {:?}", r.summary.time_in_state_s);
+    }
+    assert_eq!(r.summary.limit_violations, 0);
+    assert_eq!(r.truth.limit_violations, 0, "{:?}", r.truth.first_violation);
+    assert!(r.summary.max_ee_accel_m_s2 <= hal::panda::EE_LINEAR_ACC_MAX_M_S2);
+    assert!(r.summary.max_ee_jerk_m_s3 <= hal::panda::EE_LINEAR_JERK_MAX_M_S3);
+    assert!(r.truth.min_tcp_height_above_table_m > 0.0);
+    let h = r.summary.handover_distance_m.expect("a handover happened");
+    assert!(h <= 0.25 && h > 0.2, "handover at {h} m");
+    // Continuity: the first IBVS target equals the last PBVS target (the blend starts there).
+    let first_servo = log.iter().position(|l| l.state == "servo").unwrap();
+    let last_pbvs = log[..first_servo].iter().rev().find(|l| l.state == "approach" && l.base_twist != [0.0; 6]).unwrap();
+    let jump: f64 = log[first_servo]
+        .base_twist
+        .iter()
+        .zip(last_pbvs.base_twist.iter())
+        .map(|(a, b)| (a - b).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(jump < 1e-9, "the command jumps by {jump} at the switch");
+}
+
+#[test]
+#[allow(non_snake_case)]
+fn a_grasp_with_the_calibrated_mount_succeeds_like_one_with_the_true_mount() {
+    let dir = std::env::temp_dir().join(format!("vsgrasp-calib-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("ee_T_cam.toml");
+    let out = Command::new(env!("CARGO_BIN_EXE_vsgrasp"))
+        .args(["calibrate", "--sim", "--seed", "1", "--out"])
+        .arg(&file)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let cal = calibration::CalibrationFile::load(&file).unwrap();
+    let (truth, _) = trial("tea_box", 3, None);
+    let (calibrated, _) = trial("tea_box", 3, Some(cal.ee_T_cam));
+    assert_eq!(truth.summary.outcome, Outcome::Grasped);
+    assert_eq!(calibrated.summary.outcome, Outcome::Grasped, "{calibrated:#?}");
+    let (a, b) = (truth.summary.final_feature_error_px.unwrap(), calibrated.summary.final_feature_error_px.unwrap());
+    assert!((a - b).abs() < 3.0, "final feature error {a} px (true mount) vs {b} px (calibrated)");
+    std::fs::remove_dir_all(&dir).ok();
+}
