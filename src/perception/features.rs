@@ -330,9 +330,13 @@ pub struct ExtractionConfig {
     pub min_in_goal_view: usize,
     /// Depth of a feature: median of the valid depths within this radius (pixels) of `pᵢ`.
     pub depth_radius_px: u32,
-    /// Discard keypoints whose diameter exceeds this (full-resolution pixels): the centre of a
-    /// large-scale blob is poorly localised (2–5 px errors on exact views for diameters of
-    /// 30–60 px), too coarse for the 2 px the servo needs.
+    /// No depth (`zᵢ = None`) when the valid depths in that window spread more than this: the
+    /// feature straddles a depth edge (object silhouette, box edge) and its depth is ambiguous.
+    pub max_depth_spread_m: Option<f64>,
+    /// Discard keypoints whose diameter exceeds this, in pixels of the detection image (the
+    /// detector's own size unit; SIFT: 2 × 1.6σ-ish blob diameter): the centre of a large-scale
+    /// blob is poorly localised (on exact views, 2–5 px errors for diameters of 12–60 px), too
+    /// coarse for the 2 px the servo needs.
     pub max_size_px: Option<f32>,
     pub detector: DetectorConfig,
 }
@@ -343,7 +347,8 @@ impl Default for ExtractionConfig {
             n_features: 300,
             min_in_goal_view: 100,
             depth_radius_px: 1,
-            max_size_px: Some(24.0),
+            max_depth_spread_m: Some(0.01),
+            max_size_px: Some(12.0),
             detector: DetectorConfig::default(),
         }
     }
@@ -549,11 +554,10 @@ pub fn extract_features(
     diag.n_detected = keypoints.len();
 
     let t2 = Instant::now();
-    let max_size_det = config.max_size_px.map(|m| m as f64 * sx);
     let candidates: Vec<(usize, KeyPoint, Point2<f64>)> = keypoints
         .iter()
         .enumerate()
-        .filter(|(_, kp)| max_size_det.is_none_or(|m| kp.size() as f64 <= m))
+        .filter(|(_, kp)| config.max_size_px.is_none_or(|m| kp.size() <= m))
         .map(|(i, kp)| {
             let p = to_full(kp.pt().x as f64, kp.pt().y as f64);
             (i, kp, p)
@@ -581,7 +585,7 @@ pub fn extract_features(
         let (_, kp, p) = &candidates[c];
         let z_m = input
             .depth
-            .and_then(|d| depth_at(d, p, config.depth_radius_px));
+            .and_then(|d| depth_at(d, p, config.depth_radius_px, config.max_depth_spread_m));
         features.push(Feature {
             p_px: *p,
             z_m,
@@ -646,29 +650,57 @@ pub fn select_strongest(
     chosen
 }
 
-/// Median of the valid depths within `radius_px` of `p` (nearest pixel centre), `None` if none.
-pub fn depth_at(depth: &DepthImage, p: &Point2<f64>, radius_px: u32) -> Option<f64> {
+/// Depth at sub-pixel `p`: inverse depth interpolated bilinearly from the four surrounding
+/// pixels (exact on a plane, where 1/Z is affine in the image) when all four are valid, else the
+/// median of the valid depths within `radius_px` of the nearest pixel. `None` if no depth is
+/// valid there or the valid depths within `radius_px` spread more than `max_spread_m`.
+pub fn depth_at(
+    depth: &DepthImage,
+    p: &Point2<f64>,
+    radius_px: u32,
+    max_spread_m: Option<f64>,
+) -> Option<f64> {
     if !(p.x.is_finite() && p.y.is_finite()) {
         return None;
     }
+    let valid = |u: i64, v: i64| -> Option<f32> {
+        if u < 0 || v < 0 || u >= depth.width as i64 || v >= depth.height as i64 {
+            return None;
+        }
+        let d = depth.at(u as u32, v as u32);
+        (d.is_finite() && d > 0.0).then_some(d)
+    };
     let (cu, cv) = (p.x.round() as i64, p.y.round() as i64);
     let r = radius_px as i64;
     let mut vals: Vec<f32> = Vec::with_capacity(((2 * r + 1) * (2 * r + 1)) as usize);
     for v in (cv - r)..=(cv + r) {
         for u in (cu - r)..=(cu + r) {
-            if u < 0 || v < 0 || u >= depth.width as i64 || v >= depth.height as i64 {
-                continue;
-            }
-            let d = depth.at(u as u32, v as u32);
-            if d.is_finite() && d > 0.0 {
-                vals.push(d);
-            }
+            vals.extend(valid(u, v));
         }
     }
     if vals.is_empty() {
         return None;
     }
     vals.sort_by(f32::total_cmp);
+    let spread = (vals[vals.len() - 1] - vals[0]) as f64;
+    if max_spread_m.is_some_and(|m| spread > m) {
+        return None;
+    }
+    let (u0, v0) = (p.x.floor() as i64, p.y.floor() as i64);
+    let (fu, fv) = (p.x - u0 as f64, p.y - v0 as f64);
+    let corners = [
+        (valid(u0, v0), (1.0 - fu) * (1.0 - fv)),
+        (valid(u0 + 1, v0), fu * (1.0 - fv)),
+        (valid(u0, v0 + 1), (1.0 - fu) * fv),
+        (valid(u0 + 1, v0 + 1), fu * fv),
+    ];
+    if corners.iter().all(|(d, _)| d.is_some()) {
+        let inv: f64 = corners
+            .iter()
+            .map(|(d, w)| w / d.map_or(1.0, |d| d as f64))
+            .sum();
+        return Some(1.0 / inv);
+    }
     Some(vals[vals.len() / 2] as f64)
 }
 
