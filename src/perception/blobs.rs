@@ -5,8 +5,8 @@
 
 use std::time::Instant;
 
-use hal::RgbImage;
-use nalgebra::Point2;
+use hal::{Intrinsics, RgbImage};
+use nalgebra::{Point2, Unit, Vector3};
 use opencv::core::{Mat, Point, Rect, Scalar, Vector, CV_32S};
 use opencv::imgproc;
 use opencv::prelude::*;
@@ -59,9 +59,38 @@ pub struct Blob {
     pub circularity: f64,
     /// Hu's seven moment invariants of the component.
     pub hu: [f64; 7],
+    /// Area on the target's plane, when the plane is known (see [`Blob::on_plane`]).
+    pub plane_area_m2: Option<f64>,
 }
 
 impl Blob {
+    /// The blob with its area measured on the plane `{P : n·P = offset_m}` (camera frame), e.g.
+    /// the table from the arm's odometry: an image area element at a plane point `P` is
+    /// `f_x f_y |n·P| / Z³` times the plane's, so `A = area_px · Z³ / (f_x f_y |offset|)` with `P`
+    /// where the centroid's ray meets the plane. This removes the perspective scale change
+    /// across the view that makes a near small blob look as large as a far bigger one.
+    /// `plane_area_m2` stays `None` if the ray does not meet the plane in front of the camera.
+    pub fn on_plane(
+        mut self,
+        intrinsics: &Intrinsics,
+        cam_normal: &Unit<Vector3<f64>>,
+        offset_m: f64,
+    ) -> Self {
+        let r = intrinsics.pixel_ray(self.centroid_px.x, self.centroid_px.y);
+        let nr = cam_normal.dot(&r);
+        self.plane_area_m2 = None;
+        if nr.abs() > 1e-12 && offset_m.is_finite() && offset_m != 0.0 {
+            let z = offset_m / nr;
+            if z > 0.0 {
+                self.plane_area_m2 = Some(
+                    self.area_px * z.powi(3)
+                        / (intrinsics.fx_px * intrinsics.fy_px * offset_m.abs()),
+                );
+            }
+        }
+        self
+    }
+
     /// The blob as a point feature of Θ (no descriptor), e.g. for goal prediction; depth from
     /// the caller.
     pub fn as_feature(&self, z_m: Option<f64>) -> Feature {
@@ -232,6 +261,7 @@ pub fn detect_blobs(
             perimeter_px: perimeter,
             circularity,
             hu,
+            plane_area_m2: None,
         });
     }
     blobs.sort_by(|a, b| b.area_px.total_cmp(&a.area_px));
@@ -273,12 +303,27 @@ pub struct BlobMatch {
     pub cost: f64,
 }
 
+/// The size compared by [`correspond_blobs`]: plane area when known, else image area.
+fn blob_size(b: &Blob, use_plane: bool) -> f64 {
+    match (use_plane, b.plane_area_m2) {
+        (true, Some(a)) => a,
+        _ => b.area_px,
+    }
+}
+
 /// Identity cost of pairing `a` (reference) with `b` (current) given the log-scale `s` between
-/// the views.
-pub fn blob_identity_cost(a: &Blob, b: &Blob, log_scale: f64, config: &BlobMatchConfig) -> f64 {
+/// their sizes (plane areas when `use_plane`, else image areas).
+pub fn blob_identity_cost(
+    a: &Blob,
+    b: &Blob,
+    log_scale: f64,
+    use_plane: bool,
+    config: &BlobMatchConfig,
+) -> f64 {
     let sa = a.shape_signature();
     let sb = b.shape_signature();
-    config.area_weight * ((b.area_px / a.area_px).ln() - log_scale).abs()
+    config.area_weight
+        * ((blob_size(b, use_plane) / blob_size(a, use_plane)).ln() - log_scale).abs()
         + config.circularity_weight * (sa[0] - sb[0]).abs()
         + config.hu_weight * ((sa[1] - sb[1]).abs() + (sa[2] - sb[2]).abs())
 }
@@ -296,65 +341,138 @@ fn median(mut v: Vec<f64>) -> Option<f64> {
     })
 }
 
-/// Corresponds blobs by identity: relative size and shape, no positions. The common scale
-/// between the views (`s = ln(area ratio)`) starts as the ratio of the median areas, then is
-/// re-estimated from the matched pairs; pairs are assigned greedily by increasing cost, each
-/// blob at most once, and pairs above `max_cost` are left unmatched. Sorted by `ref_index`.
+/// Minimum-total-cost assignment of each row to a distinct column (requires rows ≤ columns and
+/// finite costs): the Hungarian algorithm with row/column potentials, O(n² m). Returns the
+/// column of each row.
+pub fn min_cost_assignment(cost: &[Vec<f64>]) -> Vec<usize> {
+    let n = cost.len();
+    let m = cost.first().map_or(0, |r| r.len());
+    if n == 0 || n > m {
+        return Vec::new();
+    }
+    let (mut u, mut v) = (vec![0.0f64; n + 1], vec![0.0f64; m + 1]);
+    // p[j]: row (1-based) assigned to column j; column 0 is a virtual start.
+    let (mut p, mut way) = (vec![0usize; m + 1], vec![0usize; m + 1]);
+    for i in 1..=n {
+        p[0] = i;
+        let mut j0 = 0;
+        let mut minv = vec![f64::INFINITY; m + 1];
+        let mut used = vec![false; m + 1];
+        loop {
+            used[j0] = true;
+            let i0 = p[j0];
+            let (mut delta, mut j1) = (f64::INFINITY, 0);
+            for j in 1..=m {
+                if !used[j] {
+                    let cur = cost[i0 - 1][j - 1] - u[i0] - v[j];
+                    if cur < minv[j] {
+                        minv[j] = cur;
+                        way[j] = j0;
+                    }
+                    if minv[j] < delta {
+                        delta = minv[j];
+                        j1 = j;
+                    }
+                }
+            }
+            for j in 0..=m {
+                if used[j] {
+                    u[p[j]] += delta;
+                    v[j] -= delta;
+                } else {
+                    minv[j] -= delta;
+                }
+            }
+            j0 = j1;
+            if p[j0] == 0 {
+                break;
+            }
+        }
+        loop {
+            let j1 = way[j0];
+            p[j0] = p[j1];
+            j0 = j1;
+            if j0 == 0 {
+                break;
+            }
+        }
+    }
+    let mut col_of_row = vec![0usize; n];
+    for j in 1..=m {
+        if p[j] != 0 {
+            col_of_row[p[j] - 1] = j - 1;
+        }
+    }
+    col_of_row
+}
+
+/// Corresponds blobs by identity: relative size and shape, no positions. Sizes are plane areas
+/// when every blob has one ([`Blob::on_plane`]), else image areas. The common scale
+/// between the views (`s = ln(area ratio)`) starts as the ratio of the median areas and is then
+/// re-estimated from the matched pairs; each round solves the minimum-total-cost assignment
+/// (so one blob that perspective makes look like another's size cannot steal its partner, as a
+/// greedy choice would), and pairs above `max_cost` are left unmatched. Sorted by `ref_index`.
 pub fn correspond_blobs(
     reference: &[Blob],
     current: &[Blob],
     config: &BlobMatchConfig,
 ) -> Vec<BlobMatch> {
-    let ok = |b: &Blob| b.area_px > 0.0 && b.area_px.is_finite() && b.circularity.is_finite();
+    let use_plane = reference
+        .iter()
+        .chain(current)
+        .all(|b| b.plane_area_m2.is_some());
+    let size = |b: &Blob| blob_size(b, use_plane);
+    let ok = |b: &Blob| size(b) > 0.0 && size(b).is_finite() && b.circularity.is_finite();
+    let refs: Vec<usize> = (0..reference.len())
+        .filter(|&i| ok(&reference[i]))
+        .collect();
+    let curs: Vec<usize> = (0..current.len()).filter(|&j| ok(&current[j])).collect();
     let (Some(mr), Some(mc)) = (
-        median(
-            reference
-                .iter()
-                .filter(|b| ok(b))
-                .map(|b| b.area_px.ln())
-                .collect(),
-        ),
-        median(
-            current
-                .iter()
-                .filter(|b| ok(b))
-                .map(|b| b.area_px.ln())
-                .collect(),
-        ),
+        median(refs.iter().map(|&i| size(&reference[i]).ln()).collect()),
+        median(curs.iter().map(|&j| size(&current[j]).ln()).collect()),
     ) else {
         return Vec::new();
     };
     let mut log_scale = mc - mr;
-    let mut result = Vec::new();
+    let mut result: Vec<BlobMatch> = Vec::new();
     for _ in 0..3 {
-        let mut pairs: Vec<BlobMatch> = Vec::new();
-        for (i, a) in reference.iter().enumerate().filter(|(_, b)| ok(b)) {
-            for (j, b) in current.iter().enumerate().filter(|(_, b)| ok(b)) {
-                let cost = blob_identity_cost(a, b, log_scale, config);
-                if cost <= config.max_cost {
-                    pairs.push(BlobMatch {
-                        ref_index: i,
-                        cur_index: j,
-                        cost,
-                    });
-                }
-            }
-        }
-        pairs.sort_by(|p, q| p.cost.total_cmp(&q.cost));
-        let mut used_r = vec![false; reference.len()];
-        let mut used_c = vec![false; current.len()];
-        result.clear();
-        for p in pairs {
-            if !used_r[p.ref_index] && !used_c[p.cur_index] {
-                used_r[p.ref_index] = true;
-                used_c[p.cur_index] = true;
-                result.push(p);
-            }
-        }
+        let cost = |i: usize, j: usize| {
+            blob_identity_cost(
+                &reference[refs[i]],
+                &current[curs[j]],
+                log_scale,
+                use_plane,
+                config,
+            )
+        };
+        let pairs: Vec<(usize, usize)> = if refs.len() <= curs.len() {
+            let c: Vec<Vec<f64>> = (0..refs.len())
+                .map(|i| (0..curs.len()).map(|j| cost(i, j)).collect())
+                .collect();
+            min_cost_assignment(&c).into_iter().enumerate().collect()
+        } else {
+            let c: Vec<Vec<f64>> = (0..curs.len())
+                .map(|j| (0..refs.len()).map(|i| cost(i, j)).collect())
+                .collect();
+            min_cost_assignment(&c)
+                .into_iter()
+                .enumerate()
+                .map(|(j, i)| (i, j))
+                .collect()
+        };
+        result = pairs
+            .into_iter()
+            .map(|(i, j)| BlobMatch {
+                ref_index: refs[i],
+                cur_index: curs[j],
+                cost: cost(i, j),
+            })
+            .filter(|p| p.cost <= config.max_cost)
+            .collect();
         match median(
             result
                 .iter()
-                .map(|p| (current[p.cur_index].area_px / reference[p.ref_index].area_px).ln())
+                .map(|p| (size(&current[p.cur_index]) / size(&reference[p.ref_index])).ln())
                 .collect(),
         ) {
             Some(s) => log_scale = s,
