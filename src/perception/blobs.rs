@@ -482,3 +482,172 @@ pub fn correspond_blobs(
     result.sort_by_key(|p| p.ref_index);
     result
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn brute_force(cost: &[Vec<f64>]) -> f64 {
+        fn go(cost: &[Vec<f64>], row: usize, used: &mut Vec<bool>) -> f64 {
+            if row == cost.len() {
+                return 0.0;
+            }
+            let mut best = f64::INFINITY;
+            for j in 0..cost[0].len() {
+                if !used[j] {
+                    used[j] = true;
+                    best = best.min(cost[row][j] + go(cost, row + 1, used));
+                    used[j] = false;
+                }
+            }
+            best
+        }
+        go(cost, 0, &mut vec![false; cost[0].len()])
+    }
+
+    #[test]
+    fn assignment_is_optimal() {
+        let mut state = 99u64;
+        let mut rnd = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 33) as f64 / (1u64 << 31) as f64
+        };
+        for (n, m) in [(1, 1), (3, 3), (4, 6), (6, 6), (5, 7)] {
+            for _ in 0..20 {
+                let cost: Vec<Vec<f64>> = (0..n).map(|_| (0..m).map(|_| rnd()).collect()).collect();
+                let a = min_cost_assignment(&cost);
+                let mut cols = a.clone();
+                cols.sort();
+                cols.dedup();
+                assert_eq!(cols.len(), n, "columns must be distinct");
+                let total: f64 = a.iter().enumerate().map(|(i, &j)| cost[i][j]).sum();
+                assert!((total - brute_force(&cost)).abs() < 1e-9);
+            }
+        }
+        assert!(min_cost_assignment(&[vec![1.0], vec![2.0]]).is_empty());
+    }
+
+    fn image_with(draw: impl Fn(&mut Mat) -> opencv::Result<()>) -> RgbImage {
+        let mut m =
+            Mat::new_rows_cols_with_default(240, 320, opencv::core::CV_8UC1, Scalar::all(240.0))
+                .unwrap();
+        draw(&mut m).unwrap();
+        let mut img = RgbImage::new(320, 240);
+        for v in 0..240 {
+            for (u, g) in m.at_row::<u8>(v).unwrap().iter().enumerate() {
+                let i = (v as usize * 320 + u) * 3;
+                img.data[i..i + 3].copy_from_slice(&[*g; 3]);
+            }
+        }
+        img
+    }
+
+    #[test]
+    fn blobs_have_area_centroid_and_shape() {
+        let img = image_with(|m| {
+            imgproc::circle(
+                m,
+                Point::new(80, 100),
+                30,
+                Scalar::all(10.0),
+                -1,
+                imgproc::LINE_8,
+                0,
+            )?;
+            imgproc::rectangle(
+                m,
+                Rect::new(180, 60, 60, 60),
+                Scalar::all(10.0),
+                -1,
+                imgproc::LINE_8,
+                0,
+            )?;
+            // Touches the border: rejected.
+            imgproc::circle(
+                m,
+                Point::new(0, 230),
+                20,
+                Scalar::all(10.0),
+                -1,
+                imgproc::LINE_8,
+                0,
+            )
+        });
+        let (blobs, d) = detect_blobs(&img, &BlobConfig::default()).unwrap();
+        assert_eq!(d.n_on_border, 1);
+        assert_eq!(blobs.len(), 2);
+        let (sq, disc) = (&blobs[0], &blobs[1]);
+        assert_eq!(sq.area_px, 3600.0);
+        assert!((sq.centroid_px - Point2::new(209.5, 89.5)).norm() < 1e-9);
+        assert!((disc.area_px - std::f64::consts::PI * 900.0).abs() < 60.0);
+        assert!((disc.centroid_px - Point2::new(80.0, 100.0)).norm() < 0.05);
+        assert!(disc.circularity > 0.85 && sq.circularity < 0.82);
+        assert!((sq.hu[0] - 1.0 / 6.0).abs() < 0.01);
+        let (none, _) = detect_blobs(&RgbImage::new(64, 48), &BlobConfig::default()).unwrap();
+        assert!(none.is_empty());
+        assert!(detect_blobs(
+            &RgbImage {
+                width: 4,
+                height: 4,
+                data: vec![0; 5]
+            },
+            &BlobConfig::default()
+        )
+        .is_err());
+    }
+
+    #[test]
+    fn plane_area_of_a_fronto_parallel_plane() {
+        let k = Intrinsics::d415_640x480();
+        let blob = Blob {
+            centroid_px: Point2::new(k.cx_px, k.cy_px),
+            area_px: 1000.0,
+            perimeter_px: 100.0,
+            circularity: 1.0,
+            hu: [0.0; 7],
+            plane_area_m2: None,
+        };
+        // Plane Z = 0.4 with n towards the camera: n = -z, n·P = -0.4.
+        let b = blob.on_plane(&k, &(-Vector3::z_axis()), -0.4);
+        let expected = 1000.0 * 0.4 * 0.4 / (k.fx_px * k.fy_px);
+        assert!((b.plane_area_m2.unwrap() - expected).abs() < 1e-15);
+        // The plane behind the camera.
+        assert_eq!(
+            blob.on_plane(&k, &Vector3::z_axis(), -0.4).plane_area_m2,
+            None
+        );
+    }
+
+    /// One blob missing from the current view: the others still pair up by identity.
+    #[test]
+    fn correspondence_survives_a_missing_blob() {
+        let mk = |area: f64, circ: f64, hu0: f64, hu1: f64| Blob {
+            centroid_px: Point2::origin(),
+            area_px: area,
+            perimeter_px: 0.0,
+            circularity: circ,
+            hu: [hu0, hu1, 0.0, 0.0, 0.0, 0.0, 0.0],
+            plane_area_m2: None,
+        };
+        let reference = vec![
+            mk(1000.0, 0.9, 0.159, 0.0),
+            mk(500.0, 0.9, 0.159, 0.0),
+            mk(800.0, 0.78, 0.167, 0.0),
+            mk(600.0, 0.6, 0.19, 0.0),
+            mk(700.0, 0.55, 0.30, 0.06),
+        ];
+        // 2.5x closer in area, blob 1 missing, order shuffled.
+        let current = vec![
+            mk(1750.0, 0.6, 0.19, 0.0),
+            mk(2500.0, 0.9, 0.159, 0.0),
+            mk(2000.0, 0.78, 0.167, 0.0),
+            mk(1750.0, 0.55, 0.30, 0.06),
+        ];
+        let c = correspond_blobs(&reference, &current, &BlobMatchConfig::default());
+        let pairs: Vec<(usize, usize)> = c.iter().map(|m| (m.ref_index, m.cur_index)).collect();
+        assert_eq!(pairs, vec![(0, 1), (2, 2), (3, 0), (4, 3)]);
+        assert!(correspond_blobs(&[], &current, &BlobMatchConfig::default()).is_empty());
+    }
+}

@@ -512,3 +512,211 @@ pub fn match_features(
     d.t_total_ms = ms_since(t0);
     Ok((m, d))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::perception::features::{DetectorKind, Feature};
+    use nalgebra::Point2;
+
+    fn theta(points: &[(f64, f64)], desc: &[[f32; 4]]) -> Theta {
+        Theta {
+            kind: DetectorKind::Sift,
+            features: points
+                .iter()
+                .map(|&(x, y)| Feature {
+                    p_px: Point2::new(x, y),
+                    z_m: None,
+                    response: 1.0,
+                    size_px: 3.0,
+                    angle_deg: 0.0,
+                })
+                .collect(),
+            descriptors: Descriptors::Float {
+                dim: 4,
+                data: desc.iter().flatten().copied().collect(),
+            },
+            image_width_px: 640,
+            image_height_px: 480,
+        }
+    }
+
+    fn m(r: usize, c: usize, d: f32, d2: f32) -> Match {
+        Match {
+            ref_index: r,
+            cur_index: c,
+            distance: d,
+            second_distance: d2,
+        }
+    }
+
+    #[test]
+    fn distance_matrix_is_l2_and_hamming() {
+        let x = [[0.0, 0.0, 0.0, 0.0], [1.0, 2.0, 3.0, 4.0]];
+        let y = [[1.0; 4], [0.0, 2.0, 3.0, 4.0], [3.0, 0.0, 0.0, 0.0]];
+        let a = theta(&[(0.0, 0.0); 2], &x);
+        let b = theta(&[(0.0, 0.0); 3], &y);
+        let dm = distance_matrix(&a.descriptors, &b.descriptors).unwrap();
+        for (r, xr) in x.iter().enumerate() {
+            for (c, yc) in y.iter().enumerate() {
+                let l2: f32 = xr
+                    .iter()
+                    .zip(yc)
+                    .map(|(p, q)| (p - q).powi(2))
+                    .sum::<f32>()
+                    .sqrt();
+                assert!((dm.at(r, c) - l2).abs() < 1e-5);
+            }
+        }
+        let ha = Descriptors::Binary {
+            bytes: 2,
+            data: vec![0b1111_0000, 0x00, 0xff, 0xff],
+        };
+        let hb = Descriptors::Binary {
+            bytes: 2,
+            data: vec![0b1111_0001, 0x01],
+        };
+        let dm = distance_matrix(&ha, &hb).unwrap();
+        // Row 0: 1 + 1 differing bits; row 1: 0xff^0xf1 has 3, 0xff^0x01 has 7.
+        assert_eq!(dm.data, vec![2.0, 10.0]);
+        assert!(distance_matrix(&ha, &a.descriptors).is_err());
+    }
+
+    #[test]
+    fn nearest_neighbours_and_ratio_test() {
+        let dm = DistanceMatrix {
+            rows: 3,
+            cols: 3,
+            data: vec![1.0, 5.0, 9.0, 4.0, 4.5, 8.0, 7.0, 6.0, 0.5],
+        };
+        let nn = nearest_neighbours(&dm);
+        assert_eq!(nn[0], m(0, 0, 1.0, 5.0));
+        assert_eq!(nn[1], m(1, 0, 4.0, 4.5));
+        assert_eq!(nn[2], m(2, 2, 0.5, 6.0));
+        // Row 1 is ambiguous (4.0 vs 4.5) and fails a 0.8 ratio.
+        let kept: Vec<usize> = ratio_test(&nn, 0.8).iter().map(|m| m.ref_index).collect();
+        assert_eq!(kept, vec![0, 2]);
+        assert!(nearest_neighbours(&DistanceMatrix {
+            rows: 2,
+            cols: 0,
+            data: vec![]
+        })
+        .is_empty());
+    }
+
+    #[test]
+    fn duplicates_within_radius_keep_the_better_in_either_image() {
+        let r = theta(
+            &[(10.0, 10.0), (13.0, 10.0), (100.0, 100.0), (200.0, 200.0)],
+            &[[0.0; 4]; 4],
+        );
+        let c = theta(
+            &[(50.0, 50.0), (300.0, 300.0), (400.0, 400.0), (403.0, 403.0)],
+            &[[0.0; 4]; 4],
+        );
+        let ms = [
+            m(0, 0, 2.0, 9.0), // ref points 0 and 1 are 3 px apart: keep the better (this one)
+            m(1, 1, 3.0, 9.0),
+            m(2, 2, 5.0, 9.0), // current points 2 and 3 are 4.2 px apart: keep the better
+            m(3, 3, 1.0, 9.0),
+        ];
+        let kept = remove_duplicates(&ms, &r, &c, 5.0);
+        let mut idx: Vec<usize> = kept.iter().map(|m| m.ref_index).collect();
+        idx.sort();
+        assert_eq!(idx, vec![0, 3]);
+        assert_eq!(remove_duplicates(&ms, &r, &c, 2.0).len(), 4);
+    }
+
+    /// Reference 0's nearest current feature is 0, but current 0's nearest reference is 1: the
+    /// loop is not closed and the match goes.
+    #[test]
+    fn loop_constraint_needs_agreeing_directions() {
+        let dm = DistanceMatrix {
+            rows: 2,
+            cols: 2,
+            data: vec![2.0, 9.0, 1.0, 3.0],
+        };
+        let fwd = vec![m(0, 0, 2.0, 9.0), m(1, 0, 1.0, 3.0)];
+        let kept = loop_constraint(&fwd, &dm);
+        assert_eq!(kept, vec![m(1, 0, 1.0, 3.0)]);
+    }
+
+    #[test]
+    fn grid_keeps_the_best_match_per_cell() {
+        // 640 x 480 with 20 x 20 cells: 32 x 24 px each.
+        let c = theta(
+            &[
+                (1.0, 1.0),
+                (30.0, 22.0),
+                (32.0, 1.0),
+                (639.0, 479.0),
+                (700.0, 10.0),
+            ],
+            &[[0.0; 4]; 5],
+        );
+        let ms = [
+            m(0, 0, 3.0, 9.0),
+            m(1, 1, 2.0, 9.0), // same cell as 0, better
+            m(2, 2, 5.0, 9.0), // next cell
+            m(3, 3, 5.0, 9.0), // last cell
+            m(4, 4, 1.0, 9.0), // outside the image
+        ];
+        let kept = grid_filter(&ms, &c, (20, 20), 640, 480);
+        let idx: Vec<usize> = kept.iter().map(|m| m.cur_index).collect();
+        assert_eq!(idx, vec![1, 2, 3]);
+        assert!(grid_filter(&ms, &c, (0, 20), 640, 480).is_empty());
+    }
+
+    #[test]
+    fn hierarchy_handles_empty_and_mismatched_inputs() {
+        let a = theta(&[], &[]);
+        let b = theta(&[(5.0, 5.0)], &[[1.0; 4]]);
+        let (ms, d) = match_features(&a, &b, &MatcherConfig::default()).unwrap();
+        assert!(ms.is_empty());
+        assert_eq!((d.n_reference, d.n_current, d.after_grid), (0, 1, 0));
+        let (ms, d) = match_features(&b, &b, &MatcherConfig::default()).unwrap();
+        assert_eq!(ms.len(), 1);
+        assert_eq!(d.ransac_skipped, Some("fewer than 8 matches"));
+        let mut orb = b.clone();
+        orb.kind = DetectorKind::Orb;
+        assert!(match_features(&b, &orb, &MatcherConfig::default()).is_err());
+    }
+
+    /// Steps switched off pass their input through, so ablations compare like with like.
+    #[test]
+    fn disabled_steps_pass_through() {
+        let pts: Vec<(f64, f64)> = (0..4).map(|i| (10.0 + i as f64, 10.0)).collect();
+        let desc = [
+            [0.0, 0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0, 0.0],
+            [0.0, 0.0, 1.0, 0.0],
+        ];
+        let r = theta(&pts, &desc);
+        let off = MatcherConfig {
+            ratio: None,
+            duplicate_radius_px: None,
+            loop_constraint: false,
+            ransac: None,
+            grid_cells: None,
+        };
+        let (ms, d) = match_features(&r, &r, &off).unwrap();
+        assert_eq!(ms.len(), 4);
+        assert_eq!(
+            [
+                d.after_ratio,
+                d.after_duplicates,
+                d.after_loop,
+                d.after_ransac,
+                d.after_grid
+            ],
+            [4; 5]
+        );
+        // With duplicates on, the four points 1 px apart collapse to one.
+        let dup = MatcherConfig {
+            duplicate_radius_px: Some(5.0),
+            ..off
+        };
+        assert_eq!(match_features(&r, &r, &dup).unwrap().0.len(), 1);
+    }
+}
