@@ -582,3 +582,90 @@ fn sim_blob_target() {
         tested += 1;
     }
 }
+
+/// The detector trade-off behind one trait: the item-1 views for SIFT, ORB and AKAZE, with the
+/// full hierarchy. Prints per detector the views with ≥ 12 matches, the mean final matches and
+/// the share within 2 px; every detector must keep ≥ 12 matches in most views and its surviving
+/// matches must be mostly right (ORB's coarse pyramid levels localise to ~95 % within 2 px).
+#[test]
+fn sim_detector_comparison() {
+    use vsgrasp::perception::features::{AkazeConfig, DetectorConfig, OrbConfig};
+    let detectors = [
+        ("SIFT", DetectorConfig::default(), Some(12.0)),
+        ("ORB", DetectorConfig::Orb(OrbConfig::default()), None),
+        ("AKAZE", DetectorConfig::Akaze(AkazeConfig::default()), None),
+    ];
+    println!("{:6} | views ≥12 | mean final | within 2 px", "det");
+    for (label, det, max_size) in detectors {
+        let cfg = ExtractionConfig {
+            n_features: 300,
+            min_in_goal_view: 0,
+            max_size_px: max_size,
+            detector: det,
+            ..Default::default()
+        };
+        let cur_cfg = ExtractionConfig {
+            n_features: 600,
+            ..cfg
+        };
+        let (mut views, mut views_ok, mut total, mut good) = (0, 0, 0, 0);
+        for name in OBJECT_NAMES {
+            if LOW_TEXTURE_OBJECTS.contains(&name) {
+                continue;
+            }
+            let w = world(name);
+            let world_T_ref = camera_at(&w, HANDOVER_M);
+            let rb = w.render_view(&world_T_ref);
+            let reference = extract(
+                &rb,
+                Some(&rb.depth),
+                table_mask(&w, &world_T_ref),
+                &cfg,
+                None,
+            );
+            for (dz, roll, orbit) in MOTIONS {
+                let world_T_cur = moved(&world_T_ref, dz, roll, orbit);
+                let cb = w.render_view(&world_T_cur);
+                let current = extract(&cb, None, MaskRule::Everything, &cur_cfg, None);
+                let (ms, _) = vsgrasp::perception::matching::match_features(
+                    &reference,
+                    &current,
+                    &MatcherConfig::default(),
+                )
+                .unwrap();
+                views += 1;
+                views_ok += usize::from(ms.len() >= 12);
+                total += ms.len();
+                good += ms
+                    .iter()
+                    .filter(|m| {
+                        match_error(
+                            m,
+                            &reference,
+                            &current,
+                            &rb,
+                            &world_T_ref,
+                            &cb,
+                            &world_T_cur,
+                        ) <= 2.0
+                    })
+                    .count();
+            }
+        }
+        let share = good as f64 / total.max(1) as f64;
+        println!(
+            "{label:6} | {views_ok:3}/{views:<3}   | {:10.1} | {:.1} %",
+            total as f64 / views as f64,
+            100.0 * share
+        );
+        assert!(
+            share >= 0.9,
+            "{label}: only {:.1} % within 2 px",
+            100.0 * share
+        );
+        assert!(
+            views_ok * 10 >= views * 8,
+            "{label}: {views_ok}/{views} views"
+        );
+    }
+}

@@ -15,7 +15,7 @@ use std::time::Instant;
 
 use hal::{DepthImage, Intrinsics, RgbImage};
 use nalgebra::{Point2, Unit, Vector3};
-use opencv::core::{KeyPoint, Mat, Rect, Scalar, Size, Vector, CV_8U};
+use opencv::core::{KeyPoint, Mat, Ptr, Rect, Scalar, Size, Vector, CV_8U};
 use opencv::features2d::{self, AKAZE, ORB, SIFT};
 use opencv::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -227,53 +227,108 @@ impl Default for DetectorConfig {
 pub trait FeatureDetector {
     fn kind(&self) -> DetectorKind;
     /// Keypoints and their descriptor rows (same order), restricted to the non-zero pixels of
-    /// `mask` (an empty `Mat` means the whole image).
+    /// `mask` (an empty `Mat` means the whole image). With `max_keypoints`, only about that many
+    /// of the strongest keypoints get descriptors (detectors that cannot limit return all).
     fn detect_and_compute(
         &mut self,
         gray: &Mat,
         mask: &Mat,
+        max_keypoints: Option<usize>,
     ) -> Result<(Vector<KeyPoint>, Mat), PerceptionError>;
 }
 
-/// Any OpenCV `Feature2D` behind [`FeatureDetector`].
-pub struct OpenCvDetector<P> {
-    kind: DetectorKind,
-    inner: P,
+enum Backend {
+    /// OpenCV's SIFT takes its keypoint limit at construction: one instance per limit in use.
+    Sift {
+        config: SiftConfig,
+        limit: usize,
+        inner: Ptr<SIFT>,
+    },
+    Orb {
+        config: OrbConfig,
+        inner: Ptr<ORB>,
+    },
+    Akaze {
+        inner: Ptr<AKAZE>,
+    },
 }
 
-impl<P: features2d::Feature2DTrait> FeatureDetector for OpenCvDetector<P> {
+/// SIFT, ORB or AKAZE from OpenCV behind [`FeatureDetector`].
+pub struct OpenCvDetector {
+    backend: Backend,
+}
+
+fn run<P: features2d::Feature2DTrait>(
+    inner: &mut P,
+    gray: &Mat,
+    mask: &Mat,
+) -> Result<(Vector<KeyPoint>, Mat), PerceptionError> {
+    let mut keypoints = Vector::<KeyPoint>::new();
+    let mut descriptors = Mat::default();
+    inner.detect_and_compute(gray, mask, &mut keypoints, &mut descriptors, false)?;
+    Ok((keypoints, descriptors))
+}
+
+fn sift(config: &SiftConfig, limit: usize) -> Result<Ptr<SIFT>, PerceptionError> {
+    Ok(SIFT::create(
+        limit as i32,
+        config.n_octave_layers,
+        config.contrast_threshold,
+        config.edge_threshold,
+        config.sigma,
+    )?)
+}
+
+impl FeatureDetector for OpenCvDetector {
     fn kind(&self) -> DetectorKind {
-        self.kind
+        match self.backend {
+            Backend::Sift { .. } => DetectorKind::Sift,
+            Backend::Orb { .. } => DetectorKind::Orb,
+            Backend::Akaze { .. } => DetectorKind::Akaze,
+        }
     }
 
     fn detect_and_compute(
         &mut self,
         gray: &Mat,
         mask: &Mat,
+        max_keypoints: Option<usize>,
     ) -> Result<(Vector<KeyPoint>, Mat), PerceptionError> {
-        let mut keypoints = Vector::<KeyPoint>::new();
-        let mut descriptors = Mat::default();
-        self.inner
-            .detect_and_compute(gray, mask, &mut keypoints, &mut descriptors, false)?;
-        Ok((keypoints, descriptors))
+        match &mut self.backend {
+            Backend::Sift {
+                config,
+                limit,
+                inner,
+            } => {
+                // 0 = no limit. OpenCV keeps the strongest before masking, so a limit is only
+                // used by callers without a mask.
+                let want = max_keypoints.unwrap_or(0);
+                if want != *limit {
+                    *inner = sift(config, want)?;
+                    *limit = want;
+                }
+                run(inner, gray, mask)
+            }
+            Backend::Orb { config, inner } => {
+                let cap = max_keypoints.map_or(config.max_features, |m| m as i32);
+                inner.set_max_features(cap.min(config.max_features))?;
+                run(inner, gray, mask)
+            }
+            Backend::Akaze { inner } => run(inner, gray, mask),
+        }
     }
 }
 
 /// Builds the configured detector.
 pub fn make_detector(config: &DetectorConfig) -> Result<Box<dyn FeatureDetector>, PerceptionError> {
-    Ok(match *config {
-        DetectorConfig::Sift(c) => Box::new(OpenCvDetector {
-            kind: DetectorKind::Sift,
-            inner: SIFT::create(
-                0,
-                c.n_octave_layers,
-                c.contrast_threshold,
-                c.edge_threshold,
-                c.sigma,
-            )?,
-        }),
-        DetectorConfig::Orb(c) => Box::new(OpenCvDetector {
-            kind: DetectorKind::Orb,
+    let backend = match *config {
+        DetectorConfig::Sift(c) => Backend::Sift {
+            config: c,
+            limit: 0,
+            inner: sift(&c, 0)?,
+        },
+        DetectorConfig::Orb(c) => Backend::Orb {
+            config: c,
             inner: ORB::create(
                 c.max_features,
                 c.scale_factor,
@@ -285,9 +340,8 @@ pub fn make_detector(config: &DetectorConfig) -> Result<Box<dyn FeatureDetector>
                 31,
                 c.fast_threshold,
             )?,
-        }),
-        DetectorConfig::Akaze(c) => Box::new(OpenCvDetector {
-            kind: DetectorKind::Akaze,
+        },
+        DetectorConfig::Akaze(c) => Backend::Akaze {
             inner: AKAZE::create(
                 features2d::AKAZE_DescriptorType::DESCRIPTOR_MLDB,
                 0,
@@ -297,8 +351,9 @@ pub fn make_detector(config: &DetectorConfig) -> Result<Box<dyn FeatureDetector>
                 c.n_octave_layers,
                 features2d::KAZE_DiffusivityType::DIFF_PM_G2,
             )?,
-        }),
-    })
+        },
+    };
+    Ok(Box::new(OpenCvDetector { backend }))
 }
 
 /// Which pixels belong to the object (built per frame from the current geometry).
@@ -548,8 +603,13 @@ pub fn extract_features(
 
     let t1 = Instant::now();
     let no_mask = Mat::default();
+    // Without a mask or a goal-view quota the strongest keypoints are all that is kept, so only
+    // those need descriptors ("lazy" descriptors): ask for half as many again to leave room for
+    // the size cap.
+    let limit = (mask.is_none() && input.goal_footprint.is_none())
+        .then_some(config.n_features + config.n_features / 2);
     let (keypoints, descriptors) =
-        detector.detect_and_compute(&det_img, mask.as_ref().unwrap_or(&no_mask))?;
+        detector.detect_and_compute(&det_img, mask.as_ref().unwrap_or(&no_mask), limit)?;
     diag.t_detect_ms = ms_since(t1);
     diag.n_detected = keypoints.len();
 
