@@ -87,6 +87,22 @@ fn extract(
     extract_features(det.as_mut(), config, &input).unwrap().0
 }
 
+/// Θ of a whole image detected at `scale` (pyramid level), no mask, no depth.
+fn extract_scaled(buffers: &RenderBuffers, scale: f64, config: &ExtractionConfig) -> Theta {
+    let k = Intrinsics::d415_640x480();
+    let mut det = make_detector(&config.detector).unwrap();
+    let input = ExtractionInput {
+        image: &buffers.color,
+        depth: None,
+        intrinsics: &k,
+        mask: MaskRule::Everything,
+        roi: None,
+        scale,
+        goal_footprint: None,
+    };
+    extract_features(det.as_mut(), config, &input).unwrap().0
+}
+
 /// Surface point under sub-pixel `p`: exact where the four neighbouring pixels see one object
 /// surface (see [`exact_surface_point`]); on an edge, the nearest pixel's surface and depth.
 fn surface_point(
@@ -414,7 +430,7 @@ fn sim_goal_prediction() {
         ..Default::default()
     };
     println!(
-        "{:12} {:>8} | {:>5} {:>7} | {:>8} {:>8} {:>8} | SIFT at goal: matches, median, p90 px",
+        "{:12} {:>8} | {:>5} {:>7} | {:>8} {:>8} {:>8} | SIFT at goal, scale 1 | scale 0.5: matches, median, p90 px vs predicted",
         "object", "noise k", "kept", "checked", "median", "p99", "max"
     );
     for name in OBJECT_NAMES {
@@ -458,41 +474,53 @@ fn sim_goal_prediction() {
             let med = percentile(&mut errs, 0.5);
             let p99 = percentile(&mut errs, 0.99);
             let max = percentile(&mut errs, 1.0);
-            // Where SIFT finds the matched features in the goal image.
-            let goal = extract(
-                &gb,
-                None,
-                MaskRule::Everything,
-                &ExtractionConfig {
-                    n_features: 800,
-                    min_in_goal_view: 0,
-                    ..cfg
-                },
-                None,
-            );
-            let (matches, _) = vsgrasp::perception::matching::match_features(
-                &theta_f,
-                &goal,
-                &MatcherConfig::default(),
-            )
-            .unwrap();
-            let mut sift_err: Vec<f64> = matches
-                .iter()
-                .filter_map(|m| {
-                    let g = pred.features.iter().find(|g| g.index == m.ref_index)?;
-                    Some((goal.features[m.cur_index].p_px - g.goal_px).norm())
-                })
-                .collect();
-            let n_sift = sift_err.len();
+            // Where SIFT finds the matched features in the goal image, detecting at full
+            // resolution and one pyramid level down (the goal view is ~3.5x closer).
+            let mut sift = Vec::new();
+            let mut n_at_half = 0;
+            for scale in [1.0, 0.5] {
+                let goal = extract_scaled(
+                    &gb,
+                    scale,
+                    &ExtractionConfig {
+                        n_features: 800,
+                        min_in_goal_view: 0,
+                        ..cfg
+                    },
+                );
+                let (matches, _) = vsgrasp::perception::matching::match_features(
+                    &theta_f,
+                    &goal,
+                    &MatcherConfig::default(),
+                )
+                .unwrap();
+                let mut e: Vec<f64> = matches
+                    .iter()
+                    .filter_map(|m| {
+                        let g = pred.features.iter().find(|g| g.index == m.ref_index)?;
+                        Some((goal.features[m.cur_index].p_px - g.goal_px).norm())
+                    })
+                    .collect();
+                n_at_half = e.len();
+                sift.push(format!(
+                    "{} {:.2} {:.2}",
+                    e.len(),
+                    percentile(&mut e, 0.5),
+                    percentile(&mut e, 0.9)
+                ));
+            }
             println!(
-                "{name:12} {noise:>8.3} | {:5} {checked:7} | {med:8.4} {p99:8.4} {max:8.4} | {n_sift} {:.2} {:.2}",
+                "{name:12} {noise:>8.3} | {:5} {checked:7} | {med:8.4} {p99:8.4} {max:8.4} | {} | {}",
                 pred.features.len(),
-                percentile(&mut sift_err, 0.5),
-                percentile(&mut sift_err, 0.9)
+                sift[0],
+                sift[1]
             );
             if noise == 0.0 {
                 assert!(checked >= 20, "{name}: only {checked} predictions checked");
                 assert!(p99 <= 0.5, "{name}: p99 error {p99:.3} px");
+                // The stored descriptors survive the ~3.5x scale change to the goal view when
+                // the goal image is detected one pyramid level down.
+                assert!(n_at_half >= 12, "{name}: {n_at_half} matches at the goal");
             }
         }
     }
