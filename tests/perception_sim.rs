@@ -697,3 +697,84 @@ fn sim_detector_comparison() {
         );
     }
 }
+
+/// The per-frame tracker (ROI + pyramid level within the 320×240 budget) along straight-line
+/// approaches from Handover to the grasp pose: enough correct matches on every frame, and near
+/// the goal the detection scale follows the zoom below the budget's level.
+#[test]
+fn sim_tracker_along_approach() {
+    use vsgrasp::perception::tracker::{Tracker, TrackerConfig};
+    let k = Intrinsics::d415_640x480();
+    let cfg = ExtractionConfig {
+        n_features: 300,
+        min_in_goal_view: 120,
+        ..Default::default()
+    };
+    for name in ["tea_box", "cube", "mug", "pill_bottle"] {
+        let w = world(name);
+        let world_T_ref = camera_at(&w, HANDOVER_M);
+        let rb = w.render_view(&world_T_ref);
+        let cam_T_grasp = world_T_ref.inverse() * base_T_grasp(&w);
+        let cam_T_goal = goal_camera_pose(&cam_T_grasp, &w.ee_T_cam());
+        let footprint = goal_footprint(&k, &cam_T_goal, cam_T_grasp.translation.z - 0.02);
+        let reference = extract(
+            &rb,
+            Some(&rb.depth),
+            table_mask(&w, &world_T_ref),
+            &cfg,
+            footprint.as_ref().map(|f| &f[..]),
+        );
+        let det = make_detector(&cfg.detector).unwrap();
+        let mut tracker = Tracker::new(det, reference.clone(), TrackerConfig::default()).unwrap();
+        let mut scales = Vec::new();
+        for i in 0..10 {
+            let s = i as f64 / 9.0;
+            let r = UnitQuaternion::identity().slerp(&cam_T_goal.rotation, s);
+            let world_T_cur = world_T_ref
+                * Isometry3::from_parts(Translation3::from(cam_T_goal.translation.vector * s), r);
+            let cb = w.render_view(&world_T_cur);
+            let out = tracker.track(&cb.color, &k).unwrap();
+            let d = out.diagnostics;
+            let errs: Vec<f64> = out
+                .matches
+                .iter()
+                .map(|m| {
+                    match_error(
+                        m,
+                        &reference,
+                        &out.current,
+                        &rb,
+                        &world_T_ref,
+                        &cb,
+                        &world_T_cur,
+                    )
+                })
+                .collect();
+            let good = errs.iter().filter(|e| **e <= 2.0 / d.scale).count();
+            println!(
+                "{name:12} step {i}: roi {}x{} scale {:.2} detected {} matches {} good {} ({:.1} ms)",
+                d.roi.width,
+                d.roi.height,
+                d.scale,
+                d.extraction.n_detected,
+                out.matches.len(),
+                good,
+                d.t_total_ms
+            );
+            assert!(
+                out.matches.len() >= 12,
+                "{name} step {i}: {} matches",
+                out.matches.len()
+            );
+            assert!(
+                good as f64 >= 0.95 * out.matches.len() as f64,
+                "{name} step {i}"
+            );
+            scales.push(d.scale);
+        }
+        assert!(
+            scales.last() < scales.first(),
+            "{name}: detection scale should drop as the camera closes in: {scales:?}"
+        );
+    }
+}
