@@ -4,8 +4,10 @@
 //! last valid depth frame. The controller talks only to `hal`'s traits.
 #![allow(non_snake_case)]
 
+pub mod command;
 pub mod control;
 pub mod geometry;
+pub mod grasp;
 pub mod perception;
 pub mod sim_view;
 pub mod viz;

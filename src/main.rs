@@ -2,14 +2,11 @@
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
-use vsgrasp::sim_view;
+use vsgrasp::{grasp, sim_view};
 
+/// Closed-loop visual grasping of moving objects (Haviland, Dayoub, Corke).
 #[derive(Debug, Parser)]
-#[command(
-    name = "vsgrasp",
-    version,
-    about = "Closed-loop visual grasping of moving objects"
-)]
+#[command(name = "vsgrasp", version, about)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -19,6 +16,8 @@ struct Cli {
 enum Command {
     /// Render the simulated world (colour + false-colour depth PNGs) from a chosen height.
     SimView(sim_view::SimViewArgs),
+    /// Run a grasp synthesiser on a saved depth image; write Q/Φ/W maps and print the best grasp.
+    GraspMaps(grasp::cli::GraspMapsArgs),
 }
 
 fn main() -> ExitCode {
@@ -29,6 +28,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
         Command::SimView(args) => sim_view::run(args),
+        Command::GraspMaps(args) => grasp::cli::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
