@@ -15,9 +15,8 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use hal::{panda, Intrinsics, RgbImage};
 use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion, Vector3};
 use sim_hal::{SimConfig, SimWorld};
-use vsgrasp::control::{
-    goal_camera_pose, goal_footprint, ibvs_camera_velocity, predict_goal_features,
-};
+use vsgrasp::control::ibvs::{ibvs_velocity, FeaturePair};
+use vsgrasp::control::{goal_camera_pose, goal_footprint, predict_goal_features};
 use vsgrasp::perception::features::{
     extract_features, make_detector, AkazeConfig, DetectorConfig, ExtractionConfig,
     ExtractionInput, MaskRule, OrbConfig, RoiPx, Theta,
@@ -218,18 +217,21 @@ fn matching(c: &mut Criterion) {
 /// the matched goal features with Z fixed at 5 cm as in the paper.
 fn ibvs_step(tracker: &mut Tracker, sc: &Scenario, img: &RgbImage) -> (usize, f64, f64, f64) {
     let r = tracker.track(img, &sc.k).unwrap();
-    let (f, fs): (Vec<Point2<f64>>, Vec<Point2<f64>>) = r
+    let pairs: Vec<FeaturePair> = r
         .matched_points()
         .into_iter()
-        .filter_map(|(i, p)| sc.goal_px.get(&i).map(|g| (p, *g)))
-        .unzip();
-    let z = vec![0.05; f.len()];
-    if f.len() >= 3 {
-        std::hint::black_box(ibvs_camera_velocity(&sc.k, &f, &fs, &z, 0.5).ok());
-    }
+        .filter_map(|(i, p)| {
+            sc.goal_px.get(&i).map(|g| FeaturePair {
+                current_px: p,
+                goal_px: *g,
+                depth_m: 0.05,
+            })
+        })
+        .collect();
+    std::hint::black_box(ibvs_velocity(&sc.k, &pairs, 0.5, 3, 1e6).ok());
     let d = r.diagnostics;
     (
-        f.len(),
+        pairs.len(),
         d.extraction.t_total_ms,
         d.matching.t_total_ms,
         d.scale,
