@@ -12,7 +12,7 @@ use std::collections::HashMap;
 use std::time::Instant;
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use hal::{panda, Intrinsics, RgbImage};
+use hal::{panda, DepthImage, Intrinsics, RgbImage};
 use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion, Vector3};
 use sim_hal::{SimConfig, SimWorld};
 use vsgrasp::control::ibvs::{ibvs_velocity, FeaturePair};
@@ -31,6 +31,10 @@ struct Scenario {
     goal_px: HashMap<usize, Point2<f64>>,
     /// Frames along the straight-line approach from Handover (25 cm) to the grasp pose.
     frames: Vec<RgbImage>,
+    /// The Handover frame, its depth, object mask and goal footprint (the one full extraction
+    /// with depth, at the switch to IBVS).
+    handover: (RgbImage, DepthImage, MaskRule, Option<[Point2<f64>; 4]>),
+    handover_config: ExtractionConfig,
 }
 
 fn scenario(detector: DetectorConfig) -> Scenario {
@@ -67,15 +71,16 @@ fn scenario(detector: DetectorConfig) -> Scenario {
         ..ExtractionConfig::default()
     };
     let mut det = make_detector(&cfg.detector).unwrap();
+    let mask = MaskRule::AboveTable {
+        cam_normal: n,
+        offset_m: n.dot(&(cam_T_world * Point3::origin()).coords),
+        min_height_m: 0.005,
+    };
     let input = ExtractionInput {
         image: &rb.color,
         depth: Some(&rb.depth),
         intrinsics: &k,
-        mask: MaskRule::AboveTable {
-            cam_normal: n,
-            offset_m: n.dot(&(cam_T_world * Point3::origin()).coords),
-            min_height_m: 0.005,
-        },
+        mask,
         roi: None,
         scale: 1.0,
         goal_footprint: footprint.as_ref().map(|f| &f[..]),
@@ -98,6 +103,8 @@ fn scenario(detector: DetectorConfig) -> Scenario {
         theta_f,
         goal_px,
         frames,
+        handover: (rb.color.clone(), rb.depth.clone(), mask, footprint),
+        handover_config: cfg,
     }
 }
 
@@ -167,6 +174,30 @@ fn extraction(c: &mut Criterion) {
             0.5,
         ),
     ];
+    {
+        let (img, depth, mask, fp) = &sc.handover;
+        let input = ExtractionInput {
+            image: img,
+            depth: Some(depth),
+            intrinsics: &sc.k,
+            mask: *mask,
+            roi: None,
+            scale: 1.0,
+            goal_footprint: fp.as_ref().map(|f| &f[..]),
+        };
+        let mut det = make_detector(&DetectorConfig::default()).unwrap();
+        let (t, d) = extract_features(det.as_mut(), &sc.handover_config, &input).unwrap();
+        println!(
+            "handover: {} detected, {} kept, {} in goal view, {} with depth",
+            d.n_detected,
+            t.len(),
+            d.n_selected_in_goal_view,
+            d.n_with_depth
+        );
+        g.bench_function("sift_handover_masked_with_depth", |b| {
+            b.iter(|| extract_features(det.as_mut(), &sc.handover_config, &input).unwrap())
+        });
+    }
     for (name, d, roi, scale) in cases {
         let mut det = make_detector(&d).unwrap();
         let c = cfg(d);
