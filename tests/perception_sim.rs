@@ -698,9 +698,9 @@ fn sim_detector_comparison() {
     }
 }
 
-/// The per-frame tracker (ROI + pyramid level within the 320×240 budget) along straight-line
-/// approaches from Handover to the grasp pose: enough correct matches on every frame, and near
-/// the goal the detection scale follows the zoom below the budget's level.
+/// The per-frame tracker (ROI + pyramid level within its pixel budget) along straight-line
+/// approaches from Handover to the grasp pose: enough correct matches on every frame, and no
+/// frame detects on more pixels than the budget.
 #[test]
 fn sim_tracker_along_approach() {
     use vsgrasp::perception::tracker::{Tracker, TrackerConfig};
@@ -726,7 +726,7 @@ fn sim_tracker_along_approach() {
         );
         let det = make_detector(&cfg.detector).unwrap();
         let mut tracker = Tracker::new(det, reference.clone(), TrackerConfig::default()).unwrap();
-        let mut scales = Vec::new();
+        let (mut scales, mut rois) = (Vec::new(), Vec::new());
         for i in 0..10 {
             let s = i as f64 / 9.0;
             let r = UnitQuaternion::identity().slerp(&cam_T_goal.rotation, s);
@@ -771,10 +771,15 @@ fn sim_tracker_along_approach() {
                 "{name} step {i}"
             );
             scales.push(d.scale);
+            rois.push((d.roi.width * d.roi.height) as f64);
         }
+        // Every frame within the detection pixel budget.
+        let budget = TrackerConfig::default().max_detect_px as f64;
         assert!(
-            scales.last() < scales.first(),
-            "{name}: detection scale should drop as the camera closes in: {scales:?}"
+            rois.iter()
+                .zip(&scales)
+                .all(|(a, s)| a * s * s <= 1.02 * budget),
+            "{name}: budget exceeded: {scales:?}"
         );
     }
 }

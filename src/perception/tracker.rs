@@ -6,7 +6,8 @@
 //! - **ROI**: after the first frame, detection runs only in the bounding box of the features
 //!   matched in the previous frame, grown by a motion margin;
 //! - **pyramid level**: the detection image is down-scaled so that it has at most
-//!   `max_detect_px` pixels, and further by the observed scale ratio between the current and the
+//!   `max_detect_px` pixels (default 256 × 192; OpenCV's SIFT doubles its input internally, so
+//!   this is the work of a 512 × 384 image), and further by the observed scale ratio between the current and the
 //!   reference features (as the camera closes in, the object appears larger than in `Θᶠ`, so a
 //!   coarser level still matches the reference scale);
 //! - the full-image, full-resolution extraction with depth happens once, for `Θᶠ`.
@@ -49,7 +50,7 @@ impl Default for TrackerConfig {
                 ..ExtractionConfig::default()
             },
             matcher: MatcherConfig::default(),
-            max_detect_px: 320 * 240,
+            max_detect_px: 256 * 192,
             roi_margin_px: 40.0,
             roi_margin_fraction: 0.25,
             min_matches_for_roi: 8,
