@@ -15,7 +15,7 @@ use std::time::Instant;
 
 use hal::{DepthImage, Intrinsics, RgbImage};
 use nalgebra::{Point2, Unit, Vector3};
-use opencv::core::{KeyPoint, Mat, Rect, Scalar, Size, Vector, CV_8U};
+use opencv::core::{KeyPoint, Mat, Ptr, Rect, Scalar, Size, Vector, CV_8U};
 use opencv::features2d::{self, AKAZE, ORB, SIFT};
 use opencv::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -254,53 +254,108 @@ impl Default for DetectorConfig {
 pub trait FeatureDetector {
     fn kind(&self) -> DetectorKind;
     /// Keypoints and their descriptor rows (same order), restricted to the non-zero pixels of
-    /// `mask` (an empty `Mat` means the whole image).
+    /// `mask` (an empty `Mat` means the whole image). With `max_keypoints`, only about that many
+    /// of the strongest keypoints get descriptors (detectors that cannot limit return all).
     fn detect_and_compute(
         &mut self,
         gray: &Mat,
         mask: &Mat,
+        max_keypoints: Option<usize>,
     ) -> Result<(Vector<KeyPoint>, Mat), PerceptionError>;
 }
 
-/// Any OpenCV `Feature2D` behind [`FeatureDetector`].
-pub struct OpenCvDetector<P> {
-    kind: DetectorKind,
-    inner: P,
+enum Backend {
+    /// OpenCV's SIFT takes its keypoint limit at construction: one instance per limit in use.
+    Sift {
+        config: SiftConfig,
+        limit: usize,
+        inner: Ptr<SIFT>,
+    },
+    Orb {
+        config: OrbConfig,
+        inner: Ptr<ORB>,
+    },
+    Akaze {
+        inner: Ptr<AKAZE>,
+    },
 }
 
-impl<P: features2d::Feature2DTrait> FeatureDetector for OpenCvDetector<P> {
+/// SIFT, ORB or AKAZE from OpenCV behind [`FeatureDetector`].
+pub struct OpenCvDetector {
+    backend: Backend,
+}
+
+fn run<P: features2d::Feature2DTrait>(
+    inner: &mut P,
+    gray: &Mat,
+    mask: &Mat,
+) -> Result<(Vector<KeyPoint>, Mat), PerceptionError> {
+    let mut keypoints = Vector::<KeyPoint>::new();
+    let mut descriptors = Mat::default();
+    inner.detect_and_compute(gray, mask, &mut keypoints, &mut descriptors, false)?;
+    Ok((keypoints, descriptors))
+}
+
+fn sift(config: &SiftConfig, limit: usize) -> Result<Ptr<SIFT>, PerceptionError> {
+    Ok(SIFT::create(
+        limit as i32,
+        config.n_octave_layers,
+        config.contrast_threshold,
+        config.edge_threshold,
+        config.sigma,
+    )?)
+}
+
+impl FeatureDetector for OpenCvDetector {
     fn kind(&self) -> DetectorKind {
-        self.kind
+        match self.backend {
+            Backend::Sift { .. } => DetectorKind::Sift,
+            Backend::Orb { .. } => DetectorKind::Orb,
+            Backend::Akaze { .. } => DetectorKind::Akaze,
+        }
     }
 
     fn detect_and_compute(
         &mut self,
         gray: &Mat,
         mask: &Mat,
+        max_keypoints: Option<usize>,
     ) -> Result<(Vector<KeyPoint>, Mat), PerceptionError> {
-        let mut keypoints = Vector::<KeyPoint>::new();
-        let mut descriptors = Mat::default();
-        self.inner
-            .detect_and_compute(gray, mask, &mut keypoints, &mut descriptors, false)?;
-        Ok((keypoints, descriptors))
+        match &mut self.backend {
+            Backend::Sift {
+                config,
+                limit,
+                inner,
+            } => {
+                // 0 = no limit. OpenCV keeps the strongest before masking, so a limit is only
+                // used by callers without a mask.
+                let want = max_keypoints.unwrap_or(0);
+                if want != *limit {
+                    *inner = sift(config, want)?;
+                    *limit = want;
+                }
+                run(inner, gray, mask)
+            }
+            Backend::Orb { config, inner } => {
+                let cap = max_keypoints.map_or(config.max_features, |m| m as i32);
+                inner.set_max_features(cap.min(config.max_features))?;
+                run(inner, gray, mask)
+            }
+            Backend::Akaze { inner } => run(inner, gray, mask),
+        }
     }
 }
 
 /// Builds the configured detector.
 pub fn make_detector(config: &DetectorConfig) -> Result<Box<dyn FeatureDetector>, PerceptionError> {
-    Ok(match *config {
-        DetectorConfig::Sift(c) => Box::new(OpenCvDetector {
-            kind: DetectorKind::Sift,
-            inner: SIFT::create(
-                0,
-                c.n_octave_layers,
-                c.contrast_threshold,
-                c.edge_threshold,
-                c.sigma,
-            )?,
-        }),
-        DetectorConfig::Orb(c) => Box::new(OpenCvDetector {
-            kind: DetectorKind::Orb,
+    let backend = match *config {
+        DetectorConfig::Sift(c) => Backend::Sift {
+            config: c,
+            limit: 0,
+            inner: sift(&c, 0)?,
+        },
+        DetectorConfig::Orb(c) => Backend::Orb {
+            config: c,
             inner: ORB::create(
                 c.max_features,
                 c.scale_factor,
@@ -312,9 +367,8 @@ pub fn make_detector(config: &DetectorConfig) -> Result<Box<dyn FeatureDetector>
                 31,
                 c.fast_threshold,
             )?,
-        }),
-        DetectorConfig::Akaze(c) => Box::new(OpenCvDetector {
-            kind: DetectorKind::Akaze,
+        },
+        DetectorConfig::Akaze(c) => Backend::Akaze {
             inner: AKAZE::create(
                 features2d::AKAZE_DescriptorType::DESCRIPTOR_MLDB,
                 0,
@@ -324,8 +378,9 @@ pub fn make_detector(config: &DetectorConfig) -> Result<Box<dyn FeatureDetector>
                 c.n_octave_layers,
                 features2d::KAZE_DiffusivityType::DIFF_PM_G2,
             )?,
-        }),
-    })
+        },
+    };
+    Ok(Box::new(OpenCvDetector { backend }))
 }
 
 /// Which pixels belong to the object (built per frame from the current geometry).
@@ -357,9 +412,13 @@ pub struct ExtractionConfig {
     pub min_in_goal_view: usize,
     /// Depth of a feature: median of the valid depths within this radius (pixels) of `pᵢ`.
     pub depth_radius_px: u32,
-    /// Discard keypoints whose diameter exceeds this (full-resolution pixels): the centre of a
-    /// large-scale blob is poorly localised (2–5 px errors on exact views for diameters of
-    /// 30–60 px), too coarse for the 2 px the servo needs.
+    /// No depth (`zᵢ = None`) when the valid depths in that window spread more than this: the
+    /// feature straddles a depth edge (object silhouette, box edge) and its depth is ambiguous.
+    pub max_depth_spread_m: Option<f64>,
+    /// Discard keypoints whose diameter exceeds this, in pixels of the detection image (the
+    /// detector's own size unit; SIFT: 2 × 1.6σ-ish blob diameter): the centre of a large-scale
+    /// blob is poorly localised (on exact views, 2–5 px errors for diameters of 12–60 px), too
+    /// coarse for the 2 px the servo needs.
     pub max_size_px: Option<f32>,
     pub detector: DetectorConfig,
 }
@@ -370,7 +429,8 @@ impl Default for ExtractionConfig {
             n_features: 300,
             min_in_goal_view: 100,
             depth_radius_px: 1,
-            max_size_px: Some(24.0),
+            max_depth_spread_m: Some(0.01),
+            max_size_px: Some(12.0),
             detector: DetectorConfig::default(),
         }
     }
@@ -570,17 +630,21 @@ pub fn extract_features(
 
     let t1 = Instant::now();
     let no_mask = Mat::default();
+    // Without a mask or a goal-view quota the strongest keypoints are all that is kept, so only
+    // those need descriptors ("lazy" descriptors): ask for half as many again to leave room for
+    // the size cap.
+    let limit = (mask.is_none() && input.goal_footprint.is_none())
+        .then_some(config.n_features + config.n_features / 2);
     let (keypoints, descriptors) =
-        detector.detect_and_compute(&det_img, mask.as_ref().unwrap_or(&no_mask))?;
+        detector.detect_and_compute(&det_img, mask.as_ref().unwrap_or(&no_mask), limit)?;
     diag.t_detect_ms = ms_since(t1);
     diag.n_detected = keypoints.len();
 
     let t2 = Instant::now();
-    let max_size_det = config.max_size_px.map(|m| m as f64 * sx);
     let candidates: Vec<(usize, KeyPoint, Point2<f64>)> = keypoints
         .iter()
         .enumerate()
-        .filter(|(_, kp)| max_size_det.is_none_or(|m| kp.size() as f64 <= m))
+        .filter(|(_, kp)| config.max_size_px.is_none_or(|m| kp.size() <= m))
         .map(|(i, kp)| {
             let p = to_full(kp.pt().x as f64, kp.pt().y as f64);
             (i, kp, p)
@@ -608,7 +672,7 @@ pub fn extract_features(
         let (_, kp, p) = &candidates[c];
         let z_m = input
             .depth
-            .and_then(|d| depth_at(d, p, config.depth_radius_px));
+            .and_then(|d| depth_at(d, p, config.depth_radius_px, config.max_depth_spread_m));
         features.push(Feature {
             p_px: *p,
             z_m,
@@ -673,29 +737,57 @@ pub fn select_strongest(
     chosen
 }
 
-/// Median of the valid depths within `radius_px` of `p` (nearest pixel centre), `None` if none.
-pub fn depth_at(depth: &DepthImage, p: &Point2<f64>, radius_px: u32) -> Option<f64> {
+/// Depth at sub-pixel `p`: inverse depth interpolated bilinearly from the four surrounding
+/// pixels (exact on a plane, where 1/Z is affine in the image) when all four are valid, else the
+/// median of the valid depths within `radius_px` of the nearest pixel. `None` if no depth is
+/// valid there or the valid depths within `radius_px` spread more than `max_spread_m`.
+pub fn depth_at(
+    depth: &DepthImage,
+    p: &Point2<f64>,
+    radius_px: u32,
+    max_spread_m: Option<f64>,
+) -> Option<f64> {
     if !(p.x.is_finite() && p.y.is_finite()) {
         return None;
     }
+    let valid = |u: i64, v: i64| -> Option<f32> {
+        if u < 0 || v < 0 || u >= depth.width as i64 || v >= depth.height as i64 {
+            return None;
+        }
+        let d = depth.at(u as u32, v as u32);
+        (d.is_finite() && d > 0.0).then_some(d)
+    };
     let (cu, cv) = (p.x.round() as i64, p.y.round() as i64);
     let r = radius_px as i64;
     let mut vals: Vec<f32> = Vec::with_capacity(((2 * r + 1) * (2 * r + 1)) as usize);
     for v in (cv - r)..=(cv + r) {
         for u in (cu - r)..=(cu + r) {
-            if u < 0 || v < 0 || u >= depth.width as i64 || v >= depth.height as i64 {
-                continue;
-            }
-            let d = depth.at(u as u32, v as u32);
-            if d.is_finite() && d > 0.0 {
-                vals.push(d);
-            }
+            vals.extend(valid(u, v));
         }
     }
     if vals.is_empty() {
         return None;
     }
     vals.sort_by(f32::total_cmp);
+    let spread = (vals[vals.len() - 1] - vals[0]) as f64;
+    if max_spread_m.is_some_and(|m| spread > m) {
+        return None;
+    }
+    let (u0, v0) = (p.x.floor() as i64, p.y.floor() as i64);
+    let (fu, fv) = (p.x - u0 as f64, p.y - v0 as f64);
+    let corners = [
+        (valid(u0, v0), (1.0 - fu) * (1.0 - fv)),
+        (valid(u0 + 1, v0), fu * (1.0 - fv)),
+        (valid(u0, v0 + 1), (1.0 - fu) * fv),
+        (valid(u0 + 1, v0 + 1), fu * fv),
+    ];
+    if corners.iter().all(|(d, _)| d.is_some()) {
+        let inv: f64 = corners
+            .iter()
+            .map(|(d, w)| w / d.map_or(1.0, |d| d as f64))
+            .sum();
+        return Some(1.0 / inv);
+    }
     Some(vals[vals.len() / 2] as f64)
 }
 
@@ -784,4 +876,233 @@ fn build_mask(
         }
     }
     Ok(Some(mask))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn selection_honours_the_goal_view_quota() {
+        let resp = [9.0, 8.0, 7.0, 6.0, 5.0, 4.0];
+        let inside = [false, false, false, true, false, true];
+        assert_eq!(select_strongest(&resp, &inside, 3, 0), vec![0, 1, 2]);
+        // Two of three must be inside: the two inside ones displace the weaker outside ones.
+        assert_eq!(select_strongest(&resp, &inside, 3, 2), vec![0, 3, 5]);
+        // Quota larger than n is capped; more than available takes what there is.
+        assert_eq!(select_strongest(&resp, &inside, 2, 5), vec![3, 5]);
+        assert_eq!(select_strongest(&resp, &inside, 10, 4).len(), 6);
+        assert!(select_strongest(&[], &[], 3, 1).is_empty());
+    }
+
+    #[test]
+    fn convex_polygon_containment() {
+        let sq = [
+            Point2::new(0.0, 0.0),
+            Point2::new(10.0, 0.0),
+            Point2::new(10.0, 10.0),
+            Point2::new(0.0, 10.0),
+        ];
+        assert!(point_in_convex(&sq, &Point2::new(5.0, 5.0)));
+        assert!(point_in_convex(&sq, &Point2::new(10.0, 5.0)));
+        assert!(!point_in_convex(&sq, &Point2::new(10.1, 5.0)));
+        let rev: Vec<_> = sq.iter().rev().copied().collect();
+        assert!(point_in_convex(&rev, &Point2::new(1.0, 9.0)));
+        assert!(!point_in_convex(&sq[..2], &Point2::new(1.0, 0.0)));
+    }
+
+    /// A tilted plane: 1/Z is affine in the image, so the interpolated depth is exact.
+    #[test]
+    fn depth_at_is_exact_on_a_plane_and_rejects_edges() {
+        let k = Intrinsics::d415_640x480();
+        let mut d = DepthImage::new(64, 48);
+        // Plane 0.02 X + 0.01 Y + Z = 0.3 seen by camera k: Z = 0.3 / (0.02 x + 0.01 y + 1).
+        let z_of = |u: f64, v: f64| {
+            let r = k.pixel_ray(u, v);
+            0.3 / (0.02 * r.x + 0.01 * r.y + 1.0)
+        };
+        for v in 0..48 {
+            for u in 0..64 {
+                d.data_m[(v * 64 + u) as usize] = z_of(u as f64, v as f64) as f32;
+            }
+        }
+        let p = Point2::new(20.3, 17.8);
+        let z = depth_at(&d, &p, 1, Some(0.01)).unwrap();
+        assert!(
+            (z - z_of(p.x, p.y)).abs() < 1e-6,
+            "{z} vs {}",
+            z_of(p.x, p.y)
+        );
+        // A step of 5 cm next to the point: ambiguous, no depth.
+        d.data_m[(18 * 64 + 21) as usize] += 0.05;
+        assert_eq!(depth_at(&d, &p, 1, Some(0.01)), None);
+        assert!(depth_at(&d, &p, 1, None).is_some());
+        assert_eq!(depth_at(&d, &Point2::new(f64::NAN, 1.0), 1, None), None);
+        assert_eq!(
+            depth_at(&DepthImage::new(8, 8), &Point2::new(3.0, 3.0), 1, None),
+            None
+        );
+    }
+
+    #[test]
+    fn roi_around_points_is_clipped() {
+        let pts = [Point2::new(10.0, 20.0), Point2::new(50.0, 30.0)];
+        let r = RoiPx::around(pts, 15.0, 640, 480).unwrap();
+        assert_eq!((r.x, r.y, r.width, r.height), (0, 5, 66, 41));
+        assert!(RoiPx::around(Vec::<Point2<f64>>::new(), 5.0, 640, 480).is_none());
+        assert!(RoiPx::around([Point2::new(900.0, 900.0)], 5.0, 640, 480).is_none());
+    }
+
+    fn textured(w: u32, h: u32) -> RgbImage {
+        let mut img = RgbImage::new(w, h);
+        for v in 0..h {
+            for u in 0..w {
+                let g = (((u / 7) * 37 + (v / 5) * 91 + (u * v) % 13) % 256) as u8;
+                let i = ((v * w + u) * 3) as usize;
+                img.data[i..i + 3].copy_from_slice(&[g, g, g]);
+            }
+        }
+        img
+    }
+
+    #[test]
+    fn extraction_rejects_bad_input_and_handles_blank_images() {
+        let k = Intrinsics::d415_640x480();
+        let mut det = make_detector(&DetectorConfig::default()).unwrap();
+        let cfg = ExtractionConfig::default();
+        let img = textured(640, 480);
+        let base = ExtractionInput {
+            image: &img,
+            depth: None,
+            intrinsics: &k,
+            mask: MaskRule::Everything,
+            roi: None,
+            scale: 1.0,
+            goal_footprint: None,
+        };
+        let bad_scale = ExtractionInput { scale: 0.0, ..base };
+        assert!(extract_features(det.as_mut(), &cfg, &bad_scale).is_err());
+        let bad_roi = ExtractionInput {
+            roi: Some(RoiPx {
+                x: 600,
+                y: 0,
+                width: 100,
+                height: 10,
+            }),
+            ..base
+        };
+        assert!(extract_features(det.as_mut(), &cfg, &bad_roi).is_err());
+        let small = DepthImage::new(10, 10);
+        let bad_depth = ExtractionInput {
+            depth: Some(&small),
+            ..base
+        };
+        assert!(extract_features(det.as_mut(), &cfg, &bad_depth).is_err());
+        let nan_mask = ExtractionInput {
+            mask: MaskRule::AroundPixel {
+                center_px: Point2::new(f64::NAN, 0.0),
+                radius_px: 5.0,
+            },
+            ..base
+        };
+        assert!(extract_features(det.as_mut(), &cfg, &nan_mask).is_err());
+        let no_depth = ExtractionInput {
+            mask: MaskRule::AboveTable {
+                cam_normal: Vector3::z_axis(),
+                offset_m: 0.3,
+                min_height_m: 0.01,
+            },
+            ..base
+        };
+        assert!(extract_features(det.as_mut(), &cfg, &no_depth).is_err());
+        // A uniform image has no features: an empty Θ, not an error.
+        let blank = RgbImage::new(640, 480);
+        let (theta, d) = extract_features(
+            det.as_mut(),
+            &cfg,
+            &ExtractionInput {
+                image: &blank,
+                ..base
+            },
+        )
+        .unwrap();
+        assert!(theta.is_empty());
+        assert_eq!(d.n_detected, 0);
+    }
+
+    /// Features come only from the mask: a box top 5 cm above a table, and a disc.
+    #[test]
+    fn masks_restrict_features() {
+        let k = Intrinsics::d415_640x480();
+        let mut det = make_detector(&DetectorConfig::default()).unwrap();
+        let cfg = ExtractionConfig {
+            n_features: 1000,
+            ..ExtractionConfig::default()
+        };
+        let img = textured(640, 480);
+        // Camera looking straight down: table at Z = 0.30, box top at Z = 0.25 in the middle.
+        let mut depth = DepthImage::new(640, 480);
+        let in_box = |u: f64, v: f64| (200.0..440.0).contains(&u) && (150.0..330.0).contains(&v);
+        for v in 0..480 {
+            for u in 0..640 {
+                depth.data_m[(v * 640 + u) as usize] = if in_box(u as f64, v as f64) {
+                    0.25
+                } else {
+                    0.30
+                };
+            }
+        }
+        let table = MaskRule::AboveTable {
+            cam_normal: -Vector3::z_axis(),
+            offset_m: -0.30,
+            min_height_m: 0.01,
+        };
+        let input = ExtractionInput {
+            image: &img,
+            depth: Some(&depth),
+            intrinsics: &k,
+            mask: table,
+            roi: None,
+            scale: 1.0,
+            goal_footprint: None,
+        };
+        let (theta, d) = extract_features(det.as_mut(), &cfg, &input).unwrap();
+        assert_eq!(d.n_mask_px, 240 * 180);
+        assert!(theta.len() > 10);
+        // OpenCV tests the mask at the rounded keypoint position.
+        assert!(theta
+            .features
+            .iter()
+            .all(|f| in_box(f.p_px.x.round(), f.p_px.y.round())));
+        assert!(theta
+            .features
+            .iter()
+            .all(|f| f.z_m.is_none_or(|z| (z - 0.25).abs() < 1e-6)));
+        let disc = MaskRule::AroundPixel {
+            center_px: Point2::new(100.0, 100.0),
+            radius_px: 60.0,
+        };
+        // ROI and half scale: coordinates still in full-resolution pixels.
+        let (theta, _) = extract_features(
+            det.as_mut(),
+            &cfg,
+            &ExtractionInput {
+                mask: disc,
+                roi: Some(RoiPx {
+                    x: 20,
+                    y: 20,
+                    width: 200,
+                    height: 200,
+                }),
+                scale: 0.5,
+                ..input
+            },
+        )
+        .unwrap();
+        assert!(!theta.is_empty());
+        assert!(theta
+            .features
+            .iter()
+            .all(|f| (f.p_px - Point2::new(100.0, 100.0)).norm() <= 62.0));
+    }
 }
