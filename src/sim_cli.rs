@@ -158,7 +158,11 @@ pub fn run(args: &SimArgs) -> Result<(), String> {
     };
     let synth = synthesizer(args.weights.as_ref())?;
     let ee_T_cam = match &args.calibration {
-        Some(p) => Some(calibration::CalibrationFile::load(p).map_err(|e| e.to_string())?.ee_T_cam),
+        Some(p) => Some(
+            calibration::CalibrationFile::load(p)
+                .map_err(|e| e.to_string())?
+                .ee_T_cam,
+        ),
         None => None,
     };
     let sim = sim_config(&args.object, args.seed, args.speed);

@@ -2,12 +2,18 @@
 //! end, velocity continuity at the PBVS → IBVS switch, the Panda's limits never crossed, and a
 //! grasp with a hand-eye calibration made by `vsgrasp calibrate` instead of the true mount.
 
+#![allow(non_snake_case)] // `ee_T_cam` style pose names are the project convention.
+
 use std::process::Command;
 use vsgrasp::config::{ControllerConfig, ControllerKind};
 use vsgrasp::machine::Outcome;
 use vsgrasp::sim_cli::{run_sim_trial, sim_config, synthesizer, SimTrialReport};
 
-fn trial(object: &str, seed: u64, ee_T_cam: Option<nalgebra::Isometry3<f64>>) -> (SimTrialReport, Vec<vsgrasp::machine::FrameLog>) {
+fn trial(
+    object: &str,
+    seed: u64,
+    ee_T_cam: Option<nalgebra::Isometry3<f64>>,
+) -> (SimTrialReport, Vec<vsgrasp::machine::FrameLog>) {
     let (report, ctx) = run_sim_trial(
         sim_config(object, seed, 0.0),
         ControllerConfig::default(),
@@ -22,13 +28,19 @@ fn trial(object: &str, seed: u64, ee_T_cam: Option<nalgebra::Isometry3<f64>>) ->
 }
 
 #[test]
-#[allow(non_snake_case)]
 fn static_grasp_runs_every_state_within_the_limits_and_switches_without_a_step() {
     let (r, log) = trial("tea_box", 3, None);
     assert_eq!(r.summary.outcome, Outcome::Grasped, "{r:#?}");
-    assert!(r.truth_held, "the simulator does not see the object in the hand");
+    assert!(
+        r.truth_held,
+        "the simulator does not see the object in the hand"
+    );
     for state in ["approach", "servo", "close", "verify"] {
-        assert!(r.summary.time_in_state_s.contains_key(state), "never in {state}: {:?}", r.summary.time_in_state_s);
+        assert!(
+            r.summary.time_in_state_s.contains_key(state),
+            "never in {state}: {:?}",
+            r.summary.time_in_state_s
+        );
     }
     assert_eq!(r.summary.limit_violations, 0);
     assert_eq!(r.truth.limit_violations, 0, "{:?}", r.truth.first_violation);
@@ -39,7 +51,11 @@ fn static_grasp_runs_every_state_within_the_limits_and_switches_without_a_step()
     assert!(h <= 0.25 && h > 0.2, "handover at {h} m");
     // Continuity: the first IBVS target equals the last PBVS target (the blend starts there).
     let first_servo = log.iter().position(|l| l.state == "servo").unwrap();
-    let last_pbvs = log[..first_servo].iter().rev().find(|l| l.state == "approach" && l.base_twist != [0.0; 6]).unwrap();
+    let last_pbvs = log[..first_servo]
+        .iter()
+        .rev()
+        .find(|l| l.state == "approach" && l.base_twist != [0.0; 6])
+        .unwrap();
     let jump: f64 = log[first_servo]
         .base_twist
         .iter()
@@ -51,7 +67,6 @@ fn static_grasp_runs_every_state_within_the_limits_and_switches_without_a_step()
 }
 
 #[test]
-#[allow(non_snake_case)]
 fn a_grasp_with_the_calibrated_mount_succeeds_like_one_with_the_true_mount() {
     let dir = std::env::temp_dir().join(format!("vsgrasp-calib-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
@@ -61,13 +76,27 @@ fn a_grasp_with_the_calibrated_mount_succeeds_like_one_with_the_true_mount() {
         .arg(&file)
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let cal = calibration::CalibrationFile::load(&file).unwrap();
     let (truth, _) = trial("tea_box", 3, None);
     let (calibrated, _) = trial("tea_box", 3, Some(cal.ee_T_cam));
     assert_eq!(truth.summary.outcome, Outcome::Grasped);
-    assert_eq!(calibrated.summary.outcome, Outcome::Grasped, "{calibrated:#?}");
-    let (a, b) = (truth.summary.final_feature_error_px.unwrap(), calibrated.summary.final_feature_error_px.unwrap());
-    assert!((a - b).abs() < 3.0, "final feature error {a} px (true mount) vs {b} px (calibrated)");
+    assert_eq!(
+        calibrated.summary.outcome,
+        Outcome::Grasped,
+        "{calibrated:#?}"
+    );
+    let (a, b) = (
+        truth.summary.final_feature_error_px.unwrap(),
+        calibrated.summary.final_feature_error_px.unwrap(),
+    );
+    assert!(
+        (a - b).abs() < 3.0,
+        "final feature error {a} px (true mount) vs {b} px (calibrated)"
+    );
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -349,7 +349,8 @@ fn acquire_twist(input: &FrameInput<'_>, ctx: &Ctx) -> Option<Twist> {
             if !(z.is_finite() && z > 0.0) {
                 continue;
             }
-            let p = base_T_cam * nalgebra::Point3::from(intr.pixel_ray(u as f64, v as f64) * z as f64);
+            let p =
+                base_T_cam * nalgebra::Point3::from(intr.pixel_ray(u as f64, v as f64) * z as f64);
             if p.z - ctx.cfg.table_height_m > 0.01 {
                 sum += p.coords;
                 n += 1;
