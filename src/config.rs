@@ -85,6 +85,9 @@ pub struct ControllerConfig {
     pub max_condition: f64,
     /// Rate μ of the exponential blend from the last PBVS command into IBVS (1/s).
     pub blend_rate_per_s: f64,
+    /// IBVS first to the pose this far above the grasp along the approach axis (m), then down;
+    /// 0 servos straight to the grasp.
+    pub pregrasp_height_m: f64,
     /// Close when the mean feature error stays below this (px) …
     pub close_error_px: f64,
     /// … for this many consecutive frames.
@@ -139,6 +142,7 @@ impl Default for ControllerConfig {
             min_features: 4,
             max_condition: 1e4,
             blend_rate_per_s: 6.0,
+            pregrasp_height_m: 0.04,
             close_error_px: 12.0,
             close_frames: 3,
             open_loop_close_m: 0.004,

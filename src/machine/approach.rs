@@ -56,6 +56,8 @@ pub struct Approach {
     velocity: VelocityEstimate,
     /// Smoothed jaw direction as a doubled-angle vector (direction modulo π).
     jaw_doubled: Option<nalgebra::Vector2<f64>>,
+    /// Quality of the grasp being approached (fades while a jump is refused).
+    grasp_quality: f64,
 }
 
 impl Approach {
@@ -69,6 +71,7 @@ impl Approach {
             no_grasp_since_s: None,
             velocity: VelocityEstimate::default(),
             jaw_doubled: None,
+            grasp_quality: 0.0,
         }
     }
 
@@ -134,22 +137,38 @@ impl Approach {
             ctx.log.push(log);
             return self.no_grasp(input, ctx);
         };
-        // Frame-to-frame the grasp moves by millimetres (a 15 cm/s object: 5 mm); a jump of
-        // centimetres is the synthesiser losing part of the object at the image border, not
-        // the object moving. Such a frame keeps the previous grasp; others are smoothed.
+        // Frame-to-frame the grasp moves by millimetres (a 15 cm/s object: 5 mm). Close to the
+        // handover, a jump of centimetres is the synthesiser losing part of the object at the
+        // image border as the view narrows, not the object moving: such a frame keeps the
+        // previous grasp. Farther away a jump is a better view of the object and is taken.
+        let near = v
+            .object_depth_m
+            .is_some_and(|d| d <= ctx.cfg.feature_range_m);
         let base_T_grasp = match self.last_grasp {
             Some((prev, _, _)) => {
                 let jump = (raw_T_grasp.translation.vector - prev.translation.vector).norm();
-                if jump > ctx.cfg.max_grasp_jump_m {
+                // Farther away a jump to a grasp at least nearly as good is a better view of the
+                // object; a jump to a much worse one is a truncated view. The kept grasp's
+                // quality fades, so a grasp that stays elsewhere is eventually taken.
+                let better = grasp.quality >= 0.8 * self.grasp_quality;
+                if jump > ctx.cfg.max_grasp_jump_m && (near || !better) {
+                    self.grasp_quality *= 0.9;
                     prev
+                } else if jump > ctx.cfg.max_grasp_jump_m {
+                    self.grasp_quality = grasp.quality;
+                    raw_T_grasp
                 } else {
+                    self.grasp_quality = grasp.quality;
                     let w = ctx.cfg.grasp_smoothing;
                     let p =
                         prev.translation.vector * (1.0 - w) + raw_T_grasp.translation.vector * w;
                     Isometry3::from_parts(p.into(), raw_T_grasp.rotation)
                 }
             }
-            None => raw_T_grasp,
+            None => {
+                self.grasp_quality = grasp.quality;
+                raw_T_grasp
+            }
         };
         self.last_grasp = Some((base_T_grasp, grasp.width_m, grasp.image_uv_px));
         let g = base_T_grasp.translation.vector;
@@ -177,6 +196,13 @@ impl Approach {
                 ctx.cfg.ff_smoothing,
             );
             twist.linear_m_s += self.velocity.base_velocity_m_s;
+        }
+        // A grasp on an object cut by the image border is a guess: centre the object first.
+        if let Some(view) = object_view(input, ctx).filter(|o| o.touches_border) {
+            if let Some(t) = acquire_twist(input, ctx, &view) {
+                twist = t;
+                log.note = Some("centring a partly visible object");
+            }
         }
         if v.object_depth_m
             .is_some_and(|d| d <= ctx.cfg.feature_range_m)
@@ -327,24 +353,31 @@ impl Approach {
         }
         // Something stands on the table but no grasp fits in view (an object at the edge of
         // the image): move the camera over it, keeping the height, until one does.
-        let twist = acquire_twist(input, ctx).unwrap_or(Twist::ZERO);
+        let twist = object_view(input, ctx)
+            .and_then(|view| acquire_twist(input, ctx, &view))
+            .unwrap_or(Twist::ZERO);
         self.last_twist = twist;
         (Phase::Approach(self), Decision::moving(twist))
     }
 }
 
-/// Lateral camera motion that brings the centroid of the above-table pixels (the object) under
-/// the optical axis: a proportional planar translation, capped at the approach speed. `None`
-/// when nothing stands on the table in view.
-fn acquire_twist(input: &FrameInput<'_>, ctx: &Ctx) -> Option<Twist> {
+/// The above-table pixels seen in this frame: their centroid (base frame) and whether they
+/// reach the image border (the object is partly out of view).
+struct ObjectView {
+    centroid: Vector3<f64>,
+    touches_border: bool,
+}
+
+fn object_view(input: &FrameInput<'_>, ctx: &Ctx) -> Option<ObjectView> {
     let frame = input.frame;
     let intr = frame.intrinsics;
     let base_T_cam = input.base_T_cam(&ctx.ee_T_cam);
     let (w, h) = (intr.width_px as usize, intr.height_px as usize);
-    let (mut sum, mut n) = (Vector3::zeros(), 0usize);
+    let (mut sum, mut n, mut border) = (Vector3::zeros(), 0usize, false);
+    const STEP: usize = 4;
     // Every 4th pixel is plenty for a centroid.
-    for v in (0..h).step_by(4) {
-        for u in (0..w).step_by(4) {
+    for v in (0..h).step_by(STEP) {
+        for u in (0..w).step_by(STEP) {
             let z = frame.depth.data_m[v * w + u];
             if !(z.is_finite() && z > 0.0) {
                 continue;
@@ -354,21 +387,28 @@ fn acquire_twist(input: &FrameInput<'_>, ctx: &Ctx) -> Option<Twist> {
             if p.z - ctx.cfg.table_height_m > 0.01 {
                 sum += p.coords;
                 n += 1;
+                border |= u < STEP || v < STEP || u + 2 * STEP > w || v + 2 * STEP > h;
             }
         }
     }
-    if n < 20 {
-        return None;
-    }
-    let centroid = sum / n as f64;
+    (n >= 20).then(|| ObjectView {
+        centroid: sum / n as f64,
+        touches_border: border,
+    })
+}
+
+/// Lateral camera motion that brings the object's centroid under the optical axis, keeping the
+/// height: a proportional planar translation, capped at the approach speed.
+fn acquire_twist(input: &FrameInput<'_>, ctx: &Ctx, view: &ObjectView) -> Option<Twist> {
+    let base_T_cam = input.base_T_cam(&ctx.ee_T_cam);
     let axis = base_T_cam.rotation * Vector3::z();
     if axis.z > -0.1 {
         return None;
     }
     // Where the optical axis meets the object's height.
-    let t = (centroid.z - base_T_cam.translation.z) / axis.z;
+    let t = (view.centroid.z - base_T_cam.translation.z) / axis.z;
     let seen = base_T_cam.translation.vector + axis * t;
-    let mut v = (centroid - seen) * ctx.cfg.pbvs_gains.linear_per_s[0];
+    let mut v = (view.centroid - seen) * ctx.cfg.pbvs_gains.linear_per_s[0];
     v.z = 0.0;
     let cap = ctx.cfg.pbvs_gains.max_linear_m_s;
     if v.norm() > cap {

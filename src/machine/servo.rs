@@ -17,6 +17,9 @@ pub(crate) struct Visual {
     tracker: Tracker,
     /// f* for reference feature i (the tracker's reference order).
     goals_px: Vec<Point2<f64>>,
+    /// The same features seen from the pre-grasp pose above the grasp, servoed to first so the
+    /// fingers come down onto the object already aligned; `None` once reached (or disabled).
+    pregrasp_goals_px: Option<Vec<Point2<f64>>>,
     /// The features' 3-D points at Handover, base frame (odometry depth, object velocity).
     base_points: Vec<Point3<f64>>,
     pbvs_twist: Twist,
@@ -33,26 +36,48 @@ pub(crate) struct VisualStep {
 }
 
 impl Visual {
+    /// `base_T_cam_pregrasp`, when given, is where the camera is at the pre-grasp pose; the
+    /// features' Handover points are projected there for the first servo stage.
     pub fn new(
         tracker: Tracker,
         prediction: &GoalPrediction,
         base_T_cam_f: &Isometry3<f64>,
+        base_T_cam_pregrasp: Option<(&Isometry3<f64>, &hal::Intrinsics)>,
         pbvs_twist: Twist,
         velocity: VelocityEstimate,
     ) -> Self {
+        let base_points: Vec<Point3<f64>> = prediction
+            .features
+            .iter()
+            .map(|g| base_T_cam_f * g.cam_p_m)
+            .collect();
+        let pregrasp_goals_px = base_T_cam_pregrasp.and_then(|(base_T_cam_pre, intr)| {
+            let cam_T_base = base_T_cam_pre.inverse();
+            base_points
+                .iter()
+                .map(|p| intr.project(&(cam_T_base * p)))
+                .collect()
+        });
         Self {
             tracker,
             goals_px: prediction.features.iter().map(|g| g.goal_px).collect(),
-            base_points: prediction
-                .features
-                .iter()
-                .map(|g| base_T_cam_f * g.cam_p_m)
-                .collect(),
+            pregrasp_goals_px,
+            base_points,
             pbvs_twist,
             blend: None,
             velocity,
             lost_since_s: None,
         }
+    }
+
+    /// Whether the first (pre-grasp) stage is still being servoed to.
+    pub fn in_pregrasp(&self) -> bool {
+        self.pregrasp_goals_px.is_some()
+    }
+
+    /// Pre-grasp reached: servo to the grasp itself from now on.
+    pub fn finish_pregrasp(&mut self) {
+        self.pregrasp_goals_px = None;
     }
 
     /// Match, build the IBVS pairs, compute the command. Without enough usable features the
@@ -74,7 +99,7 @@ impl Visual {
             .iter()
             .map(|(i, p)| FeaturePair {
                 current_px: *p,
-                goal_px: self.goals_px[*i],
+                goal_px: self.pregrasp_goals_px.as_ref().unwrap_or(&self.goals_px)[*i],
                 depth_m: match ctx.cfg.ibvs_depth {
                     IbvsDepth::Fixed { depth_m } => depth_m,
                     IbvsDepth::Odometry => (cam_T_base * self.base_points[*i]).z.max(0.02),
@@ -201,7 +226,12 @@ impl Servo {
             _ => self.frames_below = 0,
         }
         if self.frames_below >= ctx.cfg.close_frames {
-            return Close::new(Some(self.visual), self.width_m, input.now_s).step(input, ctx);
+            if self.visual.in_pregrasp() {
+                self.visual.finish_pregrasp();
+                self.frames_below = 0;
+            } else {
+                return Close::new(Some(self.visual), self.width_m, input.now_s).step(input, ctx);
+            }
         }
         (Phase::Servo(self), Decision::moving(step.base_twist))
     }
