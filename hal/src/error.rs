@@ -13,6 +13,12 @@ pub enum HalError {
     /// The arm stopped itself (reflex, limit violation, external stop).
     #[error("arm fault: {0}")]
     ArmFault(crate::arm::ArmFault),
+    /// The arm stopped itself during a motion; `detail` is the robot's account in words.
+    #[error("arm stopped ({fault}): {detail}")]
+    ArmStopped {
+        fault: crate::arm::ArmFault,
+        detail: String,
+    },
     /// The camera delivered no frame for longer than allowed.
     #[error("camera delivered no frame for {silent_s:.3} s")]
     CameraSilent { silent_s: f64 },

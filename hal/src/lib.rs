@@ -17,6 +17,8 @@ pub mod gripper;
 pub mod image;
 pub mod intrinsics;
 pub mod panda;
+#[cfg(feature = "panda")]
+pub mod panda_backend;
 pub mod twist;
 
 pub use arm::{Arm, ArmFault, ArmState};

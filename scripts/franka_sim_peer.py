@@ -1,0 +1,77 @@
+"""franka-sim peer for the Panda backend tests: builds an offline, mesh-less arm model from the
+URDF the franka-sim wheel ships, then serves FCI on 127.0.0.1 (run it inside a private network
+namespace; see scripts/franka_sim_peer.sh).
+
+    python franka_sim_peer.py build-model OUT.xml
+    python franka_sim_peer.py serve MODEL.xml [--protocol-version 5] [--gripper-object-width W]
+"""
+
+import argparse
+import os
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+
+def build_model(out: Path) -> None:
+    import mujoco
+    import franka_sim
+
+    urdf = Path(franka_sim.__file__).parent / "models" / "fr3.urdf"
+    tree = ET.parse(urdf)
+    root = tree.getroot()
+    # No meshes offline: drop every visual and collision element.
+    for link in root.iter("link"):
+        for tag in ("visual", "collision"):
+            for e in link.findall(tag):
+                link.remove(e)
+    spec = mujoco.MjSpec.from_string(ET.tostring(root, encoding="unicode"))
+    # Without armature and damping the mesh-less arm drifts under the sim's servo.
+    for joint in spec.joints:
+        joint.armature = 0.1
+        joint.damping = 1.0
+    spec.compile()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(".tmp")
+    tmp.write_text(spec.to_xml())
+    tmp.replace(out)
+    print(f"franka_sim_peer: model written to {out}")
+
+
+def serve(args) -> None:
+    os.environ["FR3_MJCF"] = str(args.model)
+    from franka_sim.franka_sim_server import FrankaSimServer
+
+    server = FrankaSimServer(
+        host="127.0.0.1",
+        port=1337,
+        enable_gripper=True,
+        gripper_object_width=args.gripper_object_width,
+        protocol_version=args.protocol_version,
+        enforce_motion_limits=True,
+    )
+    server.start()
+
+
+def main() -> int:
+    p = argparse.ArgumentParser()
+    sub = p.add_subparsers(dest="cmd", required=True)
+    b = sub.add_parser("build-model")
+    b.add_argument("out", type=Path)
+    s = sub.add_parser("serve")
+    s.add_argument("model", type=Path)
+    s.add_argument("--protocol-version", type=int, default=5)
+    s.add_argument("--gripper-object-width", type=float, default=None)
+    args = p.parse_args()
+    if args.cmd == "build-model":
+        build_model(args.out)
+    else:
+        if not args.model.is_file():
+            print(f"franka_sim_peer: no model at {args.model}; run build-model first", file=sys.stderr)
+            return 2
+        serve(args)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,61 @@
+#!/usr/bin/env bash
+# franka-sim peer for the Panda backend tests.
+#   scripts/franka_sim_peer.sh setup   idempotent: venv with franka-sim in .cache/peers, offline model
+#   scripts/franka_sim_peer.sh test    setup, build the test, then run server + test in a private
+#                                      network namespace (loopback only), each bounded by a timeout
+set -euo pipefail
+ROOT="$(cd "$(dirname "$0")/.." && pwd)"
+CACHE="$ROOT/.cache/peers"
+VENV="$CACHE/franka-sim-venv"
+MODEL="$CACHE/fr3_nomesh.xml"
+FRANKA_SIM_VERSION=1.1.7
+
+setup() {
+    mkdir -p "$CACHE"
+    if ! "$VENV/bin/python" -c "import franka_sim, mujoco" 2>/dev/null; then
+        echo "franka_sim_peer: creating $VENV"
+        python3 -m venv "$VENV"
+        "$VENV/bin/pip" install -q --disable-pip-version-check "franka-sim==$FRANKA_SIM_VERSION"
+    fi
+    if [ ! -s "$MODEL" ]; then
+        "$VENV/bin/python" "$ROOT/scripts/franka_sim_peer.py" build-model "$MODEL"
+    fi
+}
+
+# Inside the namespace: loopback up, server in the background, test, server stopped by PID.
+inner() {
+    ip link set lo up
+    local log="$CACHE/franka_sim_server.log"
+    timeout 600 "$VENV/bin/python" "$ROOT/scripts/franka_sim_peer.py" serve "$MODEL" \
+        --protocol-version 5 --gripper-object-width 0.03 >"$log" 2>&1 &
+    SERVER_PID=$!
+    trap 'kill "$SERVER_PID" 2>/dev/null || true; wait "$SERVER_PID" 2>/dev/null || true' EXIT
+    local up=0
+    for _ in $(seq 1 300); do
+        if (exec 3<>/dev/tcp/127.0.0.1/1337) 2>/dev/null && (exec 3<>/dev/tcp/127.0.0.1/1338) 2>/dev/null; then
+            up=1
+            break
+        fi
+        if ! kill -0 "$SERVER_PID" 2>/dev/null; then break; fi
+        sleep 0.1
+    done
+    if [ "$up" != 1 ]; then
+        echo "franka_sim_peer: the server did not come up; its log ($log):" >&2
+        tail -n 40 "$log" >&2
+        exit 1
+    fi
+    cd "$ROOT"
+    timeout 300 cargo test --offline --release --features panda --test panda_sim -- --test-threads=1 --nocapture
+}
+
+case "${1:-}" in
+    setup) setup ;;
+    test)
+        setup
+        cd "$ROOT"
+        cargo test --release --features panda --test panda_sim --no-run
+        unshare -n "$0" inner
+        ;;
+    inner) inner ;;
+    *) echo "usage: $0 setup|test" >&2; exit 2 ;;
+esac

@@ -1,0 +1,186 @@
+//! The Panda backend against franka-sim, an independent FCI server with MuJoCo physics and the
+//! Panda's limit tables (`protocol_version=5`), with motion-limit enforcement on: any command
+//! that breaks an FCI position/velocity/acceleration/jerk limit aborts the motion as on the
+//! real robot. Run through `scripts/franka_sim_peer.sh test`, which starts the server in a
+//! private network namespace; the address comes from `VSGRASP_PANDA_SIM` (default 127.0.0.1).
+#![cfg(feature = "panda")]
+
+use hal::arm::{ArmFault, DOF};
+use hal::panda_backend::{PandaArm, PandaConfig, PandaHand};
+use hal::{Gripper, HalError, Twist};
+use nalgebra::Vector3;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+use vsgrasp::command::mailbox::split;
+use vsgrasp::command::panda_loop::run_shaped_motion;
+use vsgrasp::command::{CommandShaper, Mailbox, ShaperConfig, TimedTwist};
+
+fn host() -> String {
+    std::env::var("VSGRASP_PANDA_SIM").unwrap_or_else(|_| "127.0.0.1".to_string())
+}
+
+fn connect() -> PandaArm {
+    let mut cfg = PandaConfig::new(&host());
+    cfg.realtime = false;
+    match PandaArm::connect(&cfg) {
+        Ok(a) => a,
+        Err(e) => panic!(
+            "{e}\n(start the simulator with scripts/franka_sim_peer.sh test, which runs this test)"
+        ),
+    }
+}
+
+/// The 30 Hz side publishes twists through the mailbox while the 1 kHz FCI callback shapes them:
+/// rest, a deliberate velocity step along +x, a step to -z, then silence (watchdog) and a stop.
+#[test]
+fn shaped_twists_move_the_arm_continuously_and_the_watchdog_stops_it() {
+    let mut arm = connect();
+    println!(
+        "franka-sim: server version {}, FCI protocol v{}",
+        arm.server_version(),
+        arm.protocol_version()
+    );
+    let start = arm.read_state().expect("read state");
+    assert!(start.q_rad.iter().all(|q| q.is_finite()));
+    let mut shaper = CommandShaper::new(ShaperConfig::default()).unwrap();
+    let mut mailbox = Mailbox::new();
+    let (mut tx, mut rx) = split(&mut mailbox);
+    let stop = AtomicBool::new(false);
+    let epoch = Instant::now();
+    // (until_s, twist): the twist is published every 33 ms until `until_s`.
+    let schedule = [
+        (0.3, Vector3::zeros()),
+        (1.3, Vector3::new(0.05, 0.0, 0.0)),
+        (1.9, Vector3::new(0.0, 0.0, -0.05)),
+    ];
+    let silence_until_s = 2.9;
+    let report = std::thread::scope(|s| {
+        s.spawn(|| {
+            let mut next = 0.0;
+            loop {
+                let now = epoch.elapsed().as_secs_f64();
+                let Some(&(_, v)) = schedule.iter().find(|(until, _)| now < *until) else {
+                    break;
+                };
+                if tx
+                    .send(TimedTwist {
+                        base_twist: Twist::new(v, Vector3::zeros()),
+                        issued_s: now,
+                    })
+                    .is_err()
+                {
+                    break; // the control loop has ended; the result says why
+                }
+                next += 1.0 / 30.0;
+                std::thread::sleep(Duration::from_secs_f64((next - now).max(0.0)));
+            }
+            std::thread::sleep(Duration::from_secs_f64(
+                (silence_until_s - epoch.elapsed().as_secs_f64()).max(0.0),
+            ));
+            stop.store(true, Ordering::SeqCst);
+        });
+        run_shaped_motion(&mut arm, &mut shaper, &mut rx, epoch, &stop)
+    });
+    let report = report.unwrap_or_else(|e| panic!("motion aborted: {e}"));
+    let end = arm.read_state().expect("read state after motion");
+    let moved = end.base_T_ee.translation.vector - start.base_T_ee.translation.vector;
+    println!("report {report:?}\nTCP moved {moved:?} m");
+    // ~2.9 s of targets and silence plus the brake; a cycle may span 2 ms when a packet is late.
+    assert!(report.cycles > 2000, "{} cycles", report.cycles);
+    // 1 s at 0.05 m/s along x and 0.6 s at 0.05 m/s down, minus the filtered edges.
+    assert!((moved.x - 0.05).abs() < 0.012, "x moved {} m", moved.x);
+    assert!((moved.z + 0.03).abs() < 0.012, "z moved {} m", moved.z);
+    assert!(moved.y.abs() < 0.01, "y moved {} m", moved.y);
+    // The watchdog braked during the ~1 s of silence and the arm is at rest.
+    assert!(report.watchdog_cycles > 600, "{}", report.watchdog_cycles);
+    assert_eq!(report.last_dq_rad_s, [0.0; DOF]);
+    let dq_max = end.dq_rad_s.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    assert!(dq_max < 0.01, "arm still moving: {:?}", end.dq_rad_s);
+    // Continuity: even through the step, no joint was asked to accelerate beyond the shaper's
+    // share of its limit (half of the Panda's by default).
+    let share = shaper.config().joint_limit_fraction;
+    assert!(
+        report.max_acc_fraction <= share + 1e-9,
+        "{}",
+        report.max_acc_fraction
+    );
+    assert!(
+        report.max_acc_fraction > 0.1 * share,
+        "the step never drove the limiter"
+    );
+}
+
+/// A velocity jump straight to the robot (bypassing the shaper) is refused by the robot's
+/// limit check: the motion ends with the fault in words, and only an explicit recovery clears it.
+#[test]
+fn an_unshaped_jump_ends_the_motion_with_the_fault_in_words_until_recovered() {
+    let mut arm = connect();
+    let mut cycles = 0;
+    let err = arm
+        .run_joint_velocity(|_, _| {
+            cycles += 1;
+            let mut dq = [0.0; DOF];
+            if cycles > 10 {
+                dq[0] = 0.5;
+            }
+            (dq, cycles > 200)
+        })
+        .expect_err("a 0.5 rad/s jump must break the acceleration limit");
+    println!("{err}");
+    match &err {
+        HalError::ArmStopped { fault, detail } => {
+            assert_eq!(*fault, ArmFault::MotionLimit);
+            assert!(detail.contains("recover()"), "{detail}");
+        }
+        other => panic!("expected ArmStopped, got {other:?}"),
+    }
+    assert_eq!(arm.fault(), Some(ArmFault::MotionLimit));
+    let refused = arm.run_joint_velocity(|_, _| ([0.0; DOF], true));
+    assert!(matches!(refused, Err(HalError::ArmStopped { .. })));
+    arm.recover().expect("automatic error recovery");
+    assert_eq!(arm.fault(), None);
+    arm.run_joint_velocity(|_, _| ([0.0; DOF], true))
+        .expect("a zero motion after recovery");
+}
+
+fn wait_still(hand: &PandaHand) {
+    let t0 = Instant::now();
+    while hand.state().is_moving {
+        assert!(t0.elapsed() < Duration::from_secs(15), "hand still moving");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// Franka Hand over the gripper protocol: commands return at once, width and holding read back.
+#[test]
+fn hand_moves_and_grasps_without_blocking() {
+    let mut hand = PandaHand::connect(&host()).unwrap_or_else(|e| panic!("{e}"));
+    println!("hand: gripper protocol {}", hand.server_version());
+    let t0 = Instant::now();
+    hand.home().unwrap();
+    assert!(t0.elapsed() < Duration::from_millis(50), "home() blocked");
+    wait_still(&hand);
+    assert!(hand.take_error().is_none());
+    hand.move_to(0.06, 0.1).unwrap();
+    assert!(hand.state().is_moving);
+    assert!(matches!(
+        hand.move_to(0.02, 0.1),
+        Err(HalError::InvalidRequest { .. })
+    ));
+    wait_still(&hand);
+    std::thread::sleep(Duration::from_millis(50));
+    let s = hand.state();
+    assert!((s.width_m - 0.06).abs() < 0.003, "{s:?}");
+    // The runner puts a 30 mm object between the fingers.
+    hand.grasp(0.03, 0.05, 20.0, 0.005).unwrap();
+    wait_still(&hand);
+    std::thread::sleep(Duration::from_millis(50));
+    assert!(hand.take_error().is_none());
+    let s = hand.state();
+    assert!(s.is_grasped, "{s:?}");
+    assert!((s.width_m - 0.03).abs() < 0.005, "{s:?}");
+    assert!(matches!(
+        hand.move_to(0.5, 0.1),
+        Err(HalError::InvalidRequest { .. })
+    ));
+}
