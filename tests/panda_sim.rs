@@ -9,11 +9,41 @@ use hal::arm::{ArmFault, DOF};
 use hal::panda_backend::{PandaArm, PandaConfig, PandaHand};
 use hal::{Gripper, HalError, Twist};
 use nalgebra::Vector3;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 use vsgrasp::command::mailbox::split;
 use vsgrasp::command::panda_loop::run_shaped_motion;
 use vsgrasp::command::{CommandShaper, Mailbox, ShaperConfig, TimedTwist};
+
+/// Counts allocations made on threads that opted in (the thread running the control loop).
+struct Counting;
+static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+thread_local! {
+    static COUNT_HERE: Cell<bool> = const { Cell::new(false) };
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if COUNT_HERE.with(|c| c.get()) {
+            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if COUNT_HERE.with(|c| c.get()) {
+            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
 
 fn host() -> String {
     std::env::var("VSGRASP_PANDA_SIM").unwrap_or_else(|_| "127.0.0.1".to_string())
@@ -183,4 +213,48 @@ fn hand_moves_and_grasps_without_blocking() {
         hand.move_to(0.5, 0.1),
         Err(HalError::InvalidRequest { .. })
     ));
+}
+
+/// Allocations on the control thread over a shaped motion of `hold_s` (watchdog braking at rest
+/// until the stop), and its cycle count.
+fn allocations_over_motion(arm: &mut PandaArm, hold_s: f64) -> (usize, u64) {
+    let mut shaper = CommandShaper::new(ShaperConfig::default()).unwrap();
+    let mut mailbox = Mailbox::new();
+    let (mut tx, mut rx) = split(&mut mailbox);
+    let stop = AtomicBool::new(false);
+    let epoch = Instant::now();
+    tx.send(TimedTwist {
+        base_twist: Twist::new(Vector3::new(0.02, 0.0, 0.0), Vector3::zeros()),
+        issued_s: 0.0,
+    })
+    .unwrap();
+    let report = std::thread::scope(|s| {
+        s.spawn(|| {
+            std::thread::sleep(Duration::from_secs_f64(hold_s));
+            stop.store(true, Ordering::SeqCst);
+        });
+        let before = ALLOCS.load(Ordering::SeqCst);
+        COUNT_HERE.with(|c| c.set(true));
+        let r = run_shaped_motion(arm, &mut shaper, &mut rx, epoch, &stop);
+        COUNT_HERE.with(|c| c.set(false));
+        r.map(|r| (ALLOCS.load(Ordering::SeqCst) - before, r.cycles))
+    });
+    report.unwrap_or_else(|e| panic!("motion aborted: {e}"))
+}
+
+/// The 1 kHz path (franka-rs's loop and the shaping callback) allocates nothing per cycle: a
+/// motion three times as long makes no more allocations (only start-up and teardown do).
+#[test]
+fn the_control_loop_allocates_nothing_per_cycle() {
+    let mut arm = connect();
+    let (short_allocs, short_cycles) = allocations_over_motion(&mut arm, 0.5);
+    let (long_allocs, long_cycles) = allocations_over_motion(&mut arm, 1.5);
+    println!(
+        "allocations: {short_allocs} over {short_cycles} cycles, {long_allocs} over {long_cycles}"
+    );
+    assert!(long_cycles > short_cycles + 500);
+    assert_eq!(
+        long_allocs, short_allocs,
+        "allocations grew with the cycle count"
+    );
 }
