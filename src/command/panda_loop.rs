@@ -11,6 +11,12 @@ use hal::HalError;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
+/// The robot differentiates successive commands at this fixed cycle, whatever the callback's
+/// period says: after a late cycle (period 2 ms) the next command still counts as 1 ms after the
+/// last one, so shaping over the real period would look like twice the acceleration to the
+/// robot's discontinuity checks. The shaper therefore always steps one FCI cycle per command.
+const FCI_CYCLE_S: f64 = 0.001;
+
 /// What one shaped motion did.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LoopReport {
@@ -18,9 +24,12 @@ pub struct LoopReport {
     pub cycles: u64,
     /// Cycles in which the watchdog found no fresh target (the arm was braking or resting).
     pub watchdog_cycles: u64,
-    /// Largest commanded joint acceleration (change of the commanded velocity over the cycle's
-    /// duration) as a fraction of that joint's Panda limit ([`hal::panda::DDQ_MAX_RAD_S2`]).
+    /// Largest commanded joint acceleration (change of the commanded velocity per FCI cycle)
+    /// as a fraction of that joint's Panda limit ([`hal::panda::DDQ_MAX_RAD_S2`]).
     pub max_acc_fraction: f64,
+    /// The shaped TCP twist's linear part integrated over the robot's cycle periods (m, base
+    /// frame): where the commands should have taken the TCP.
+    pub commanded_displacement_m: [f64; 3],
     /// Joint velocities commanded last (rad/s); zero after a clean stop.
     pub last_dq_rad_s: [f64; DOF],
 }
@@ -58,11 +67,12 @@ pub fn run_shaped_motion(
         cycles: 0,
         watchdog_cycles: 0,
         max_acc_fraction: 0.0,
+        commanded_displacement_m: [0.0; 3],
         last_dq_rad_s: [0.0; DOF],
     };
     let mut stopping = false;
-    let summary = arm.run_joint_velocity(|state, dt_s| {
-        if dt_s <= 0.0 {
+    let summary = arm.run_joint_velocity(|state, period_s| {
+        if period_s <= 0.0 {
             // First cycle: the robot is at rest and expects zero velocity.
             return (report.last_dq_rad_s, false);
         }
@@ -71,7 +81,14 @@ pub fn run_shaped_motion(
             stopping = true;
         }
         let now_s = epoch.elapsed().as_secs_f64();
-        let (command, status) = shaper.tick(now_s, dt_s, state, inbox);
+        let (command, status) = shaper.tick(now_s, FCI_CYCLE_S, state, inbox);
+        for (d, v) in report
+            .commanded_displacement_m
+            .iter_mut()
+            .zip(status.base_twist.linear_m_s.iter())
+        {
+            *d += v * period_s;
+        }
         if status.watchdog_tripped {
             report.watchdog_cycles += 1;
         }
@@ -85,7 +102,7 @@ pub fn run_shaped_motion(
             .zip(report.last_dq_rad_s.iter())
             .zip(panda::DDQ_MAX_RAD_S2.iter())
         {
-            let acc = (new - old).abs() / dt_s;
+            let acc = (new - old).abs() / FCI_CYCLE_S;
             report.max_acc_fraction = report.max_acc_fraction.max(acc / limit);
         }
         report.last_dq_rad_s = if finished { [0.0; DOF] } else { dq };
