@@ -12,6 +12,8 @@
 pub mod arm;
 pub mod camera;
 pub mod clock;
+#[cfg(feature = "d415")]
+pub mod d415_backend;
 pub mod error;
 pub mod gripper;
 pub mod image;
