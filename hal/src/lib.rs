@@ -12,11 +12,15 @@
 pub mod arm;
 pub mod camera;
 pub mod clock;
+#[cfg(feature = "d415")]
+pub mod d415_backend;
 pub mod error;
 pub mod gripper;
 pub mod image;
 pub mod intrinsics;
 pub mod panda;
+#[cfg(feature = "panda")]
+pub mod panda_backend;
 pub mod twist;
 
 pub use arm::{Arm, ArmFault, ArmState};
