@@ -21,6 +21,7 @@ pub use ggcnn::{GgCnn, GgCnnSynthesizer, RawOutputs};
 pub use preprocess::{CropWindow, PreprocessConfig};
 pub use tracker::{GraspTracker, TrackerConfig};
 
+use crate::geometry::camera::pinhole_inverse;
 use hal::{DepthImage, Intrinsics};
 use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion, Vector3};
 use thiserror::Error;
@@ -117,7 +118,7 @@ impl GraspMaps {
         let image_uv_px = self.crop.map_to_image(c as f64, r as f64);
         let width_image_px = self.width_px[i] as f64 * self.crop.image_px_per_map_px();
         Ok(Grasp {
-            cam_P_s: back_project(intrinsics, &image_uv_px, depth_m),
+            cam_P_s: pinhole_inverse(intrinsics, &image_uv_px, depth_m),
             theta_rad,
             width_m: width_px_to_m(width_image_px, theta_rad, depth_m, intrinsics),
             quality: self.quality[i] as f64,
@@ -186,12 +187,6 @@ impl Grasp {
             UnitQuaternion::from_axis_angle(&Vector3::z_axis(), -self.theta_rad),
         )
     }
-}
-
-/// The paper's eq. (XY) for a pinhole camera at the origin: with `f = (u, v)` and Z known,
-/// X = (u − cx) Z / fx, Y = (v − cy) Z / fy.
-pub fn back_project(intrinsics: &Intrinsics, uv_px: &Point2<f64>, depth_m: f64) -> Point3<f64> {
-    Point3::from(intrinsics.pixel_ray(uv_px.x, uv_px.y) * depth_m)
 }
 
 /// A segment of `width_px` image pixels along image direction θ at depth Z spans
@@ -284,15 +279,6 @@ mod tests {
         let mut sq = k;
         sq.fy_px = sq.fx_px;
         assert!((width_px_to_m(60.0, 0.7, 0.4, &sq) - 60.0 * 0.4 / 600.0).abs() < 1e-12);
-    }
-
-    #[test]
-    fn back_projection_inverts_projection() {
-        let k = intr();
-        let p = Point3::new(-0.07, 0.04, 0.62);
-        let uv = k.project(&p).unwrap();
-        let q = back_project(&k, &uv, p.z);
-        assert!((p - q).norm() < 1e-12);
     }
 
     #[test]
