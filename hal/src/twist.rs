@@ -34,6 +34,15 @@ impl Twist {
         nu
     }
 
+    /// The same twist scaled as a whole (direction kept) so that neither its linear nor its
+    /// angular speed exceeds the caps.
+    pub fn capped(&self, max_linear_m_s: f64, max_angular_rad_s: f64) -> Self {
+        let k = (max_linear_m_s / self.linear_m_s.norm().max(1e-12))
+            .min(max_angular_rad_s / self.angular_rad_s.norm().max(1e-12))
+            .min(1.0);
+        Self::new(self.linear_m_s * k, self.angular_rad_s * k)
+    }
+
     pub fn is_finite(&self) -> bool {
         self.linear_m_s
             .iter()
@@ -55,5 +64,19 @@ impl Twist {
             self.linear_m_s + self.angular_rad_s.cross(base_offset_m),
             self.angular_rad_s,
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn capped_scales_both_parts_by_the_tighter_cap() {
+        let t = Twist::new(Vector3::new(0.3, 0.4, 0.0), Vector3::new(0.0, 0.0, 0.2));
+        let c = t.capped(0.25, 1.0);
+        assert!((c.linear_m_s.norm() - 0.25).abs() < 1e-12);
+        assert!((c.angular_rad_s.z - 0.1).abs() < 1e-12);
+        assert_eq!(t.capped(1.0, 1.0), t);
     }
 }

@@ -50,10 +50,7 @@ pub fn pbvs_velocity(
     let (dp, dr) = pose_error(base_T_frame, base_T_goal);
     let v = Vector3::from(gains.linear_per_s).component_mul(&dp);
     let w = Vector3::from(gains.angular_per_s).component_mul(&dr);
-    let k = (gains.max_linear_m_s / v.norm().max(1e-12))
-        .min(gains.max_angular_rad_s / w.norm().max(1e-12))
-        .min(1.0);
-    Twist::new(v * k, w * k)
+    Twist::new(v, w).capped(gains.max_linear_m_s, gains.max_angular_rad_s)
 }
 
 /// PBVS of the camera (the paper's `e = ᶜξ_c*`), in the variant that keeps the grasp point in
@@ -79,10 +76,7 @@ pub fn pbvs_camera_velocity(
     let w = Vector3::from(gains.angular_per_s).component_mul(&theta_u);
     let v =
         Vector3::from(gains.linear_per_s).component_mul(&(cam_p - goal_p)) - w.cross(&cam_p.coords);
-    let k = (gains.max_linear_m_s / v.norm().max(1e-12))
-        .min(gains.max_angular_rad_s / w.norm().max(1e-12))
-        .min(1.0);
-    let cam_twist = Twist::new(v * k, w * k);
+    let cam_twist = Twist::new(v, w).capped(gains.max_linear_m_s, gains.max_angular_rad_s);
     cam_twist_to_base_ee_twist(&cam_twist, &base_T_cam, base_T_ee)
 }
 

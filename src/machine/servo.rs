@@ -131,10 +131,7 @@ impl Visual {
                     blend_at_switch(&ee_twist, &jump, input.now_s - t0, c.blend_rate_per_s);
                 // Scaled as a whole (direction kept) into the servo speeds: a few bad matches
                 // must not whip the wrist around.
-                let k = (c.ibvs_max_linear_m_s / twist.linear_m_s.norm().max(1e-12))
-                    .min(c.ibvs_max_angular_rad_s / twist.angular_rad_s.norm().max(1e-12))
-                    .min(1.0);
-                twist = Twist::new(twist.linear_m_s * k, twist.angular_rad_s * k);
+                twist = twist.capped(c.ibvs_max_linear_m_s, c.ibvs_max_angular_rad_s);
                 if c.controller == ControllerKind::SwitchingFf {
                     twist.linear_m_s += self.object_velocity(&matched, &base_T_cam, input, ctx);
                 }

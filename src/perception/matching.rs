@@ -290,6 +290,24 @@ pub struct RansacOutcome {
     pub planar: bool,
 }
 
+/// The matched pixel pairs as OpenCV point lists (reference, current), for RANSAC fits.
+fn matched_points_cv(
+    matches: &[Match],
+    reference: &Theta,
+    current: &Theta,
+) -> (Vector<Point2f>, Vector<Point2f>) {
+    let to_cv = |p: nalgebra::Point2<f64>| Point2f::new(p.x as f32, p.y as f32);
+    let pts_ref = matches
+        .iter()
+        .map(|m| to_cv(reference.features[m.ref_index].p_px))
+        .collect();
+    let pts_cur = matches
+        .iter()
+        .map(|m| to_cv(current.features[m.cur_index].p_px))
+        .collect();
+    (pts_ref, pts_cur)
+}
+
 /// Step 4: fit a fundamental matrix by RANSAC (OpenCV `findFundamentalMat`, `FM_RANSAC`) and keep
 /// its inliers. With fewer than 8 matches there is nothing to verify against, so the matches are
 /// passed through with the reason in `skipped`.
@@ -312,15 +330,7 @@ pub fn fundamental_ransac(
             planar: false,
         });
     }
-    let to_cv = |p: nalgebra::Point2<f64>| Point2f::new(p.x as f32, p.y as f32);
-    let pts_ref: Vector<Point2f> = matches
-        .iter()
-        .map(|m| to_cv(reference.features[m.ref_index].p_px))
-        .collect();
-    let pts_cur: Vector<Point2f> = matches
-        .iter()
-        .map(|m| to_cv(current.features[m.cur_index].p_px))
-        .collect();
+    let (pts_ref, pts_cur) = matched_points_cv(matches, reference, current);
     let mut mask = Mat::default();
     let f = opencv::calib3d::find_fundamental_mat(
         &pts_ref,
@@ -376,15 +386,7 @@ fn homography_inliers(
     current: &Theta,
     threshold_px: f64,
 ) -> Result<Vec<Match>, PerceptionError> {
-    let to_cv = |p: nalgebra::Point2<f64>| Point2f::new(p.x as f32, p.y as f32);
-    let pts_ref: Vector<Point2f> = matches
-        .iter()
-        .map(|m| to_cv(reference.features[m.ref_index].p_px))
-        .collect();
-    let pts_cur: Vector<Point2f> = matches
-        .iter()
-        .map(|m| to_cv(current.features[m.cur_index].p_px))
-        .collect();
+    let (pts_ref, pts_cur) = matched_points_cv(matches, reference, current);
     let mut mask = Mat::default();
     let h = opencv::calib3d::find_homography(
         &pts_ref,
