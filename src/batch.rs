@@ -1,0 +1,84 @@
+//! Many simulated trials at once: `--jobs` worker threads, results in input order, so a batch's
+//! output is the same for any number of jobs (each trial is seeded on its own).
+
+use crate::config::{ControllerConfig, ControllerKind};
+use crate::machine::FrameLog;
+use crate::sim_cli::{run_sim_trial, synthesizer, SimTrialReport};
+use indicatif::{ProgressBar, ProgressStyle};
+use nalgebra::Isometry3;
+use rayon::prelude::*;
+use sim_hal::SimConfig;
+use std::path::PathBuf;
+
+/// One trial of a batch: the world, the controller and what the controller believes.
+#[derive(Debug, Clone)]
+pub struct TrialSpec {
+    pub sim: SimConfig,
+    pub controller: ControllerKind,
+    pub cfg: ControllerConfig,
+    pub latency_s: f64,
+    /// GG-CNN weights; `None` runs the weight-free antipodal synthesiser.
+    pub weights: Option<PathBuf>,
+    /// The hand-eye pose the controller uses instead of the true mount (e.g. a wrong
+    /// calibration); `None` = the truth.
+    pub controller_ee_T_cam: Option<Isometry3<f64>>,
+}
+
+/// A finished trial with its per-frame log (for figures).
+#[derive(Debug, Clone)]
+pub struct TrialRecord {
+    pub report: SimTrialReport,
+    pub log: Vec<FrameLog>,
+}
+
+/// Run `spec` on the simulated world.
+pub fn run_spec(spec: &TrialSpec) -> Result<TrialRecord, String> {
+    let synth = synthesizer(spec.weights.as_ref())?;
+    let (report, ctx) = run_sim_trial(
+        spec.sim.clone(),
+        spec.cfg.clone(),
+        spec.controller,
+        spec.latency_s,
+        synth,
+        spec.controller_ee_T_cam,
+        None,
+    )?;
+    Ok(TrialRecord {
+        report,
+        log: ctx.log,
+    })
+}
+
+/// Run every spec on `jobs` threads (≥ 1) with a progress bar titled `what`; results come back
+/// in the order of `specs`.
+pub fn run_batch(
+    specs: &[TrialSpec],
+    jobs: usize,
+    what: &str,
+) -> Result<Vec<Result<TrialRecord, String>>, String> {
+    if jobs == 0 {
+        return Err("--jobs must be at least 1".into());
+    }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(jobs)
+        .build()
+        .map_err(|e| format!("cannot start {jobs} worker threads: {e}"))?;
+    let bar = ProgressBar::new(specs.len() as u64).with_message(what.to_string());
+    bar.set_style(
+        ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} trials, {elapsed} (eta {eta})")
+            .map_err(|e| e.to_string())?
+            .progress_chars("=> "),
+    );
+    let out = pool.install(|| {
+        specs
+            .par_iter()
+            .map(|s| {
+                let r = run_spec(s);
+                bar.inc(1);
+                r
+            })
+            .collect()
+    });
+    bar.finish_and_clear();
+    Ok(out)
+}
