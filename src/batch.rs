@@ -3,6 +3,7 @@
 
 use crate::config::{ControllerConfig, ControllerKind};
 use crate::machine::FrameLog;
+use crate::profile::{profile, TrialProfile};
 use crate::sim_cli::{run_sim_trial, synthesizer, SimTrialReport};
 use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::Isometry3;
@@ -24,28 +25,34 @@ pub struct TrialSpec {
     pub controller_ee_T_cam: Option<Isometry3<f64>>,
 }
 
-/// A finished trial with its per-frame log (for figures).
+/// A finished trial with its per-frame log (for figures) and where its wall time went (for
+/// benchmark lines only: it differs run to run).
 #[derive(Debug, Clone)]
 pub struct TrialRecord {
     pub report: SimTrialReport,
     pub log: Vec<FrameLog>,
+    pub profile: TrialProfile,
 }
 
 /// Run `spec` on the simulated world.
 pub fn run_spec(spec: &TrialSpec) -> Result<TrialRecord, String> {
     let synth = synthesizer(spec.weights.as_ref())?;
-    let (report, ctx) = run_sim_trial(
-        spec.sim.clone(),
-        spec.cfg.clone(),
-        spec.controller,
-        spec.latency_s,
-        synth,
-        spec.controller_ee_T_cam,
-        None,
-    )?;
+    let (result, profile) = profile(|| {
+        run_sim_trial(
+            spec.sim.clone(),
+            spec.cfg.clone(),
+            spec.controller,
+            spec.latency_s,
+            synth,
+            spec.controller_ee_T_cam,
+            None,
+        )
+    });
+    let (report, ctx) = result?;
     Ok(TrialRecord {
         report,
         log: ctx.log,
+        profile,
     })
 }
 

@@ -2,6 +2,7 @@
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
+use vsgrasp::experiments::{experiment1, experiment2, sweep};
 use vsgrasp::{calibrate_cli, grasp, sim_cli, sim_view};
 
 /// Closed-loop visual grasping of moving objects (Haviland, Dayoub, Corke).
@@ -22,6 +23,14 @@ enum Command {
     Calibrate(calibrate_cli::CalibrateArgs),
     /// Run a grasp synthesiser on a saved depth image; write Q/Φ/W maps and print the best grasp.
     GraspMaps(grasp::cli::GraspMapsArgs),
+    /// Paper Experiment 1: blob target, goal features predicted from the first frame's depth,
+    /// IBVS to them (static, and with --dynamic a moving target); Fig. 5 and Fig. 7 figures.
+    Experiment1(experiment1::Experiment1Args),
+    /// Paper Experiment 2: the objects grasped while they move, every controller from the same
+    /// seeds; writes Table 1 (Markdown + JSON), failure modes and Fig. 6.
+    Experiment2(experiment2::Experiment2Args),
+    /// Grasp rate vs object speed for each controller (plot + table).
+    Sweep(sweep::SweepArgs),
 }
 
 fn main() -> ExitCode {
@@ -35,6 +44,9 @@ fn main() -> ExitCode {
         Command::SimView(args) => sim_view::run(args),
         Command::Calibrate(args) => calibrate_cli::run(args),
         Command::GraspMaps(args) => grasp::cli::run(args),
+        Command::Experiment1(args) => experiment1::run(args),
+        Command::Experiment2(args) => experiment2::run(args),
+        Command::Sweep(args) => sweep::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

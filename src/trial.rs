@@ -104,17 +104,90 @@ impl CommandStats {
 /// strips). Runs on the 30 Hz side only.
 pub type FrameObserver<'a> = &'a mut dyn FnMut(&hal::RgbdFrame, &crate::machine::FrameLog);
 
+/// What the lockstep loop drives at camera rate: the grasp state machine, or the servo-only
+/// controller of Experiment 1.
+pub trait FrameController {
+    /// Consume one camera frame; the decision reaches the command path after the latency.
+    fn on_frame(&mut self, input: &FrameInput<'_>) -> Decision;
+    /// Name of the current state (for time-in-state).
+    fn state_name(&self) -> &'static str;
+    /// The outcome, once the controller is done.
+    fn outcome(&self) -> Option<Outcome>;
+    /// End the controller from outside (arm fault, lost camera, timeout).
+    fn abort(&mut self, reason: AbortReason);
+    /// The per-frame log written so far.
+    fn log(&self) -> &[crate::machine::FrameLog];
+}
+
+/// The grasp state machine as a [`FrameController`].
+struct Machine<'c> {
+    phase: Option<Phase>,
+    ctx: &'c mut Ctx,
+}
+
+impl FrameController for Machine<'_> {
+    fn on_frame(&mut self, input: &FrameInput<'_>) -> Decision {
+        let phase = self
+            .phase
+            .take()
+            .unwrap_or(Phase::Done(Outcome::Aborted(AbortReason::Timeout)));
+        let (next, decision) = phase.step(input, self.ctx);
+        self.phase = Some(next);
+        decision
+    }
+
+    fn state_name(&self) -> &'static str {
+        self.phase.as_ref().map_or("done", Phase::name)
+    }
+
+    fn outcome(&self) -> Option<Outcome> {
+        match &self.phase {
+            Some(Phase::Done(o)) => Some(o.clone()),
+            _ => None,
+        }
+    }
+
+    fn abort(&mut self, reason: AbortReason) {
+        self.phase = Some(Phase::Done(Outcome::Aborted(reason)));
+    }
+
+    fn log(&self) -> &[crate::machine::FrameLog] {
+        &self.ctx.log
+    }
+}
+
 /// Run one grasp on `world` until the machine reaches an outcome and the arm is at rest.
 pub fn run_trial<W>(
     world: &mut W,
     ctx: &mut Ctx,
+    timing: &TrialTiming,
+    observer: Option<FrameObserver<'_>>,
+) -> Result<TrialSummary, HalError>
+where
+    W: Arm + Gripper + RgbdCamera + Ticker,
+{
+    let (shaper, timeout_s) = (ctx.cfg.shaper, ctx.cfg.trial_timeout_s);
+    let mut machine = Machine {
+        phase: Some(Phase::Approach(Approach::new(ctx.cfg.grasp_tracker))),
+        ctx,
+    };
+    run_lockstep(world, &mut machine, shaper, timeout_s, timing, observer)
+}
+
+/// The lockstep loop: the 1 kHz command path every tick, `controller` on every camera frame,
+/// until it has an outcome and the arm is at rest (or `timeout_s` has passed).
+pub fn run_lockstep<W>(
+    world: &mut W,
+    controller: &mut dyn FrameController,
+    shaper_config: crate::command::ShaperConfig,
+    timeout_s: f64,
     timing: &TrialTiming,
     mut observer: Option<FrameObserver<'_>>,
 ) -> Result<TrialSummary, HalError>
 where
     W: Arm + Gripper + RgbdCamera + Ticker,
 {
-    let mut shaper = CommandShaper::new(ctx.cfg.shaper).map_err(|e| HalError::InvalidRequest {
+    let mut shaper = CommandShaper::new(shaper_config).map_err(|e| HalError::InvalidRequest {
         device: "command path",
         detail: e,
     })?;
@@ -122,14 +195,13 @@ where
     let (mut tx, mut rx) = split(&mut mailbox);
     let dt = world.period_s();
     let start_s = world.now_s();
-    let mut phase = Phase::Approach(Approach::new(ctx.cfg.grasp_tracker));
     let mut pending: VecDeque<(f64, Decision)> = VecDeque::new();
     let mut poses: VecDeque<(f64, Isometry3<f64>)> = VecDeque::new();
     let mut time_in_state: BTreeMap<&'static str, f64> = BTreeMap::new();
     let mut stats = CommandStats::default();
     let (mut w_last, mut wa_last) = (Vector3::zeros(), Vector3::zeros());
     let mut last_frame_s = start_s;
-    let mut last_state: &'static str = "approach";
+    let mut last_state: &'static str = controller.state_name();
     let mut stop_at_s: Option<f64> = None;
     let mut rest_at_s: Option<f64> = None;
     let mut outcome: Option<Outcome> = None;
@@ -143,8 +215,8 @@ where
         }
         *time_in_state.entry(last_state).or_default() += dt;
         if let (Some(fault), None) = (arm.fault, &outcome) {
-            outcome = Some(Outcome::Aborted(AbortReason::ArmFault(fault.to_string())));
-            phase = Phase::Done(outcome.clone().expect("just set"));
+            controller.abort(AbortReason::ArmFault(fault.to_string()));
+            outcome = controller.outcome();
         }
         while pending.front().is_some_and(|(t, _)| *t <= now) {
             let (_, d) = pending.pop_front().expect("front exists");
@@ -193,7 +265,9 @@ where
             }
             continue;
         }
-        if let Some(frame) = world.poll_frame()? {
+        if let Some(frame) =
+            crate::profile::timed(crate::profile::Section::Render, || world.poll_frame())?
+        {
             last_frame_s = now;
             let base_T_ee = poses
                 .iter()
@@ -210,38 +284,36 @@ where
                 gripper: Gripper::state(world),
                 now_s: frame.capture_time_s,
             };
-            let logged = ctx.log.len();
-            let (next, decision) = phase.step(&input, ctx);
-            phase = next;
+            let logged = controller.log().len();
+            let decision = controller.on_frame(&input);
             if let (Some(obs), Some(entry)) = (
                 observer.as_mut(),
-                ctx.log.get(logged..).and_then(|l| l.last()),
+                controller.log().get(logged..).and_then(|l| l.last()),
             ) {
                 obs(&frame, entry);
             }
-            if let Phase::Done(o) = &phase {
-                outcome = Some(o.clone());
-            } else {
-                last_state = phase.name();
+            outcome = controller.outcome();
+            if outcome.is_none() {
+                last_state = controller.state_name();
             }
             pending.push_back((frame.capture_time_s + timing.latency_s, decision));
         } else if now - last_frame_s > timing.camera_timeout_s {
-            outcome = Some(Outcome::Aborted(AbortReason::CameraLost));
-            phase = Phase::Done(outcome.clone().expect("just set"));
+            controller.abort(AbortReason::CameraLost);
+            outcome = controller.outcome();
         }
-        if outcome.is_none() && now - start_s > ctx.cfg.trial_timeout_s {
-            outcome = Some(Outcome::Aborted(AbortReason::Timeout));
-            phase = Phase::Done(outcome.clone().expect("just set"));
+        if outcome.is_none() && now - start_s > timeout_s {
+            controller.abort(AbortReason::Timeout);
+            outcome = controller.outcome();
         }
     }
-    let log = &ctx.log;
+    let log = controller.log();
     let handover_distance_m = log
         .iter()
         .position(|l| l.state != "approach")
         .and_then(|i| log[..i].iter().rev().find_map(|l| l.object_depth_m));
     let final_feature_error_px = log.iter().rev().find_map(|l| l.mean_error_px);
     Ok(TrialSummary {
-        outcome: outcome.expect("loop ends with an outcome"),
+        outcome: outcome.unwrap_or(Outcome::Aborted(AbortReason::Timeout)),
         terminal_state: last_state,
         time_in_state_s: time_in_state,
         duration_s: world.now_s() - start_s,

@@ -12,6 +12,7 @@ use crate::control::pbvs::{desired_camera_pose, grasp_pose, pbvs_camera_velocity
 use crate::control::vertical_depth::{depth_along_normal, point_from_normal_depth};
 use crate::grasp::{Grasp, GraspTracker, TrackerConfig};
 use crate::perception::features::{extract_features, ExtractionInput, MaskRule, Theta};
+use crate::profile::Section;
 use hal::{Intrinsics, Twist};
 use nalgebra::{Isometry3, Point2, Unit, Vector3};
 
@@ -102,16 +103,16 @@ impl Approach {
         } else {
             &frame.depth
         };
-        let grasp = ctx
-            .synthesizer
-            .grasp_maps(synth_depth, &intr)
-            .ok()
-            .and_then(|maps| {
-                self.tracker
-                    .track(&maps, &intr, self.range_m)
-                    .ok()
-                    .flatten()
-            });
+        let grasp = crate::profile::timed(Section::Grasp, || {
+            ctx.synthesizer.grasp_maps(synth_depth, &intr)
+        })
+        .ok()
+        .and_then(|maps| {
+            self.tracker
+                .track(&maps, &intr, self.range_m)
+                .ok()
+                .flatten()
+        });
         let usable = |g: &Grasp| {
             g.quality >= ctx.cfg.min_grasp_quality && g.cam_P_s.coords.iter().all(|c| c.is_finite())
         };
@@ -301,9 +302,9 @@ impl Approach {
             scale: 1.0,
             goal_footprint: footprint.as_ref().map(|q| &q[..]),
         };
-        if let Ok((theta, _)) =
+        if let Ok((theta, _)) = crate::profile::timed(Section::Perception, || {
             extract_features(ctx.detector.as_mut(), &ctx.cfg.extraction, &input_x)
-        {
+        }) {
             let with_depth = theta.features.iter().filter(|f| f.z_m.is_some()).count();
             if with_depth >= ctx.cfg.min_features {
                 self.last_valid = Some(ValidDepthFrame {

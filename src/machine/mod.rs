@@ -39,6 +39,8 @@ pub enum Outcome {
     Missed(String),
     /// The controller stopped the arm before closing.
     Aborted(AbortReason),
+    /// Servo-only runs (Experiment 1, no grasp): the features ended at their goal.
+    Reached,
 }
 
 /// Why the controller gave up.

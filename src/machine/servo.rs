@@ -91,7 +91,10 @@ impl Visual {
         let intr = input.frame.intrinsics;
         let base_T_cam = input.base_T_cam(&ctx.ee_T_cam);
         let cam_T_base = base_T_cam.inverse();
-        let matched = match self.tracker.track(&input.frame.color, &intr) {
+        let tracked = crate::profile::timed(crate::profile::Section::Perception, || {
+            self.tracker.track(&input.frame.color, &intr)
+        });
+        let matched = match tracked {
             Ok(r) => r.matched_points(),
             Err(_) => Vec::new(),
         };

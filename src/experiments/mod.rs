@@ -1,0 +1,299 @@
+//! The paper's experiments on the simulated HAL (§IV–V): Experiment 1 (blob target, predicted
+//! goal features, IBVS), Experiment 2 (Table 1: grasping household objects that move) and a
+//! speed sweep. Every trial is seeded on its own, so reports are identical for any `--jobs`.
+
+pub mod experiment1;
+pub mod experiment2;
+pub mod sweep;
+
+use crate::batch::{TrialRecord, TrialSpec};
+use crate::config::{ControllerConfig, ControllerKind};
+use crate::machine::{FrameLog, Outcome};
+use crate::plot::Series;
+use crate::sim_cli::{sim_config, SimTrialReport};
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// Options every multi-trial experiment shares.
+#[derive(Debug, Clone, clap::Args)]
+pub struct CommonArgs {
+    /// First trial seed; trial k of an object runs with seed `seed + k`, the same for every
+    /// controller (so `vsgrasp sim --seed` reruns any single trial).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Trials run in parallel (results do not depend on it).
+    #[arg(long, default_value_t = 2)]
+    pub jobs: usize,
+    /// Perception latency from exposure to command (ms).
+    #[arg(long, default_value_t = 33.3)]
+    pub latency_ms: f64,
+    /// GG-CNN weights (safetensors); without them the weight-free antipodal synthesiser runs.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// Controller configuration (TOML); defaults otherwise.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+impl CommonArgs {
+    /// Checked values: the controller configuration and the latency in seconds.
+    pub fn resolve(&self) -> Result<(ControllerConfig, f64), String> {
+        if !(self.latency_ms.is_finite() && (0.0..=500.0).contains(&self.latency_ms)) {
+            return Err(format!(
+                "--latency-ms {} must be in [0, 500]",
+                self.latency_ms
+            ));
+        }
+        if self.jobs == 0 {
+            return Err("--jobs must be at least 1".into());
+        }
+        if let Some(w) = &self.weights {
+            // Fail before the batch starts, not once per trial.
+            crate::sim_cli::synthesizer(Some(w))?;
+        }
+        let cfg = match &self.config {
+            Some(p) => ControllerConfig::load(p)?,
+            None => ControllerConfig::default(),
+        };
+        Ok((cfg, self.latency_ms / 1000.0))
+    }
+
+    /// The spec of one grasp trial.
+    pub fn spec(
+        &self,
+        cfg: &ControllerConfig,
+        latency_s: f64,
+        object: &str,
+        seed: u64,
+        speed_m_s: f64,
+        controller: ControllerKind,
+    ) -> TrialSpec {
+        TrialSpec {
+            sim: sim_config(object, seed, speed_m_s),
+            controller,
+            cfg: cfg.clone(),
+            latency_s,
+            weights: self.weights.clone(),
+            controller_ee_T_cam: None,
+        }
+    }
+}
+
+/// The objects to use: the given list, checked, or the textured household set.
+pub fn objects(list: &Option<Vec<String>>) -> Result<Vec<String>, String> {
+    let textured: Vec<String> = sim_hal::objects::OBJECT_NAMES
+        .iter()
+        .filter(|n| !sim_hal::objects::LOW_TEXTURE_OBJECTS.contains(n))
+        .map(|s| s.to_string())
+        .collect();
+    match list {
+        None => Ok(textured),
+        Some(l) => {
+            for o in l {
+                if !sim_hal::objects::OBJECT_NAMES.contains(&o.as_str()) {
+                    return Err(format!(
+                        "unknown object '{o}'; choose from {:?}",
+                        sim_hal::objects::OBJECT_NAMES
+                    ));
+                }
+            }
+            Ok(l.clone())
+        }
+    }
+}
+
+/// Check a speed given on the command line.
+pub fn check_speed(speed_m_s: f64) -> Result<(), String> {
+    if speed_m_s.is_finite() && (0.0..=0.5).contains(&speed_m_s) {
+        Ok(())
+    } else {
+        Err(format!("speed {speed_m_s} must be in [0, 0.5] m/s"))
+    }
+}
+
+/// Success is the simulator's truth: the object is in the hand at the end.
+pub fn succeeded(r: &SimTrialReport) -> bool {
+    r.truth_held
+}
+
+/// The failure mode of a trial, by cause; `None` for a success.
+pub fn failure_cause(r: &SimTrialReport) -> Option<String> {
+    if succeeded(r) {
+        return None;
+    }
+    Some(match &r.summary.outcome {
+        Outcome::Aborted(reason) => match serde_json::to_value(reason) {
+            Ok(serde_json::Value::String(s)) => s,
+            Ok(serde_json::Value::Object(m)) => m.keys().next().cloned().unwrap_or_default(),
+            _ => "aborted".into(),
+        },
+        // Closed but not holding: the simulator says why the grasp failed.
+        Outcome::Missed(_) | Outcome::Grasped | Outcome::Reached => match r.truth_grasp_verdict {
+            Some(v) => format!("missed: {v:?}"),
+            None => "missed".into(),
+        },
+    })
+}
+
+/// Grasp counts of one group of trials.
+#[derive(Debug, Clone, Default, Serialize, PartialEq)]
+pub struct RateRow {
+    pub controller: String,
+    pub condition: String,
+    pub speed_m_s: f64,
+    pub trials: usize,
+    pub grasped: usize,
+    pub rate: f64,
+    /// Per object: [grasped, trials].
+    pub per_object: BTreeMap<String, [usize; 2]>,
+    /// Failures by cause.
+    pub failures: BTreeMap<String, usize>,
+    /// Trials whose controller verdict disagreed with the truth.
+    pub verdict_disagreements: usize,
+    /// Limit violations summed over the trials, as commanded and as the simulator measured.
+    pub limit_violations_commanded: u64,
+    pub limit_violations_measured: u64,
+}
+
+impl RateRow {
+    pub fn from_reports<'a>(
+        controller: &str,
+        condition: &str,
+        speed_m_s: f64,
+        reports: impl Iterator<Item = &'a SimTrialReport>,
+    ) -> Self {
+        let mut row = RateRow {
+            controller: controller.into(),
+            condition: condition.into(),
+            speed_m_s,
+            ..RateRow::default()
+        };
+        for r in reports {
+            row.trials += 1;
+            let ok = succeeded(r);
+            let e = row.per_object.entry(r.object.clone()).or_default();
+            e[1] += 1;
+            if ok {
+                row.grasped += 1;
+                e[0] += 1;
+            }
+            if let Some(c) = failure_cause(r) {
+                *row.failures.entry(c).or_default() += 1;
+            }
+            if ok != matches!(r.summary.outcome, Outcome::Grasped) {
+                row.verdict_disagreements += 1;
+            }
+            row.limit_violations_commanded += r.summary.limit_violations;
+            row.limit_violations_measured += r.truth.limit_violations;
+        }
+        row.rate = if row.trials > 0 {
+            row.grasped as f64 / row.trials as f64
+        } else {
+            0.0
+        };
+        row
+    }
+}
+
+/// Collect a batch's records, turning a trial that could not run into an error naming it.
+pub fn records(
+    specs: &[TrialSpec],
+    results: Vec<Result<TrialRecord, String>>,
+) -> Result<Vec<TrialRecord>, String> {
+    specs
+        .iter()
+        .zip(results)
+        .map(|(s, r)| {
+            r.map_err(|e| {
+                format!(
+                    "trial {} seed {} ({}) failed to run: {e}",
+                    s.sim.object,
+                    s.sim.seed,
+                    s.controller.name()
+                )
+            })
+        })
+        .collect()
+}
+
+/// Mean feature error over time (IBVS frames) of a trial log.
+pub fn error_series(label: &str, log: &[FrameLog]) -> Series {
+    Series {
+        label: label.into(),
+        points: log
+            .iter()
+            .filter_map(|l| l.mean_error_px.map(|e| (l.t_s, e)))
+            .collect(),
+    }
+}
+
+/// The times a trial's state changed, for markers on a time plot.
+pub fn state_changes(log: &[FrameLog]) -> Vec<(f64, String)> {
+    log.windows(2)
+        .filter(|w| w[0].state != w[1].state)
+        .map(|w| (w[1].t_s, w[1].state.to_string()))
+        .collect()
+}
+
+/// Create the output folder.
+pub fn out_dir(dir: &Path) -> Result<(), String> {
+    std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))
+}
+
+/// Write text to `dir/name`.
+pub fn write(dir: &Path, name: &str, text: &str) -> Result<PathBuf, String> {
+    let p = dir.join(name);
+    std::fs::write(&p, text).map_err(|e| format!("cannot write {}: {e}", p.display()))?;
+    Ok(p)
+}
+
+/// A Markdown table of grasp rates with one column per object.
+pub fn rate_table_md(rows: &[RateRow], objects: &[String]) -> String {
+    let mut s = String::from("| controller | objects | speed (m/s) | grasp rate |");
+    for o in objects {
+        s += &format!(" {o} |");
+    }
+    s += "\n|---|---|---|---|";
+    s += &"---|".repeat(objects.len());
+    s += "\n";
+    for r in rows {
+        s += &format!(
+            "| {} | {} | {:.2} | **{:.2}%** ({}/{}) |",
+            r.controller,
+            r.condition,
+            r.speed_m_s,
+            100.0 * r.rate,
+            r.grasped,
+            r.trials
+        );
+        for o in objects {
+            let [g, n] = r.per_object.get(o).copied().unwrap_or([0, 0]);
+            s += &format!(" {g}/{n} |");
+        }
+        s += "\n";
+    }
+    s
+}
+
+/// A Markdown table of failures by cause.
+pub fn failure_table_md(rows: &[RateRow]) -> String {
+    let mut causes: Vec<&String> = rows.iter().flat_map(|r| r.failures.keys()).collect();
+    causes.sort();
+    causes.dedup();
+    let mut s = String::from("| controller | objects |");
+    for c in &causes {
+        s += &format!(" {c} |");
+    }
+    s += "\n|---|---|";
+    s += &"---|".repeat(causes.len());
+    s += "\n";
+    for r in rows {
+        s += &format!("| {} | {} |", r.controller, r.condition);
+        for c in &causes {
+            s += &format!(" {} |", r.failures.get(*c).copied().unwrap_or(0));
+        }
+        s += "\n";
+    }
+    s
+}
