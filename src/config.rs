@@ -53,6 +53,11 @@ pub struct ControllerConfig {
     pub synthesizer_depth_along_normal: bool,
     /// Smoothing of the grasp's jaw direction across frames (weight of the new one).
     pub jaw_smoothing: f64,
+    /// Fastest the approached jaw direction may turn (rad/s), a bound on how fast a pushed
+    /// object turns. On a round object every jaw angle is equally good and the synthesiser's
+    /// choice follows the camera (the tilted view foreshortens the circle): unbounded, the
+    /// hand would chase its own view into the wrist's joint limit.
+    pub max_jaw_rate_rad_s: f64,
     /// Smoothing of the grasp position in the base frame (weight of the new one), and the
     /// largest frame-to-frame move accepted as the object moving (m).
     pub grasp_smoothing: f64,
@@ -78,6 +83,10 @@ pub struct ControllerConfig {
     pub table_height_m: f64,
     /// IBVS gain λ_i (1/s).
     pub ibvs_gain_per_s: f64,
+    /// Depth Z in the interaction matrix. Default: odometry. With the paper's fixed 5 cm the
+    /// translational gain is λ·0.05/Z, a fifth of λ at Handover, and a moving object outruns
+    /// the servo (measured: 4/16 moving trials grasped at λ = 4 with fixed Z, 14/16 with
+    /// odometry Z and λ = 6, `vsgrasp sweep --speeds 0.05 --controllers switching`).
     pub ibvs_depth: IbvsDepth,
     /// Fewest matched features for an IBVS step (≥ 3).
     pub min_features: usize,
@@ -126,6 +135,7 @@ impl Default for ControllerConfig {
             pbvs_gains: PbvsGains::default(),
             synthesizer_depth_along_normal: true,
             jaw_smoothing: 0.3,
+            max_jaw_rate_rad_s: 0.4,
             grasp_smoothing: 0.5,
             max_grasp_jump_m: 0.02,
             ibvs_max_linear_m_s: 0.2,
@@ -137,8 +147,8 @@ impl Default for ControllerConfig {
             feature_range_m: 0.32,
             grasp_depth_below_surface_m: 0.018,
             table_height_m: 0.0,
-            ibvs_gain_per_s: 4.0,
-            ibvs_depth: IbvsDepth::Fixed { depth_m: 0.05 },
+            ibvs_gain_per_s: 8.0,
+            ibvs_depth: IbvsDepth::Odometry,
             min_features: 4,
             max_condition: 1e4,
             blend_rate_per_s: 6.0,
@@ -199,6 +209,7 @@ impl ControllerConfig {
             ("lift_speed_m_s", self.lift_speed_m_s),
             ("ibvs_max_linear_m_s", self.ibvs_max_linear_m_s),
             ("ibvs_max_angular_rad_s", self.ibvs_max_angular_rad_s),
+            ("max_jaw_rate_rad_s", self.max_jaw_rate_rad_s),
         ];
         for (name, v) in positive {
             if !(v.is_finite() && v > 0.0) {

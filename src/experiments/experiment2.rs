@@ -29,8 +29,9 @@ pub struct Experiment2Args {
         default_value = "pbvs-open-loop,switching,switching-ff"
     )]
     pub controllers: Vec<ControllerKind>,
-    /// Controllers also run on static objects (Table 1's first row is the depth-only baseline).
-    #[arg(long, value_delimiter = ',', default_value = "pbvs-open-loop")]
+    /// Controllers also run on static objects (Table 1's first row is the depth-only baseline);
+    /// give the flag without a value for none.
+    #[arg(long, value_delimiter = ',', num_args = 0.., default_value = "pbvs-open-loop")]
     pub static_controllers: Vec<ControllerKind>,
     /// Objects (default: the eight textured household objects).
     #[arg(long, value_delimiter = ',')]

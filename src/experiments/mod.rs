@@ -149,6 +149,8 @@ pub struct RateRow {
     pub per_object: BTreeMap<String, [usize; 2]>,
     /// Failures by cause.
     pub failures: BTreeMap<String, usize>,
+    /// Each failed trial as `object seed N: cause` (rerun it with `vsgrasp sim`).
+    pub failed_trials: Vec<String>,
     /// Trials whose controller verdict disagreed with the truth.
     pub verdict_disagreements: usize,
     /// Limit violations summed over the trials, as commanded and as the simulator measured.
@@ -179,6 +181,8 @@ impl RateRow {
                 e[0] += 1;
             }
             if let Some(c) = failure_cause(r) {
+                row.failed_trials
+                    .push(format!("{} seed {}: {c}", r.object, r.seed));
                 *row.failures.entry(c).or_default() += 1;
             }
             if ok != matches!(r.summary.outcome, Outcome::Grasped) {

@@ -55,8 +55,9 @@ pub struct Approach {
     last_twist: Twist,
     no_grasp_since_s: Option<f64>,
     velocity: VelocityEstimate,
-    /// Smoothed jaw direction as a doubled-angle vector (direction modulo π).
-    jaw_doubled: Option<nalgebra::Vector2<f64>>,
+    /// Smoothed jaw direction as a doubled-angle vector (direction modulo π), and when it was
+    /// last updated (s).
+    jaw_doubled: Option<(nalgebra::Vector2<f64>, f64)>,
     /// Quality of the grasp being approached (fades while a jump is refused).
     grasp_quality: f64,
 }
@@ -246,7 +247,12 @@ impl Approach {
         }
         let t = (base_P_s.z - base_T_cam.translation.z) / ray.z;
         let base_P_2 = base_T_cam.translation.vector + ray * t;
-        let base_axis = self.smooth_jaw(&(base_P_2 - base_P_s.coords), ctx.cfg.jaw_smoothing);
+        let base_axis = self.smooth_jaw(
+            &(base_P_2 - base_P_s.coords),
+            ctx.cfg.jaw_smoothing,
+            ctx.cfg.max_jaw_rate_rad_s,
+            input.now_s,
+        );
         let floor = ctx.cfg.shaper.workspace.floor_z_m;
         grasp_pose(
             &base_P_s,
@@ -257,16 +263,31 @@ impl Approach {
         )
     }
 
-    /// Exponential smoothing of the jaw direction on the table plane. The direction is defined
-    /// modulo π, so the doubled angle is averaged (as a unit vector).
-    fn smooth_jaw(&mut self, base_axis: &Vector3<f64>, weight: f64) -> Vector3<f64> {
+    /// Exponential smoothing of the jaw direction on the table plane, turning at most
+    /// `max_rate_rad_s`. The direction is defined modulo π, so the doubled angle is averaged (as
+    /// a unit vector) and limited.
+    fn smooth_jaw(
+        &mut self,
+        base_axis: &Vector3<f64>,
+        weight: f64,
+        max_rate_rad_s: f64,
+        now_s: f64,
+    ) -> Vector3<f64> {
         let phi = base_axis.y.atan2(base_axis.x);
         let z = nalgebra::Vector2::new((2.0 * phi).cos(), (2.0 * phi).sin());
         let s = match self.jaw_doubled {
-            Some(prev) => prev * (1.0 - weight) + z * weight,
+            Some((prev, t_prev)) => {
+                let s = prev * (1.0 - weight) + z * weight;
+                // Doubled angles turn twice as fast as the jaw.
+                let max_step = 2.0 * max_rate_rad_s * (now_s - t_prev).max(0.0);
+                let turn = (prev.x * s.y - prev.y * s.x).atan2(prev.dot(&s));
+                let turn = turn.clamp(-max_step, max_step);
+                let a = prev.y.atan2(prev.x) + turn;
+                nalgebra::Vector2::new(a.cos(), a.sin())
+            }
             None => z,
         };
-        self.jaw_doubled = Some(s);
+        self.jaw_doubled = Some((s, now_s));
         let phi_s = s.y.atan2(s.x) / 2.0;
         Vector3::new(phi_s.cos(), phi_s.sin(), 0.0)
     }
@@ -422,4 +443,30 @@ fn acquire_twist(input: &FrameInput<'_>, ctx: &Ctx, view: &ObjectView) -> Option
 fn yaw_of_y(t: &Isometry3<f64>) -> f64 {
     let y = t.rotation * Vector3::y();
     y.y.atan2(y.x)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn angle_mod_pi(v: &Vector3<f64>) -> f64 {
+        v.y.atan2(v.x).rem_euclid(std::f64::consts::PI)
+    }
+
+    #[test]
+    fn jaw_direction_turns_no_faster_than_the_bound() {
+        let mut a = Approach::new(TrackerConfig::default());
+        let first = a.smooth_jaw(&Vector3::x(), 1.0, 0.4, 0.0);
+        assert!(angle_mod_pi(&first).abs() < 1e-12);
+        // A jaw seen at 60° a tenth of a second later turns only 0.04 rad.
+        let dir = Vector3::new(0.5, 0.75f64.sqrt(), 0.0);
+        let next = a.smooth_jaw(&dir, 1.0, 0.4, 0.1);
+        assert!((angle_mod_pi(&next) - 0.04).abs() < 1e-9, "{next:?}");
+        // Modulo π: a jaw at 179° is 1° the other way, well within the bound (0.06 rad/0.15 s
+        // from 0.04 rad), so it is followed exactly.
+        let back = Vector3::new(179f64.to_radians().cos(), 179f64.to_radians().sin(), 0.0);
+        let v = a.smooth_jaw(&back, 1.0, 0.4, 0.25);
+        let turned = angle_mod_pi(&v);
+        assert!((turned - 179f64.to_radians()).abs() < 1e-9, "{turned}");
+    }
 }

@@ -1,0 +1,163 @@
+//! The experiment commands end to end on the simulated HAL, reduced to a few trials: every trial
+//! reaches a named terminal state, the reports have their schema, the figures exist, and the
+//! results do not depend on `--jobs`.
+
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn vsgrasp(args: &[&str]) -> std::process::Output {
+    let out = Command::new(env!("CARGO_BIN_EXE_vsgrasp"))
+        .args(args)
+        .output()
+        .expect("vsgrasp runs");
+    assert!(
+        out.status.success(),
+        "vsgrasp {args:?} failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join(name);
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn assert_figure(dir: &Path, stem: &str) {
+    for ext in ["png", "svg"] {
+        let p = dir.join(format!("{stem}.{ext}"));
+        let len = std::fs::metadata(&p)
+            .unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+            .len();
+        assert!(len > 1000, "{} is only {len} bytes", p.display());
+    }
+}
+
+#[test]
+fn experiment2_reduced_has_table1_schema_and_is_independent_of_jobs() {
+    let runs: Vec<(PathBuf, String)> = ["1", "2"]
+        .iter()
+        .map(|jobs| {
+            let dir = scratch(&format!("experiment2_jobs{jobs}"));
+            vsgrasp(&[
+                "experiment2",
+                "--trials-per-object",
+                "1",
+                "--objects",
+                "tea_box",
+                "--controllers",
+                "switching,pbvs-open-loop",
+                "--static-controllers",
+                "pbvs-open-loop",
+                "--seed",
+                "3",
+                "--jobs",
+                jobs,
+                "--out",
+                dir.to_str().expect("utf-8 path"),
+            ]);
+            let json = std::fs::read_to_string(dir.join("table1.json")).expect("table1.json");
+            (dir, json)
+        })
+        .collect();
+    assert_eq!(runs[0].1, runs[1].1, "--jobs 1 and --jobs 2 differ");
+    let (dir, json) = &runs[0];
+    let t: Value = serde_json::from_str(json).expect("valid JSON");
+    let rows = t["rows"].as_array().expect("rows");
+    assert_eq!(rows.len(), 3, "static baseline + two moving rows");
+    assert_eq!(rows[0]["condition"], "static");
+    assert_eq!(rows[1]["controller"], "switching");
+    for r in rows {
+        assert_eq!(r["trials"], 1);
+        let g = r["grasped"].as_u64().expect("grasped");
+        let failures: u64 = r["failures"]
+            .as_object()
+            .expect("failures")
+            .values()
+            .map(|v| v.as_u64().expect("count"))
+            .sum();
+        assert_eq!(
+            g + failures,
+            1,
+            "every trial is a success or a named failure"
+        );
+    }
+    let trials = t["trials"].as_array().expect("trials");
+    assert_eq!(trials.len(), 3);
+    for tr in trials {
+        let state = tr["terminal_state"].as_str().expect("terminal_state");
+        assert!(
+            [
+                "approach",
+                "servo",
+                "open_loop",
+                "close",
+                "verify",
+                "handover"
+            ]
+            .contains(&state),
+            "unnamed terminal state {state}"
+        );
+        assert!(tr["outcome"]["outcome"].is_string());
+        assert_eq!(tr["limit_violations"], 0);
+        assert_eq!(tr["truth"]["limit_violations"], 0);
+        assert!(tr["time_in_state_s"].is_object());
+    }
+    assert_figure(dir, "fig6_feature_error");
+    let md = std::fs::read_to_string(dir.join("table1.md")).expect("table1.md");
+    assert!(md.contains("| switching | moving |"), "{md}");
+    let timing: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("timing.json")).expect("timing"))
+            .expect("timing JSON");
+    assert!(timing["mean_trial"]["render_s"].as_f64().expect("render_s") > 0.0);
+}
+
+#[test]
+fn experiment1_static_converges_to_the_predicted_goal() {
+    let dir = scratch("experiment1");
+    vsgrasp(&[
+        "experiment1",
+        "--seed",
+        "2",
+        "--duration-s",
+        "4",
+        "--out",
+        dir.to_str().expect("utf-8 path"),
+    ]);
+    let r: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("experiment1.json")).expect("json"))
+            .expect("valid JSON");
+    let t = &r["trials"][0];
+    assert_eq!(t["n_blobs"], 6, "all six blobs of the target found");
+    assert_eq!(t["n_goals"], 6, "a goal predicted for each");
+    let e0 = t["initial_error_px"].as_f64().expect("initial error");
+    let e1 = t["final_feature_error_px"].as_f64().expect("final error");
+    assert!(e0 > 20.0, "the start is away from the goal ({e0} px)");
+    assert!(e1 < 3.0, "converged to the predicted goal: {e1} px");
+    assert_eq!(t["outcome"]["outcome"], "reached");
+    assert_figure(&dir, "fig5_feature_error");
+    assert_figure(&dir, "fig7a_static_predicted");
+    assert_figure(&dir, "fig7b_static_trajectories");
+}
+
+#[test]
+fn experiment_commands_refuse_bad_values() {
+    for args in [
+        &["experiment2", "--speed", "-1"][..],
+        &["experiment2", "--objects", "banana"],
+        &["experiment2", "--jobs", "0"],
+        &["sweep", "--speeds", "0.05,nan"],
+        &["experiment1", "--duration-s", "0"],
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_vsgrasp"))
+            .args(args)
+            .output()
+            .expect("vsgrasp runs");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?} was accepted");
+        assert!(err.contains("error"), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+}
