@@ -64,6 +64,8 @@ pub struct RenderBuffers {
     pub color: RgbImage,
     pub depth: DepthImage,
     pub surface: Vec<SurfaceId>,
+    /// Linear RGB before quantisation (kept to avoid a 3.7 MB allocation per frame).
+    linear: Vec<[f32; 3]>,
 }
 
 impl RenderBuffers {
@@ -73,6 +75,7 @@ impl RenderBuffers {
             color: RgbImage::new(w, h),
             depth: DepthImage::new(w, h),
             surface: vec![0; (w * h) as usize],
+            linear: vec![[0.0; 3]; (w * h) as usize],
         }
     }
 }
@@ -232,8 +235,8 @@ fn cast(
     scene: &Scene,
     prepared: &[Prepared],
     world_origin: &Vector3<f64>,
-    world_R_cam: &Matrix3<f64>,
     cam_dir: &Vector3<f64>,
+    wd: &Vector3<f64>,
     uv: (f64, f64),
 ) -> Option<Hit> {
     let mut best: Option<Hit> = None;
@@ -258,7 +261,6 @@ fn cast(
             }
         }
     }
-    let wd = world_R_cam * cam_dir;
     if wd.z.abs() > 1e-12 {
         let t = (scene.table.height_m - world_origin.z) / wd.z;
         if t > 0.0 && best.as_ref().is_none_or(|b| t < b.t) {
@@ -319,19 +321,21 @@ pub fn render(
     let inv_f = 1.0 / intr.fx_px.min(intr.fy_px);
     let sample = |u: f64, v: f64| -> (Option<Hit>, [f32; 3]) {
         let dir = intr.pixel_ray(u, v);
-        match cast(scene, &prepared, &world_origin, &world_R_cam, &dir, (u, v)) {
+        let world_dir = world_R_cam * dir;
+        match cast(scene, &prepared, &world_origin, &dir, &world_dir, (u, v)) {
             Some(hit) => {
-                let world_dir = world_R_cam * dir;
-                let cos_inc = (hit.world_normal.dot(&world_dir).abs() / world_dir.norm()).max(0.15);
+                let len = world_dir.norm();
+                let cos_inc = (hit.world_normal.dot(&world_dir).abs() / len).max(0.15);
                 // Pixel footprint on the surface: ray length per pixel over the incidence.
-                let footprint = hit.t * world_dir.norm() * inv_f / cos_inc;
+                let footprint = hit.t * len * inv_f / cos_inc;
                 let c = shade(scene, &hit, footprint, opts.brightness_gain);
                 (Some(hit), c)
             }
             None => (None, BACKGROUND_RGB),
         }
     };
-    let mut linear = vec![[0f32; 3]; w * h];
+    let mut linear = std::mem::take(&mut out.linear);
+    linear.resize(w * h, [0.0; 3]);
     for v in 0..h {
         for u in 0..w {
             let i = v * w + u;
@@ -389,6 +393,7 @@ pub fn render(
             px[k] = (c[k] * 255.0 + 0.5).clamp(0.0, 255.0) as u8;
         }
     }
+    out.linear = linear;
 }
 
 /// Where a point on an object projects, by the same camera model the renderer uses.

@@ -87,7 +87,8 @@ impl Texture {
     pub fn sample(&self, s_m: f64, t_m: f64, footprint_m: f64) -> [f32; 3] {
         let texels = (footprint_m * self.texels_per_m).max(1.0);
         let lod = (texels.log2() as f32).min((self.levels.len() - 1) as f32);
-        let l0 = lod.floor() as usize;
+        // lod ≥ 0, so truncation is the floor (and needs no libm call).
+        let l0 = lod as usize;
         let frac = lod - l0 as f32;
         let a = self.bilinear(l0, s_m, t_m);
         if frac <= 1e-3 || l0 + 1 >= self.levels.len() {
@@ -106,7 +107,8 @@ impl Texture {
         let scale = self.texels_per_m / (1u64 << level) as f64;
         let x = (s_m * scale - 0.5).clamp(0.0, (lv.w - 1) as f64);
         let y = (t_m * scale - 0.5).clamp(0.0, (lv.h - 1) as f64);
-        let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+        // Clamped to ≥ 0 above: truncation is the floor.
+        let (x0, y0) = (x as usize, y as usize);
         let (x1, y1) = ((x0 + 1).min(lv.w - 1), (y0 + 1).min(lv.h - 1));
         let (fx, fy) = ((x - x0 as f64) as f32, (y - y0 as f64) as f32);
         let p = |xx: usize, yy: usize| lv.rgb[yy * lv.w + xx];
