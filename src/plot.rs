@@ -243,3 +243,17 @@ pub fn image_plane_chart(stem: &Path, c: &ImagePlaneChart<'_>) -> Result<(), Str
     let r = draw_image_plane(&SVGBackend::new(&svg, size).into_drawing_area(), c);
     r
 }
+
+/// Write `text` in white at the top left of `img` (frame strips).
+pub fn caption(img: &mut hal::RgbImage, text: &str) -> Result<(), String> {
+    ensure_font()?;
+    let (w, h) = (img.width, img.height);
+    let root = BitMapBackend::with_buffer(&mut img.data, (w, h)).into_drawing_area();
+    root.draw(&Text::new(
+        text.to_string(),
+        (6, 3),
+        ("sans-serif", 15).into_font().color(&WHITE),
+    ))
+    .map_err(err)?;
+    root.present().map_err(err)
+}

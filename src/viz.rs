@@ -89,8 +89,32 @@ pub fn state_colour(state: &str) -> [u8; 3] {
     }
 }
 
-/// Every `every`-th camera frame, annotated (matched features green with a line to their goal
-/// in red, a bar in the state's colour along the top), written as `frame_NNNN_STATE.png`.
+/// A grasp in the image: a white line of the jaw opening along the jaw axis (θ, GG-CNN's
+/// convention: image axis `(cos θ, −sin θ)`), black finger ticks at its ends.
+pub fn draw_grasp(img: &mut RgbImage, uv_px: [f64; 2], theta_rad: f64, width_px: f64) {
+    let (dx, dy) = (theta_rad.cos(), -theta_rad.sin());
+    let half = (width_px / 2.0).max(3.0);
+    let (u, v) = (uv_px[0], uv_px[1]);
+    draw_line(
+        img,
+        (u - half * dx, v - half * dy),
+        (u + half * dx, v + half * dy),
+        [255, 255, 255],
+    );
+    for end in [-half, half] {
+        let (cu, cv) = (u + end * dx, v + end * dy);
+        draw_line(
+            img,
+            (cu - 8.0 * dy, cv + 8.0 * dx),
+            (cu + 8.0 * dy, cv - 8.0 * dx),
+            [0, 0, 0],
+        );
+    }
+}
+
+/// Every `every`-th camera frame, annotated (state name and time on a bar in the state's colour,
+/// the tracked grasp, matched features green with a line to their goal in red), written as
+/// `frame_NNNN_STATE.png`.
 pub struct FrameStrip {
     dir: std::path::PathBuf,
     every: usize,
@@ -119,17 +143,26 @@ impl FrameStrip {
         }
         let mut img = frame.color.clone();
         let bar = state_colour(log.state);
-        for v in 0..8.min(img.height) {
+        for v in 0..22.min(img.height) {
             for u in 0..img.width {
                 let i = ((v * img.width + u) * 3) as usize;
                 img.data[i..i + 3].copy_from_slice(&bar);
             }
+        }
+        if let (Some(g), Some(z)) = (&log.grasp, log.object_depth_m) {
+            let width_px = g.width_m * frame.intrinsics.fx_px / z.max(1e-3);
+            draw_grasp(&mut img, g.uv_px, g.theta_rad, width_px);
         }
         for (cur, goal) in &log.features {
             draw_line(&mut img, (cur.x, cur.y), (goal.x, goal.y), [255, 255, 0]);
             draw_marker(&mut img, goal.x, goal.y, 2, [230, 30, 30]);
             draw_marker(&mut img, cur.x, cur.y, 2, [30, 230, 30]);
         }
+        let mut text = format!("{}  t = {:.2} s", log.state, log.t_s);
+        if let Some(e) = log.mean_error_px {
+            text += &format!("  error {e:.1} px, {} matches", log.n_matches);
+        }
+        crate::plot::caption(&mut img, &text)?;
         let path = self
             .dir
             .join(format!("frame_{:04}_{}.png", self.count - 1, log.state));
