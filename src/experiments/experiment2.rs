@@ -120,8 +120,12 @@ pub fn run(args: &Experiment2Args) -> Result<(), String> {
         .iter()
         .zip(recs.chunks(per_group))
         .map(|((kind, speed), chunk)| {
-            let cond = if *speed > 0.0 { "moving" } else { "static" };
-            RateRow::from_reports(kind.name(), cond, *speed, chunk.iter().map(|r| &r.report))
+            RateRow::from_reports(
+                kind.name(),
+                *speed,
+                c.latency_ms,
+                chunk.iter().map(|r| &r.report),
+            )
         })
         .collect();
     let table = Table1 {

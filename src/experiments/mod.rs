@@ -142,6 +142,7 @@ pub struct RateRow {
     pub controller: String,
     pub condition: String,
     pub speed_m_s: f64,
+    pub latency_ms: f64,
     pub trials: usize,
     pub grasped: usize,
     pub rate: f64,
@@ -161,14 +162,16 @@ pub struct RateRow {
 impl RateRow {
     pub fn from_reports<'a>(
         controller: &str,
-        condition: &str,
         speed_m_s: f64,
+        latency_ms: f64,
         reports: impl Iterator<Item = &'a SimTrialReport>,
     ) -> Self {
+        let condition = if speed_m_s > 0.0 { "moving" } else { "static" };
         let mut row = RateRow {
             controller: controller.into(),
             condition: condition.into(),
             speed_m_s,
+            latency_ms,
             ..RateRow::default()
         };
         for r in reports {
@@ -254,19 +257,20 @@ pub fn write(dir: &Path, name: &str, text: &str) -> Result<PathBuf, String> {
 
 /// A Markdown table of grasp rates with one column per object.
 pub fn rate_table_md(rows: &[RateRow], objects: &[String]) -> String {
-    let mut s = String::from("| controller | objects | speed (m/s) | grasp rate |");
+    let mut s = String::from("| controller | objects | speed (m/s) | latency (ms) | grasp rate |");
     for o in objects {
         s += &format!(" {o} |");
     }
-    s += "\n|---|---|---|---|";
+    s += "\n|---|---|---|---|---|";
     s += &"---|".repeat(objects.len());
     s += "\n";
     for r in rows {
         s += &format!(
-            "| {} | {} | {:.2} | **{:.2}%** ({}/{}) |",
+            "| {} | {} | {:.2} | {:.0} | **{:.2}%** ({}/{}) |",
             r.controller,
             r.condition,
             r.speed_m_s,
+            r.latency_ms,
             100.0 * r.rate,
             r.grasped,
             r.trials

@@ -1,4 +1,5 @@
-//! Grasp rate vs object speed for each controller: where each one breaks.
+//! Grasp rate vs object speed (and, with `--latencies-ms`, perception latency) for each
+//! controller: where each one breaks.
 
 use super::{objects, out_dir, rate_table_md, records, write, CommonArgs, RateRow};
 use crate::batch::{run_batch, TrialSpec};
@@ -18,6 +19,9 @@ pub struct SweepArgs {
         default_value = "pbvs-open-loop,switching,switching-ff"
     )]
     pub controllers: Vec<ControllerKind>,
+    /// Perception latencies to sweep (ms); default: `--latency-ms` alone.
+    #[arg(long, value_delimiter = ',')]
+    pub latencies_ms: Option<Vec<f64>>,
     #[arg(long, default_value_t = 2)]
     pub trials_per_object: u64,
     /// Objects (default: the eight textured household objects).
@@ -32,6 +36,7 @@ pub struct SweepArgs {
 #[derive(Serialize)]
 struct SweepReport {
     speeds_m_s: Vec<f64>,
+    latencies_ms: Vec<f64>,
     trials_per_object: u64,
     first_seed: u64,
     objects: Vec<String>,
@@ -45,17 +50,28 @@ pub fn run(args: &SweepArgs) -> Result<(), String> {
     for v in &args.speeds {
         super::check_speed(*v)?;
     }
-    let (cfg, latency_s) = args.common.resolve()?;
+    let (cfg, _) = args.common.resolve()?;
+    let latencies_ms = args
+        .latencies_ms
+        .clone()
+        .unwrap_or_else(|| vec![args.common.latency_ms]);
+    for l in &latencies_ms {
+        if !(l.is_finite() && (0.0..=500.0).contains(l)) {
+            return Err(format!("--latencies-ms {l} must be in [0, 500]"));
+        }
+    }
     let objects = objects(&args.objects)?;
     let c = &args.common;
     let mut specs: Vec<TrialSpec> = Vec::new();
     let mut groups = Vec::new();
     for kind in &args.controllers {
-        for v in &args.speeds {
-            groups.push((*kind, *v));
-            for o in &objects {
-                for k in 0..args.trials_per_object {
-                    specs.push(c.spec(&cfg, latency_s, o, c.seed + k, *v, *kind));
+        for l in &latencies_ms {
+            for v in &args.speeds {
+                groups.push((*kind, *v, *l));
+                for o in &objects {
+                    for k in 0..args.trials_per_object {
+                        specs.push(c.spec(&cfg, l / 1000.0, o, c.seed + k, *v, *kind));
+                    }
                 }
             }
         }
@@ -67,19 +83,29 @@ pub fn run(args: &SweepArgs) -> Result<(), String> {
     let rows: Vec<RateRow> = groups
         .iter()
         .zip(recs.chunks(per_group))
-        .map(|((kind, v), chunk)| {
-            let cond = if *v > 0.0 { "moving" } else { "static" };
-            RateRow::from_reports(kind.name(), cond, *v, chunk.iter().map(|r| &r.report))
+        .map(|((kind, v, l), chunk)| {
+            RateRow::from_reports(kind.name(), *v, *l, chunk.iter().map(|r| &r.report))
         })
         .collect();
-    let series: Vec<Series> = args
-        .controllers
+    let series: Vec<Series> = groups
         .iter()
-        .map(|k| Series {
-            label: k.name().into(),
+        .map(|(k, _, l)| (k.name(), *l))
+        .fold(Vec::<(&str, f64)>::new(), |mut acc, g| {
+            if !acc.contains(&g) {
+                acc.push(g);
+            }
+            acc
+        })
+        .into_iter()
+        .map(|(name, l)| Series {
+            label: if latencies_ms.len() > 1 {
+                format!("{name}, {l:.0} ms")
+            } else {
+                name.into()
+            },
             points: rows
                 .iter()
-                .filter(|r| r.controller == k.name())
+                .filter(|r| r.controller == name && r.latency_ms == l)
                 .map(|r| (r.speed_m_s * 100.0, r.rate * 100.0))
                 .collect(),
         })
@@ -96,6 +122,7 @@ pub fn run(args: &SweepArgs) -> Result<(), String> {
     )?;
     let report = SweepReport {
         speeds_m_s: args.speeds.clone(),
+        latencies_ms,
         trials_per_object: args.trials_per_object,
         first_seed: c.seed,
         objects: objects.clone(),
