@@ -72,6 +72,12 @@ pub struct FaultConfig {
     pub arm_reflex_at_s: Option<f64>,
     /// The gripper accepts commands but its fingers do not move.
     pub gripper_stuck: bool,
+    /// From this time on (s) an opaque grey card hovers `occluder_height_m` above the object's
+    /// top and moves with it, hiding `occluder_cover_fraction` of its footprint from one side
+    /// (which side is drawn from the seed): a hand or a tool reaching over part of the object.
+    pub occluder_from_s: Option<f64>,
+    pub occluder_cover_fraction: f64,
+    pub occluder_height_m: f64,
 }
 
 /// Everything that defines one simulated trial.

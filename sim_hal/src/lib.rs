@@ -17,6 +17,7 @@ pub mod config;
 pub mod gripper;
 pub mod motion;
 pub mod objects;
+pub mod occluder;
 pub mod render;
 pub mod targets;
 pub mod texture;

@@ -7,6 +7,7 @@ use crate::config::SimConfig;
 use crate::gripper::{self, Contact, GraspVerdict, GripperSim, Mode};
 use crate::motion::PlanarMotion;
 use crate::objects::{make_object, Placed, Shape};
+use crate::occluder::Occluder;
 use crate::render::{self, RenderBuffers, RenderOptions, Scene, Table};
 use crate::targets;
 use crate::texture::{self, TextureStyle};
@@ -46,6 +47,16 @@ pub struct TruthStats {
     /// frame (for failure analysis).
     pub contact_tcp_in_object_m: Option<[f64; 3]>,
     pub contact_axis_in_object: Option<[f64; 3]>,
+    /// Bounding box of the TCP positions over the trial (base frame, m): with
+    /// `min_tcp_height_above_table_m`, what a workspace check needs.
+    pub tcp_min_m: [f64; 3],
+    pub tcp_max_m: [f64; 3],
+    /// Smallest distance of any joint from either of its position limits (rad).
+    pub min_joint_margin_rad: f64,
+    /// Fastest joint at the last tick (rad/s): 0 once the arm is at rest.
+    pub final_joint_speed_rad_s: f64,
+    /// Grasp (close) commands the hand received.
+    pub grasp_commands: u64,
 }
 
 /// A frame captured but not yet delivered: the state at exposure time.
@@ -57,6 +68,8 @@ struct Snapshot {
     /// Camera and object poses over the exposure (one pose without blur).
     exposure: Vec<(Isometry3<f64>, Isometry3<f64>)>,
     brightness_gain: f32,
+    /// The occluding card is in view.
+    occluded: bool,
 }
 
 #[derive(Debug, Clone)]
@@ -80,6 +93,9 @@ pub struct SimWorld {
     arm: ArmSim,
     ee_T_cam: Isometry3<f64>,
     scene: Scene,
+    /// The partial-occlusion fault's card, outside the scene except while a frame that sees it
+    /// is rendered.
+    occluder: Option<Occluder>,
     motion: PlanarMotion,
     /// Object resting where it was dropped (after a release), instead of following `motion`.
     resting: Option<Isometry3<f64>>,
@@ -139,6 +155,19 @@ impl SimWorld {
             texture_origin_m: [zc[0] - 0.5, zc[1] + 0.5],
             half_extent_m: 1.2,
         };
+        let occluder = cfg
+            .faults
+            .occluder_from_s
+            .map(|from_s| {
+                Occluder::new(
+                    &object,
+                    from_s,
+                    cfg.faults.occluder_cover_fraction,
+                    cfg.faults.occluder_height_m,
+                    cfg.seed,
+                )
+            })
+            .transpose()?;
         let world_T_obj = planar_pose(motion.pose(0.0), cfg.table_height_m);
         let scene = Scene {
             table,
@@ -169,6 +198,7 @@ impl SimWorld {
             },
             ee_T_cam,
             scene,
+            occluder,
             motion,
             resting: None,
             held: None,
@@ -188,6 +218,9 @@ impl SimWorld {
             fault_rng: ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xfa17),
             stats: TruthStats {
                 min_tcp_height_above_table_m: f64::INFINITY,
+                tcp_min_m: [f64::INFINITY; 3],
+                tcp_max_m: [f64::NEG_INFINITY; 3],
+                min_joint_margin_rad: f64::INFINITY,
                 ..Default::default()
             },
             ee_history: [start_tcp; 4],
@@ -217,6 +250,11 @@ impl SimWorld {
     /// The object being simulated.
     pub fn object(&self) -> &crate::objects::Object {
         &self.scene.objects[0].object
+    }
+
+    /// The partial-occlusion card, when that fault is on.
+    pub fn occluder(&self) -> Option<&Occluder> {
+        self.occluder.as_ref()
     }
 
     /// True camera pose in the base frame.
@@ -557,6 +595,15 @@ impl SimWorld {
             .stats
             .min_tcp_height_above_table_m
             .min(p.z - self.cfg.table_height_m);
+        for k in 0..3 {
+            self.stats.tcp_min_m[k] = self.stats.tcp_min_m[k].min(p[k]);
+            self.stats.tcp_max_m[k] = self.stats.tcp_max_m[k].max(p[k]);
+        }
+        for (i, q) in self.arm.q.iter().enumerate() {
+            let margin = (q - panda::Q_MIN_RAD[i]).min(panda::Q_MAX_RAD[i] - q);
+            self.stats.min_joint_margin_rad = self.stats.min_joint_margin_rad.min(margin);
+        }
+        self.stats.final_joint_speed_rad_s = self.arm.dq.iter().fold(0.0, |m, v| m.max(v.abs()));
         if self.held.is_none()
             && !matches!(self.hand.mode, Mode::Grasping { .. })
             && gripper::finger_inside(&world_T_ee, self.hand.width_m, &self.scene.objects[0])
@@ -625,6 +672,7 @@ impl SimWorld {
             deliver_tick: self.tick + (f.frame_delay_s / TICK_S).round() as u64,
             exposure,
             brightness_gain: gain,
+            occluded: self.occluder.as_ref().is_some_and(|o| o.active_at(t)),
         });
     }
 
@@ -652,8 +700,20 @@ impl SimWorld {
         let live_pose = self.scene.objects[0].world_T_obj;
         let n = snap.exposure.len();
         let mut acc: Vec<f32> = Vec::new();
+        let occluder = self.occluder.as_ref().filter(|_| snap.occluded);
+        let obj_T_card = occluder.map(|o| o.obj_T_card);
+        if let Some(o) = occluder {
+            // A small plain texture: cloning it costs far less than the render.
+            self.scene.objects.push(Placed {
+                object: o.card.clone(),
+                world_T_obj: live_pose * o.obj_T_card,
+            });
+        }
         for (k, (world_T_cam, world_T_obj)) in snap.exposure.iter().enumerate() {
             self.scene.objects[0].world_T_obj = *world_T_obj;
+            if let Some(obj_T_card) = obj_T_card {
+                self.scene.objects[1].world_T_obj = world_T_obj * obj_T_card;
+            }
             if k == 0 {
                 render::render(&self.scene, world_T_cam, &intr, &opts, &mut self.buffers);
                 if n > 1 {
@@ -668,6 +728,9 @@ impl SimWorld {
             }
         }
         self.scene.objects[0].world_T_obj = live_pose;
+        if obj_T_card.is_some() {
+            self.scene.objects.truncate(1);
+        }
         let mut color = self.buffers.color.clone();
         if n > 1 {
             for (c, a) in color.data.iter_mut().zip(acc.iter()) {
@@ -857,6 +920,7 @@ impl Gripper for SimWorld {
                 detail: format!("grasp force {force_n} N outside (0, 70] N"),
             });
         }
+        self.stats.grasp_commands += 1;
         self.hand.mode = Mode::Grasping {
             target_m: width_m,
             epsilon_m,
