@@ -49,8 +49,27 @@ pub fn run_spec(spec: &TrialSpec) -> Result<TrialRecord, String> {
     })
 }
 
+/// How a trial that panicked is reported: an `Err` starting with this, then the panic message.
+pub const PANICKED: &str = "trial panicked";
+
+/// [`run_spec`], with a panic caught and returned as an error (see [`PANICKED`]) so that one
+/// trial cannot end a batch.
+pub fn run_spec_catching_panics(spec: &TrialSpec) -> Result<TrialRecord, String> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run_spec(spec))).unwrap_or_else(
+        |payload| {
+            let msg = payload
+                .downcast_ref::<&str>()
+                .map(|s| s.to_string())
+                .or_else(|| payload.downcast_ref::<String>().cloned())
+                .unwrap_or_else(|| "non-text payload".into());
+            Err(format!("{PANICKED}: {msg}"))
+        },
+    )
+}
+
 /// Run every spec on `jobs` threads (≥ 1) with a progress bar titled `what`; results come back
-/// in the order of `specs`.
+/// in the order of `specs`. A trial that panics comes back as an error starting with
+/// [`PANICKED`].
 pub fn run_batch(
     specs: &[TrialSpec],
     jobs: usize,
@@ -73,7 +92,7 @@ pub fn run_batch(
         specs
             .par_iter()
             .map(|s| {
-                let r = run_spec(s);
+                let r = run_spec_catching_panics(s);
                 bar.inc(1);
                 r
             })

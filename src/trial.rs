@@ -49,7 +49,7 @@ pub struct TrialSummary {
     pub max_ee_speed_m_s: f64,
     pub max_ee_accel_m_s2: f64,
     pub max_ee_jerk_m_s3: f64,
-    /// Commands beyond the Panda's Cartesian velocity/acceleration/jerk limits.
+    /// Commands beyond the Panda's Cartesian velocity/acceleration/jerk limits, or not finite.
     pub limit_violations: u64,
     /// Time from the decision to stop until the arm was commanded at rest (s).
     pub time_to_rest_s: Option<f64>,
@@ -84,7 +84,9 @@ impl CommandStats {
         self.max_v = self.max_v.max(v.norm());
         self.max_a = self.max_a.max(a.norm());
         self.max_j = self.max_j.max(j.norm());
-        let over = v.norm() > panda::EE_LINEAR_VEL_MAX_M_S
+        let finite = v.iter().chain(w.iter()).all(|x| x.is_finite());
+        let over = !finite
+            || v.norm() > panda::EE_LINEAR_VEL_MAX_M_S
             || a.norm() > panda::EE_LINEAR_ACC_MAX_M_S2
             || j.norm() > panda::EE_LINEAR_JERK_MAX_M_S3
             || w.norm() > panda::EE_ANGULAR_VEL_MAX_RAD_S
