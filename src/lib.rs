@@ -9,6 +9,7 @@ pub mod calibrate_cli;
 pub mod command;
 pub mod config;
 pub mod control;
+pub mod faults;
 pub mod geometry;
 pub mod grasp;
 pub mod machine;

@@ -2,7 +2,7 @@
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
-use vsgrasp::{calibrate_cli, grasp, sim_cli, sim_view};
+use vsgrasp::{calibrate_cli, faults, grasp, sim_cli, sim_view};
 
 /// Closed-loop visual grasping of moving objects (Haviland, Dayoub, Corke).
 #[derive(Debug, Parser)]
@@ -22,6 +22,9 @@ enum Command {
     Calibrate(calibrate_cli::CalibrateArgs),
     /// Run a grasp synthesiser on a saved depth image; write Q/Φ/W maps and print the best grasp.
     GraspMaps(grasp::cli::GraspMapsArgs),
+    /// Run the fault matrix (every fault scenario × seeds × controllers) on the simulated world,
+    /// check the safety invariants in every trial, and print the table.
+    Faults(faults::FaultsArgs),
 }
 
 fn main() -> ExitCode {
@@ -35,6 +38,7 @@ fn main() -> ExitCode {
         Command::SimView(args) => sim_view::run(args),
         Command::Calibrate(args) => calibrate_cli::run(args),
         Command::GraspMaps(args) => grasp::cli::run(args),
+        Command::Faults(args) => faults::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
