@@ -64,6 +64,9 @@ pub fn stacked_interaction_matrix(
     Ok(j)
 }
 
+/// Far more than a 2n×6 SVD of finite entries ever needs.
+const SVD_MAX_ITERATIONS: usize = 10_000;
+
 /// Paper §III-B.1: `ν_c = −λ_i J⁺ e` with `e = f − f*` (eq. m:error) and `J⁺` the Moore–Penrose
 /// pseudo-inverse of the stacked Jacobian. Refuses fewer than `min_features` pairs (≥ 3: six
 /// unknowns need six equations) and a Jacobian whose condition number exceeds `max_condition`,
@@ -85,7 +88,14 @@ pub fn ibvs_velocity(
     let e = feature_error(pairs)?;
     let err_sum: f64 = (0..pairs.len()).map(|i| e[2 * i].hypot(e[2 * i + 1])).sum();
     let j = stacked_interaction_matrix(intr, pairs)?;
-    let svd = j.svd(true, true);
+    // Absurd pixels (far outside any image) overflow the Jacobian; nalgebra's SVD would iterate
+    // forever on inf/NaN, and is given an iteration bound for the same reason.
+    if !j.iter().all(|x| x.is_finite()) {
+        return Err(IbvsError::NonFinite("image Jacobian overflows".into()));
+    }
+    let svd = j
+        .try_svd(true, true, f64::EPSILON, SVD_MAX_ITERATIONS)
+        .ok_or_else(|| IbvsError::NonFinite("image Jacobian SVD did not converge".into()))?;
     let s_max = svd.singular_values.max();
     let s_min = svd.singular_values.min();
     let condition = if s_min > 0.0 {
