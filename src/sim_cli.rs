@@ -67,9 +67,13 @@ pub struct SimTrialReport {
 /// Build the synthesiser the user asked for.
 pub fn synthesizer(weights: Option<&PathBuf>) -> Result<Box<dyn GraspSynthesizer>, String> {
     Ok(match weights {
-        Some(p) => {
-            Box::new(GgCnnSynthesizer::load(p).map_err(|e| format!("{e} (check --weights)"))?)
-        }
+        Some(p) => Box::new(GgCnnSynthesizer::load(p).map_err(|e| {
+            format!(
+                "{e}: --weights must be the GG-CNN weights as safetensors \
+                     (ggcnn_epoch_29_weights.safetensors), or leave it out for the antipodal \
+                     synthesiser"
+            )
+        })?),
         // The classical detector has no training-set scale to respect: let it see the whole
         // image height so an object anywhere in the zone is found from the start pose.
         None => Box::new(AntipodalSynthesizer::new(AntipodalConfig {
@@ -157,15 +161,16 @@ pub fn run(args: &SimArgs) -> Result<(), String> {
         None => ControllerConfig::default(),
     };
     let synth = synthesizer(args.weights.as_ref())?;
+    let sim = sim_config(&args.object, args.seed, args.speed);
     let ee_T_cam = match &args.calibration {
-        Some(p) => Some(
-            calibration::CalibrationFile::load(p)
-                .map_err(|e| e.to_string())?
-                .ee_T_cam,
-        ),
+        Some(p) => {
+            let cal = calibration::CalibrationFile::load(p).map_err(|e| e.to_string())?;
+            cal.check_camera(&sim.intrinsics, p)
+                .map_err(|e| e.to_string())?;
+            Some(cal.ee_T_cam)
+        }
         None => None,
     };
-    let sim = sim_config(&args.object, args.seed, args.speed);
     let mut strip = args
         .out
         .as_ref()

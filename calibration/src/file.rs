@@ -36,6 +36,9 @@ use std::time::SystemTime;
 pub const FORMAT_VERSION: u32 = 1;
 /// A wrist camera sits within this distance of the TCP; more means the file is not in metres.
 pub const MAX_MOUNT_OFFSET_M: f64 = 0.5;
+/// Largest relative focal-length difference between a calibration's camera and the one in use
+/// (units of one camera vary by ~1 %; another mode or model by far more).
+pub const CAMERA_MATCH_TOLERANCE: f64 = 0.03;
 /// Largest |RᵀR − I| accepted in `rotation_matrix` (hand-typed matrices with 6 decimals pass).
 pub const ROTATION_TOLERANCE: f64 = 1e-5;
 
@@ -211,6 +214,35 @@ impl CalibrationFile {
             ),
         })?;
         Self::parse(&text, path)
+    }
+
+    /// Refuse a calibration made for another camera mode than the one in use: the mount it
+    /// holds was solved with its own intrinsics. `path` only names the file in messages.
+    pub fn check_camera(
+        &self,
+        camera: &hal::Intrinsics,
+        path: &Path,
+    ) -> Result<(), CalibrationError> {
+        let c = &self.intrinsics;
+        let same_size = c.width_px == camera.width_px && c.height_px == camera.height_px;
+        let near = |a: f64, b: f64| (a - b).abs() <= CAMERA_MATCH_TOLERANCE * b.abs();
+        if same_size && near(c.fx_px, camera.fx_px) && near(c.fy_px, camera.fy_px) {
+            return Ok(());
+        }
+        Err(CalibrationError::File {
+            path: path.to_path_buf(),
+            detail: format!(
+                "made with {}x{} intrinsics (fx {:.1}, fy {:.1} px) but the camera delivers {}x{}                  (fx {:.1}, fy {:.1} px): another camera or stream mode; recalibrate with                  `vsgrasp calibrate` in the mode the controller uses",
+                c.width_px,
+                c.height_px,
+                c.fx_px,
+                c.fy_px,
+                camera.width_px,
+                camera.height_px,
+                camera.fx_px,
+                camera.fy_px
+            ),
+        })
     }
 
     /// Check TOML text; `path` only names the file in messages.
