@@ -188,24 +188,25 @@ fn corrupt_images_from_the_start_never_panic() {
 }
 
 #[test]
-fn corrupt_frames_mid_servo_never_panic() {
-    for c in [
-        Corruption::DepthNan,
-        Corruption::DepthPosInf,
-        Corruption::Black,
-        Corruption::Saturated,
-        Corruption::Noise,
-    ] {
-        let (outcome, _) = corrupted_trial(c, 2.0);
-        if matches!(c, Corruption::Black | Corruption::Saturated) {
-            // Nothing to match: IBVS holds, then gives up.
-            assert_eq!(
-                outcome,
-                Outcome::Aborted(AbortReason::LostFeatures),
-                "{c:?}"
-            );
-        }
+fn corrupt_depth_mid_servo_never_panics() {
+    // IBVS needs no depth after Handover: any named outcome is right.
+    for c in [Corruption::DepthNan, Corruption::DepthPosInf] {
+        corrupted_trial(c, 2.0);
     }
+}
+
+#[test]
+fn corrupt_images_mid_servo_never_panic() {
+    for c in [Corruption::Black, Corruption::Saturated] {
+        let (outcome, _) = corrupted_trial(c, 2.0);
+        // Nothing to match: IBVS holds, then gives up.
+        assert_eq!(
+            outcome,
+            Outcome::Aborted(AbortReason::LostFeatures),
+            "{c:?}"
+        );
+    }
+    corrupted_trial(Corruption::Noise, 2.0);
 }
 
 fn intr() -> Intrinsics {
