@@ -13,6 +13,9 @@ fuzz_target!(|data: &[u8]| {
         let t = f.ee_T_cam.translation.vector;
         assert!(t.iter().all(|x| x.is_finite()) && t.norm() <= MAX_MOUNT_OFFSET_M);
         let r = f.ee_T_cam.rotation.to_rotation_matrix().into_inner();
-        assert!(r.determinant() > 0.0 && (r.transpose() * r - nalgebra::Matrix3::identity()).norm() < 1e-6);
+        assert!(
+            r.determinant() > 0.0
+                && (r.transpose() * r - nalgebra::Matrix3::identity()).norm() < 1e-6
+        );
     }
 });
