@@ -214,7 +214,7 @@ pub struct TrialRow {
     pub controller: &'static str,
     pub seed: u64,
     pub object: String,
-    /// `grasped`, `missed`, `aborted`, `error` or `panic`.
+    /// `grasped`, `missed`, `aborted` (`reached` for servo-only runs), `error` or `panic`.
     pub outcome: String,
     /// The abort or miss reason, the error or the panic message.
     pub reason: Option<String>,
@@ -308,6 +308,8 @@ pub fn check_trial(
         Outcome::Grasped => ("grasped".into(), None),
         Outcome::Missed(why) => ("missed".into(), Some(why.clone())),
         Outcome::Aborted(why) => ("aborted".into(), Some(abort_reason_name(why))),
+        // Servo-only runs (Experiment 1) end so; a grasp trial never does.
+        Outcome::Reached => ("reached".into(), None),
     };
     row.terminal_state = Some(s.terminal_state);
     row.duration_s = Some(s.duration_s);
@@ -471,7 +473,8 @@ pub fn summarise(rows: &[TrialRow]) -> Vec<Cell> {
             "missed" => c.missed += 1,
             "aborted" => c.aborted += 1,
             "panic" => c.panics += 1,
-            _ => c.errors += 1,
+            "error" => c.errors += 1,
+            _ => {}
         }
         if let (Some(reason), false) = (
             &row.reason,
@@ -729,6 +732,7 @@ mod tests {
                 truth,
             },
             log: Vec::new(),
+            profile: Default::default(),
         }
     }
 
