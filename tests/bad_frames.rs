@@ -60,7 +60,7 @@ impl Corruption {
 struct CorruptCamera {
     world: sim_hal::SimWorld,
     from_s: f64,
-    corruption: Corruption,
+    corruption: Option<Corruption>,
 }
 
 impl Arm for CorruptCamera {
@@ -93,8 +93,11 @@ impl RgbdCamera for CorruptCamera {
     }
     fn poll_frame(&mut self) -> Result<Option<RgbdFrame>, HalError> {
         let mut frame = self.world.poll_frame()?;
-        if let Some(f) = frame.as_mut().filter(|f| f.capture_time_s >= self.from_s) {
-            self.corruption.apply(f);
+        if let (Some(f), Some(c)) = (
+            frame.as_mut().filter(|f| f.capture_time_s >= self.from_s),
+            self.corruption,
+        ) {
+            c.apply(f);
         }
         Ok(frame)
     }
@@ -115,6 +118,21 @@ impl Ticker for CorruptCamera {
 /// A static grasp of the cube (seed 3, grasped in 6 s without faults) with corrupted frames;
 /// checks the safe result and returns the outcome and the states the controller went through.
 fn corrupted_trial(corruption: Corruption, from_s: f64) -> (Outcome, Vec<&'static str>) {
+    let (outcome, log) = run_corrupted(Some(corruption), from_s);
+    let mut states: Vec<&'static str> = log.iter().map(|l| l.1).collect();
+    states.dedup();
+    (outcome, states)
+}
+
+/// The per-frame (time, state) of a trial, corrupted or (`None`) clean.
+fn corrupted_trial_log(corruption: Option<Corruption>, from_s: f64) -> Vec<(f64, &'static str)> {
+    run_corrupted(corruption, from_s).1
+}
+
+fn run_corrupted(
+    corruption: Option<Corruption>,
+    from_s: f64,
+) -> (Outcome, Vec<(f64, &'static str)>) {
     let cfg = ControllerConfig::default();
     let world = sim_hal::SimWorld::new(sim_config("cube", 3, 0.0)).unwrap();
     let mut ctx = Ctx {
@@ -153,9 +171,10 @@ fn corrupted_trial(corruption: Corruption, from_s: f64) -> (Outcome, Vec<&'stati
         "{what}: {summary:?}"
     );
     assert!(truth.final_joint_speed_rad_s < 1e-4, "{what}");
-    let mut states: Vec<&'static str> = ctx.log.iter().map(|l| l.state).collect();
-    states.dedup();
-    (summary.outcome, states)
+    (
+        summary.outcome,
+        ctx.log.iter().map(|l| (l.t_s, l.state)).collect(),
+    )
 }
 
 #[test]
@@ -195,10 +214,21 @@ fn corrupt_depth_mid_servo_never_panics() {
     }
 }
 
+/// When the clean trial enters Servo, plus 0.2 s: "mid-servo" for this controller's speed.
+fn mid_servo_s() -> f64 {
+    let log = corrupted_trial_log(None, 0.0);
+    let first = log
+        .iter()
+        .find(|(_, s)| *s == "servo")
+        .expect("the clean trial servoes");
+    first.0 + 0.2
+}
+
 #[test]
 fn corrupt_images_mid_servo_never_panic() {
+    let from_s = mid_servo_s();
     for c in [Corruption::Black, Corruption::Saturated] {
-        let (outcome, _) = corrupted_trial(c, 2.0);
+        let (outcome, _) = corrupted_trial(c, from_s);
         // Nothing to match: IBVS holds, then gives up.
         assert_eq!(
             outcome,
@@ -206,7 +236,7 @@ fn corrupt_images_mid_servo_never_panic() {
             "{c:?}"
         );
     }
-    corrupted_trial(Corruption::Noise, 2.0);
+    corrupted_trial(Corruption::Noise, from_s);
 }
 
 fn intr() -> Intrinsics {
