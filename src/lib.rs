@@ -10,6 +10,7 @@ pub mod command;
 pub mod config;
 pub mod control;
 pub mod experiments;
+pub mod faults;
 pub mod geometry;
 pub mod grasp;
 pub mod machine;

@@ -3,7 +3,7 @@
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 use vsgrasp::experiments::{experiment1, experiment2, sweep};
-use vsgrasp::{calibrate_cli, grasp, sim_cli, sim_view};
+use vsgrasp::{calibrate_cli, faults, grasp, sim_cli, sim_view};
 
 /// Closed-loop visual grasping of moving objects (Haviland, Dayoub, Corke).
 #[derive(Debug, Parser)]
@@ -31,6 +31,9 @@ enum Command {
     Experiment2(experiment2::Experiment2Args),
     /// Grasp rate vs object speed for each controller (plot + table).
     Sweep(sweep::SweepArgs),
+    /// Run the fault matrix (every fault scenario × seeds × controllers) on the simulated world,
+    /// check the safety invariants in every trial, and print the table.
+    Faults(faults::FaultsArgs),
 }
 
 fn main() -> ExitCode {
@@ -47,6 +50,7 @@ fn main() -> ExitCode {
         Command::Experiment1(args) => experiment1::run(args),
         Command::Experiment2(args) => experiment2::run(args),
         Command::Sweep(args) => sweep::run(args),
+        Command::Faults(args) => faults::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
