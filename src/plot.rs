@@ -139,6 +139,17 @@ fn draw_lines<DB: DrawingBackend>(
             .map_err(err)?
             .label(s.label.clone())
             .legend(move |(x, y)| PathElement::new([(x, y), (x + 18, y)], colour.stroke_width(2)));
+        // Sparse series (a sweep) are points as much as a line.
+        if s.points.len() <= 20 {
+            chart
+                .draw_series(
+                    s.points
+                        .iter()
+                        .filter(|p| p.1.is_finite())
+                        .map(|p| Circle::new(*p, 4, colour.filled())),
+                )
+                .map_err(err)?;
+        }
     }
     if c.series.len() > 1 {
         chart
