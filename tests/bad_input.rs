@@ -12,9 +12,11 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-/// A scratch folder for this test binary.
+/// A folder per test thread: tests run in parallel and reuse file names.
 fn scratch() -> PathBuf {
-    let d = std::env::temp_dir().join(format!("vsgrasp-bad-input-{}", std::process::id()));
+    let thread = format!("{:?}", std::thread::current().id())
+        .replace(|c: char| !c.is_ascii_alphanumeric(), "");
+    let d = std::env::temp_dir().join(format!("vsgrasp-bad-input-{}-{thread}", std::process::id()));
     std::fs::create_dir_all(&d).unwrap();
     d
 }
