@@ -6,17 +6,27 @@ use hal::arm::ArmState;
 use hal::{panda, Twist};
 use nalgebra::{Isometry3, Vector3};
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::cell::Cell;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use vsgrasp::command::mailbox::split;
 use vsgrasp::command::{CommandShaper, Mailbox, ShaperConfig, TimedTwist};
 
 struct Counting;
-static COUNTING: AtomicBool = AtomicBool::new(false);
 static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+
+thread_local! {
+    /// Counting is on for this thread only: the test harness's own threads may allocate
+    /// meanwhile; the claim is about the thread running the command path.
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+}
+
+fn counting() -> bool {
+    COUNTING.try_with(Cell::get).unwrap_or(false)
+}
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
+        if counting() {
             ALLOCS.fetch_add(1, Ordering::Relaxed);
         }
         unsafe { System.alloc(layout) }
@@ -25,7 +35,7 @@ unsafe impl GlobalAlloc for Counting {
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
+        if counting() {
             ALLOCS.fetch_add(1, Ordering::Relaxed);
         }
         unsafe { System.realloc(ptr, layout, new_size) }
@@ -53,7 +63,7 @@ fn command_ticks_allocate_nothing() {
             fault: None,
         };
         let mut sum = 0.0;
-        COUNTING.store(true, Ordering::SeqCst);
+        COUNTING.set(true);
         for k in 0..6000u32 {
             let now = k as f64 * 0.001;
             // Targets for 3 s, then silence (watchdog), near the floor at the end (barrier).
@@ -75,7 +85,7 @@ fn command_ticks_allocate_nothing() {
             sum += status.base_twist.linear_m_s.norm();
             std::hint::black_box(cmd);
         }
-        COUNTING.store(false, Ordering::SeqCst);
+        COUNTING.set(false);
         assert!(sum > 0.0);
         assert_eq!(
             ALLOCS.load(Ordering::SeqCst),
