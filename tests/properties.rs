@@ -7,13 +7,14 @@
 
 #![allow(non_snake_case)] // `a_T_b` pose names are the project convention.
 
-use calibration::file::{MethodResiduals, Residuals};
-use calibration::{CalibrationFile, Method};
+use calibration::CalibrationFile;
 use hal::arm::{ArmCommand, ArmState, DOF};
 use hal::{panda, Intrinsics, Twist};
 use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion, Vector3, Vector6};
 use proptest::prelude::*;
 use std::path::Path;
+
+mod common;
 use vsgrasp::command::mailbox::split;
 use vsgrasp::command::{CommandShaper, Mailbox, ShaperConfig, TimedTwist};
 use vsgrasp::config::ControllerConfig;
@@ -287,36 +288,7 @@ proptest! {
 
 /// A valid calibration file, as `vsgrasp calibrate` writes it.
 fn calibration_text() -> String {
-    CalibrationFile {
-        ee_T_cam: Isometry3::from_parts(
-            Translation3::new(0.035, 0.0, -0.085),
-            UnitQuaternion::from_euler_angles(0.0, -0.26, 0.0),
-        ),
-        intrinsics: Intrinsics::d415_640x480(),
-        created: std::time::UNIX_EPOCH + std::time::Duration::from_secs(1_700_000_000),
-        method: Method::Park,
-        residuals: Residuals {
-            views: 15,
-            corner_rms_mm: 0.4,
-            translation_rms_mm: 0.3,
-            translation_max_mm: 0.6,
-            rotation_rms_deg: 0.05,
-            rotation_max_deg: 0.1,
-            chain_reprojection_rms_px: 0.2,
-            view_reprojection_mean_px: 0.1,
-            rotation_spread_deg: [60.0, 30.0, 20.0],
-            poorly_conditioned: false,
-        },
-        methods: vec![MethodResiduals {
-            name: Method::Tsai,
-            corner_rms_mm: 0.5,
-            translation_rms_mm: 0.4,
-            rotation_rms_deg: 0.06,
-            chain_reprojection_rms_px: 0.3,
-        }],
-    }
-    .to_toml_string()
-    .unwrap()
+    common::calibration_text(Intrinsics::d415_640x480())
 }
 
 /// `text` with its `k`-th number (counted over all numbers) replaced by `value`.
