@@ -47,6 +47,8 @@ pub struct TruthStats {
     /// frame (for failure analysis).
     pub contact_tcp_in_object_m: Option<[f64; 3]>,
     pub contact_axis_in_object: Option<[f64; 3]>,
+    /// The first tick an open finger was inside the object (what knocked it away).
+    pub first_finger_collision: Option<FingerCollision>,
     /// Bounding box of the TCP positions over the trial (base frame, m): with
     /// `min_tcp_height_above_table_m`, what a workspace check needs.
     pub tcp_min_m: [f64; 3],
@@ -57,6 +59,17 @@ pub struct TruthStats {
     pub final_joint_speed_rad_s: f64,
     /// Grasp (close) commands the hand received.
     pub grasp_commands: u64,
+}
+
+/// When and where a finger first hit the object before a grasp.
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct FingerCollision {
+    pub t_s: f64,
+    /// The TCP in the object frame (m).
+    pub tcp_in_object_m: [f64; 3],
+    /// The hand's closing axis in the object frame.
+    pub axis_in_object: [f64; 3],
+    pub opening_m: f64,
 }
 
 /// A frame captured but not yet delivered: the state at exposure time.
@@ -610,6 +623,19 @@ impl SimWorld {
         {
             self.stats.finger_collisions += 1;
             self.knocked = true;
+            if self.stats.first_finger_collision.is_none() {
+                let obj_T_ee = self.scene.objects[0].world_T_obj.inverse() * world_T_ee;
+                let (p, a) = (
+                    obj_T_ee.translation.vector,
+                    obj_T_ee.rotation * Vector3::y(),
+                );
+                self.stats.first_finger_collision = Some(FingerCollision {
+                    t_s: self.time_s(),
+                    tcp_in_object_m: [p.x, p.y, p.z],
+                    axis_in_object: [a.x, a.y, a.z],
+                    opening_m: self.hand.width_m,
+                });
+            }
         }
         // Finite differences of the TCP position over the last ticks.
         self.ee_history.rotate_right(1);
