@@ -97,6 +97,10 @@ pub struct ControllerConfig {
     /// IBVS first to the pose this far above the grasp along the approach axis (m), then down;
     /// 0 servos straight to the grasp.
     pub pregrasp_height_m: f64,
+    /// From there the goal comes down the approach axis at this speed (m/s) …
+    pub descent_speed_m_s: f64,
+    /// … slowing as the mean feature error nears this (px), waiting above it.
+    pub descent_gate_px: f64,
     /// Close when the mean feature error stays below this (px) …
     pub close_error_px: f64,
     /// … for this many consecutive frames.
@@ -153,6 +157,8 @@ impl Default for ControllerConfig {
             max_condition: 1e4,
             blend_rate_per_s: 6.0,
             pregrasp_height_m: 0.04,
+            descent_speed_m_s: 0.1,
+            descent_gate_px: 40.0,
             close_error_px: 12.0,
             close_frames: 3,
             open_loop_close_m: 0.004,
@@ -210,6 +216,8 @@ impl ControllerConfig {
             ("ibvs_max_linear_m_s", self.ibvs_max_linear_m_s),
             ("ibvs_max_angular_rad_s", self.ibvs_max_angular_rad_s),
             ("max_jaw_rate_rad_s", self.max_jaw_rate_rad_s),
+            ("descent_speed_m_s", self.descent_speed_m_s),
+            ("descent_gate_px", self.descent_gate_px),
         ];
         for (name, v) in positive {
             if !(v.is_finite() && v > 0.0) {
@@ -222,6 +230,7 @@ impl ControllerConfig {
                 self.grasp_depth_below_surface_m,
             ),
             ("min_held_width_m", self.min_held_width_m),
+            ("pregrasp_height_m", self.pregrasp_height_m),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(format!("{name} = {v} must be ≥ 0"));

@@ -8,7 +8,6 @@ use crate::control::predict_goal_features;
 use crate::perception::features::make_detector;
 use crate::perception::tracker::Tracker;
 use hal::Twist;
-use nalgebra::Translation3;
 
 pub struct Handover {
     valid: ValidDepthFrame,
@@ -59,15 +58,13 @@ impl Handover {
                 )
             }
         };
-        // Pre-grasp: the grasp pose raised along the approach axis (the hand's z points down).
-        let base_T_cam_pre = (ctx.cfg.pregrasp_height_m > 0.0).then(|| {
-            v.base_T_grasp * Translation3::new(0.0, 0.0, -ctx.cfg.pregrasp_height_m) * ctx.ee_T_cam
-        });
         let visual = Visual::new(
             tracker,
             &prediction,
             &v.base_T_cam,
-            base_T_cam_pre.as_ref().map(|t| (t, &v.intrinsics)),
+            &v.base_T_grasp,
+            &v.intrinsics,
+            ctx,
             self.pbvs_twist,
             self.velocity,
         );

@@ -10,6 +10,7 @@
 
 mod approach;
 mod close;
+mod goal_path;
 mod handover;
 mod open_loop;
 mod servo;

@@ -2,6 +2,7 @@
 //! (paper §III-B.1 and §III-B.3), blended out of the last PBVS command.
 
 use super::approach::VelocityEstimate;
+use super::goal_path::{DescentRule, GoalPath};
 use super::{twist_array, AbortReason, Close, Ctx, Decision, FrameInput, FrameLog, Outcome, Phase};
 use crate::config::{ControllerKind, IbvsDepth};
 use crate::control::ibvs::{
@@ -15,11 +16,8 @@ use nalgebra::{Isometry3, Point2, Point3};
 /// The IBVS machinery, kept by Servo and by Close (which keeps servoing while the fingers move).
 pub(crate) struct Visual {
     tracker: Tracker,
-    /// f* for reference feature i (the tracker's reference order).
-    goals_px: Vec<Point2<f64>>,
-    /// The same features seen from the pre-grasp pose above the grasp, servoed to first so the
-    /// fingers come down onto the object already aligned; `None` once reached (or disabled).
-    pregrasp_goals_px: Option<Vec<Point2<f64>>>,
+    /// f*: pre-grasp, the descent, the grasp.
+    path: GoalPath,
     /// The features' 3-D points at Handover, base frame (odometry depth, object velocity).
     base_points: Vec<Point3<f64>>,
     pbvs_twist: Twist,
@@ -36,13 +34,16 @@ pub(crate) struct VisualStep {
 }
 
 impl Visual {
-    /// `base_T_cam_pregrasp`, when given, is where the camera is at the pre-grasp pose; the
-    /// features' Handover points are projected there for the first servo stage.
+    /// The features' Handover points come from `prediction` seen from `base_T_cam_f`; the goal
+    /// path leads to `base_T_grasp` through the pre-grasp pose `pregrasp_height_m` above it.
+    #[allow(clippy::too_many_arguments)]
     pub fn new(
         tracker: Tracker,
         prediction: &GoalPrediction,
         base_T_cam_f: &Isometry3<f64>,
-        base_T_cam_pregrasp: Option<(&Isometry3<f64>, &hal::Intrinsics)>,
+        base_T_grasp: &Isometry3<f64>,
+        intrinsics: &hal::Intrinsics,
+        ctx: &Ctx,
         pbvs_twist: Twist,
         velocity: VelocityEstimate,
     ) -> Self {
@@ -51,17 +52,17 @@ impl Visual {
             .iter()
             .map(|g| base_T_cam_f * g.cam_p_m)
             .collect();
-        let pregrasp_goals_px = base_T_cam_pregrasp.and_then(|(base_T_cam_pre, intr)| {
-            let cam_T_base = base_T_cam_pre.inverse();
-            base_points
-                .iter()
-                .map(|p| intr.project(&(cam_T_base * p)))
-                .collect()
-        });
+        let path = GoalPath::new(
+            &base_points,
+            prediction.features.iter().map(|g| g.goal_px).collect(),
+            *base_T_grasp,
+            ctx.ee_T_cam,
+            *intrinsics,
+            ctx.cfg.pregrasp_height_m,
+        );
         Self {
             tracker,
-            goals_px: prediction.features.iter().map(|g| g.goal_px).collect(),
-            pregrasp_goals_px,
+            path,
             base_points,
             pbvs_twist,
             blend: None,
@@ -72,12 +73,17 @@ impl Visual {
 
     /// Whether the first (pre-grasp) stage is still being servoed to.
     pub fn in_pregrasp(&self) -> bool {
-        self.pregrasp_goals_px.is_some()
+        self.path.in_pregrasp()
     }
 
-    /// Pre-grasp reached: servo to the grasp itself from now on.
-    pub fn finish_pregrasp(&mut self) {
-        self.pregrasp_goals_px = None;
+    /// Whether the goal is the grasp itself (pre-grasp and descent done).
+    pub fn at_grasp(&self) -> bool {
+        self.path.at_grasp()
+    }
+
+    /// Pre-grasp reached: go down the approach axis.
+    pub fn start_descent(&mut self) {
+        self.path.start_descent();
     }
 
     /// Match, build the IBVS pairs, compute the command. Without enough usable features the
@@ -98,11 +104,12 @@ impl Visual {
             Ok(r) => r.matched_points(),
             Err(_) => Vec::new(),
         };
+        let goals_px = self.path.goals(&self.base_points, input.now_s);
         let pairs: Vec<FeaturePair> = matched
             .iter()
             .map(|(i, p)| FeaturePair {
                 current_px: *p,
-                goal_px: self.pregrasp_goals_px.as_ref().unwrap_or(&self.goals_px)[*i],
+                goal_px: goals_px[*i],
                 depth_m: match ctx.cfg.ibvs_depth {
                     IbvsDepth::Fixed { depth_m } => depth_m,
                     IbvsDepth::Odometry => (cam_T_base * self.base_points[*i]).z.max(0.02),
@@ -112,13 +119,24 @@ impl Visual {
         log.n_matches = pairs.len();
         log.features = pairs.iter().map(|p| (p.current_px, p.goal_px)).collect();
         let c = &ctx.cfg;
-        match ibvs_velocity(
+        let result = ibvs_velocity(
             &intr,
             &pairs,
             c.ibvs_gain_per_s,
             c.min_features,
             c.max_condition,
-        ) {
+        );
+        let rule = DescentRule {
+            speed_m_s: c.descent_speed_m_s,
+            gate_px: c.descent_gate_px,
+            gain_per_s: c.ibvs_gain_per_s,
+        };
+        let descent_m_s = self.path.descent_velocity(
+            input.now_s,
+            result.as_ref().ok().map(|s| s.mean_error_px),
+            &rule,
+        );
+        match result {
             Ok(step) => {
                 self.lost_since_s = None;
                 let ee_twist =
@@ -135,6 +153,7 @@ impl Visual {
                 // Scaled as a whole (direction kept) into the servo speeds: a few bad matches
                 // must not whip the wrist around.
                 twist = twist.capped(c.ibvs_max_linear_m_s, c.ibvs_max_angular_rad_s);
+                twist.linear_m_s += descent_m_s;
                 if c.controller == ControllerKind::SwitchingFf {
                     twist.linear_m_s += self.object_velocity(&matched, &base_T_cam, input, ctx);
                 }
@@ -225,9 +244,13 @@ impl Servo {
             Some(e) if e < ctx.cfg.close_error_px => self.frames_below += 1,
             _ => self.frames_below = 0,
         }
+        if !self.visual.in_pregrasp() && !self.visual.at_grasp() {
+            // Descending: the goal moves, closing waits for the grasp itself.
+            self.frames_below = 0;
+        }
         if self.frames_below >= ctx.cfg.close_frames {
             if self.visual.in_pregrasp() {
-                self.visual.finish_pregrasp();
+                self.visual.start_descent();
                 self.frames_below = 0;
             } else {
                 return Close::new(Some(self.visual), self.width_m, input.now_s).step(input, ctx);
