@@ -104,6 +104,8 @@ impl Approach {
         } else {
             &frame.depth
         };
+        ctx.synthesizer
+            .focus(self.last_grasp.as_ref().map(|(_, _, uv)| *uv));
         let grasp = crate::profile::timed(Section::Grasp, || {
             ctx.synthesizer.grasp_maps(synth_depth, &intr)
         })
@@ -139,39 +141,22 @@ impl Approach {
             ctx.log.push(log);
             return self.no_grasp(input, ctx);
         };
-        // Frame-to-frame the grasp moves by millimetres (a 15 cm/s object: 5 mm). Close to the
-        // handover, a jump of centimetres is the synthesiser losing part of the object at the
-        // image border as the view narrows, not the object moving: such a frame keeps the
-        // previous grasp. Farther away a jump is a better view of the object and is taken.
         let near = v
             .object_depth_m
             .is_some_and(|d| d <= ctx.cfg.feature_range_m);
-        let base_T_grasp = match self.last_grasp {
-            Some((prev, _, _)) => {
-                let jump = (raw_T_grasp.translation.vector - prev.translation.vector).norm();
-                // Farther away a jump to a grasp at least nearly as good is a better view of the
-                // object; a jump to a much worse one is a truncated view. The kept grasp's
-                // quality fades, so a grasp that stays elsewhere is eventually taken.
-                let better = grasp.quality >= 0.8 * self.grasp_quality;
-                if jump > ctx.cfg.max_grasp_jump_m && (near || !better) {
-                    self.grasp_quality *= 0.9;
-                    prev
-                } else if jump > ctx.cfg.max_grasp_jump_m {
-                    self.grasp_quality = grasp.quality;
-                    raw_T_grasp
-                } else {
-                    self.grasp_quality = grasp.quality;
-                    let w = ctx.cfg.grasp_smoothing;
-                    let p =
-                        prev.translation.vector * (1.0 - w) + raw_T_grasp.translation.vector * w;
-                    Isometry3::from_parts(p.into(), raw_T_grasp.rotation)
-                }
-            }
-            None => {
-                self.grasp_quality = grasp.quality;
-                raw_T_grasp
-            }
+        let (base_T_grasp, kept_quality) = match self.last_grasp {
+            Some((prev, _, _)) => fuse_grasp(
+                &prev,
+                self.grasp_quality,
+                &raw_T_grasp,
+                grasp.quality,
+                near,
+                ctx.cfg.grasp_smoothing,
+                ctx.cfg.max_grasp_jump_m,
+            ),
+            None => (raw_T_grasp, grasp.quality),
         };
+        self.grasp_quality = kept_quality;
         self.last_grasp = Some((base_T_grasp, grasp.width_m, grasp.image_uv_px));
         let g = base_T_grasp.translation.vector;
         log.grasp = Some(GraspLog {
@@ -445,6 +430,46 @@ fn yaw_of_y(t: &Isometry3<f64>) -> f64 {
     y.y.atan2(y.x)
 }
 
+/// The tracked grasp after a new detection: the kept grasp `prev` (its quality `prev_q`, fading
+/// while no better one comes) fused with the frame's `raw` grasp of quality `q`.
+///
+/// Frame to frame the grasp moves by millimetres (a 15 cm/s object: 5 mm). A jump of more than
+/// `max_jump_m` is, near the handover (`near`), the synthesiser losing part of the object at the
+/// image border as the view narrows; farther away it is a better view if the new grasp is nearly
+/// as good. Either way a grasp twice as good as the kept one is taken: the first lock may have
+/// been a poor one. Small moves are smoothed with a weight scaled by the new grasp's share of the
+/// kept quality, so frames that see less of the object (quality falling) barely drag the grasp.
+pub(crate) fn fuse_grasp(
+    prev: &Isometry3<f64>,
+    prev_q: f64,
+    raw: &Isometry3<f64>,
+    q: f64,
+    near: bool,
+    smoothing: f64,
+    max_jump_m: f64,
+) -> (Isometry3<f64>, f64) {
+    let jump = (raw.translation.vector - prev.translation.vector).norm();
+    if jump > max_jump_m {
+        let much_better = q >= 2.0 * prev_q;
+        let better = q >= 0.8 * prev_q;
+        return if much_better || (better && !near) {
+            (*raw, q)
+        } else {
+            (*prev, 0.9 * prev_q)
+        };
+    }
+    let w = if prev_q > 0.0 {
+        smoothing * (q / prev_q).min(1.0)
+    } else {
+        smoothing
+    };
+    let p = prev.translation.vector * (1.0 - w) + raw.translation.vector * w;
+    (
+        Isometry3::from_parts(p.into(), raw.rotation),
+        q.max(0.9 * prev_q),
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -468,5 +493,38 @@ mod tests {
         let v = a.smooth_jaw(&back, 1.0, 0.4, 0.25);
         let turned = angle_mod_pi(&v);
         assert!((turned - 179f64.to_radians()).abs() < 1e-9, "{turned}");
+    }
+
+    fn at(x: f64) -> Isometry3<f64> {
+        Isometry3::translation(x, 0.0, 0.0)
+    }
+
+    #[test]
+    fn grasp_fusion_smooths_small_moves_by_quality() {
+        // Equal quality: the configured smoothing.
+        let (g, q) = fuse_grasp(&at(0.0), 0.8, &at(0.01), 0.8, true, 0.5, 0.02);
+        assert!((g.translation.x - 0.005).abs() < 1e-12 && (q - 0.8).abs() < 1e-12);
+        // A quarter of the kept quality: a quarter of the weight, the kept quality fading.
+        let (g, q) = fuse_grasp(&at(0.0), 0.8, &at(0.01), 0.2, true, 0.5, 0.02);
+        assert!((g.translation.x - 0.00125).abs() < 1e-12, "{g}");
+        assert!((q - 0.72).abs() < 1e-12);
+    }
+
+    #[test]
+    fn grasp_fusion_rejects_jumps_near_unless_much_better() {
+        // Near the handover a jump to a similar grasp is a truncated view: kept, quality fading.
+        let (g, q) = fuse_grasp(&at(0.0), 0.5, &at(0.05), 0.6, true, 0.5, 0.02);
+        assert_eq!(g, at(0.0));
+        assert!((q - 0.45).abs() < 1e-12);
+        // Farther away the same jump is a better view.
+        let (g, _) = fuse_grasp(&at(0.0), 0.5, &at(0.05), 0.6, false, 0.5, 0.02);
+        assert_eq!(g, at(0.05));
+        // Far and much worse: kept.
+        let (g, _) = fuse_grasp(&at(0.0), 0.5, &at(0.05), 0.3, false, 0.5, 0.02);
+        assert_eq!(g, at(0.0));
+        // A poor first lock does not freeze the grasp: twice as good is taken even near.
+        let (g, q) = fuse_grasp(&at(0.0), 0.03, &at(0.03), 0.25, true, 0.5, 0.02);
+        assert_eq!(g, at(0.03));
+        assert_eq!(q, 0.25);
     }
 }
