@@ -356,6 +356,8 @@ pub struct AntipodalSynthesizer {
     pub config: AntipodalConfig,
     rotations: Vec<Rotation>,
     rot_size: usize,
+    /// The window's centre (image px) instead of the configured offset, see `focus`.
+    focus_px: Option<(i64, i64)>,
 }
 
 impl AntipodalSynthesizer {
@@ -364,6 +366,7 @@ impl AntipodalSynthesizer {
             config,
             rotations: Vec::new(),
             rot_size: 0,
+            focus_px: None,
         }
     }
 
@@ -511,12 +514,19 @@ impl AntipodalSynthesizer {
                 cfg.num_angles
             )));
         }
+        let crop_offset_px = match self.focus_px {
+            Some((u, v)) => (
+                (u - depth.width as i64 / 2).clamp(-(1 << 20), 1 << 20) as i32,
+                (v - depth.height as i64 / 2).clamp(-(1 << 20), 1 << 20) as i32,
+            ),
+            None => cfg.crop_offset_px,
+        };
         let crop: CropWindow = crop_window(
             depth.width,
             depth.height,
             &PreprocessConfig {
                 crop_size_px: cfg.crop_size_px,
-                crop_offset_px: cfg.crop_offset_px,
+                crop_offset_px,
                 out_size_px: cfg.crop_size_px.min(depth.width).min(depth.height),
                 ..PreprocessConfig::default()
             },
@@ -679,6 +689,12 @@ impl AntipodalSynthesizer {
 }
 
 impl GraspSynthesizer for AntipodalSynthesizer {
+    fn focus(&mut self, image_px: Option<nalgebra::Point2<f64>>) {
+        self.focus_px = image_px
+            .filter(|p| p.x.is_finite() && p.y.is_finite())
+            .map(|p| (p.x.round() as i64, p.y.round() as i64));
+    }
+
     fn grasp_maps(
         &mut self,
         depth: &DepthImage,

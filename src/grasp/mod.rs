@@ -208,6 +208,11 @@ pub trait GraspSynthesizer {
         intrinsics: &Intrinsics,
     ) -> Result<GraspMaps, GraspError>;
 
+    /// Where the tracked object was last seen (image px). A synthesiser whose window can move
+    /// centres it there, so an object near the image border is not cut by the window's edge;
+    /// GG-CNN keeps the fixed crop it was trained with.
+    fn focus(&mut self, _image_px: Option<Point2<f64>>) {}
+
     /// The maps and the globally best grasp (`max_Q G`).
     fn synthesize(
         &mut self,
