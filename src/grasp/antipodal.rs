@@ -835,6 +835,35 @@ mod tests {
     }
 
     #[test]
+    fn focused_window_sees_an_object_the_centred_window_cuts() {
+        // A 480 px window on a 640 px wide image: a box at the left border is half outside the
+        // centred window (columns 80..560), wholly inside one focused on it (columns 0..480).
+        let k = Intrinsics::d415_640x480();
+        let cfg = AntipodalConfig {
+            crop_size_px: 480,
+            crop_offset_px: (0, 0),
+            ..AntipodalConfig::default()
+        };
+        let centre = (-0.2, 0.0); // 0.45 m away: u = 320 − 615·0.2/0.45 ≈ 47 px
+        let depth = box_scene(&k, 0.5, centre, 0.09, 0.045, 0.05, 0.0);
+        let mut syn = AntipodalSynthesizer::new(cfg);
+        let off_centre =
+            |g: &crate::grasp::Grasp| (g.cam_P_s.x - centre.0).hypot(g.cam_P_s.y - centre.1);
+        let centred = syn.synthesize(&depth, &k).map(|(_, g)| off_centre(&g));
+        assert!(
+            centred.as_ref().map_or(true, |off| *off > 0.01),
+            "{centred:?}"
+        );
+        syn.focus(Some(nalgebra::Point2::new(47.0, 240.0)));
+        let (maps, g) = syn.synthesize(&depth, &k).unwrap();
+        assert_eq!(maps.crop.x0_px, 0);
+        assert!(off_centre(&g) < 0.01, "{} m off centre", off_centre(&g));
+        // Focus cleared: the configured window again.
+        syn.focus(None);
+        assert_eq!(syn.grasp_maps(&depth, &k).unwrap().crop.x0_px, 80);
+    }
+
+    #[test]
     fn box_too_wide_for_the_hand_gives_no_grasp() {
         let k = Intrinsics::d415_640x480();
         let depth = box_scene(&k, 0.5, (0.0, 0.0), 0.11, 0.09, 0.05, 0.0);
