@@ -16,13 +16,19 @@
 //! [`PandaArm::run_joint_velocity`] calls its closure once per millisecond from franka-rs's
 //! control loop; the closure must not block or allocate. Nothing this module does inside the
 //! loop allocates: the state conversion is fixed-size.
+//!
+//! franka-rs (like libfranka) raises the thread that *connects* to `SCHED_FIFO` at the highest
+//! priority. A program whose control loop runs on another thread than the camera and planning
+//! would then run its perception at realtime priority too, able to starve the loop. So
+//! [`PandaArm::connect`] returns the connecting thread to normal scheduling, and
+//! [`PandaArm::run_joint_velocity`] raises whichever thread calls it for the motion's length.
 
 use crate::arm::{ArmFault, ArmState, DOF};
 use crate::gripper::GripperState;
 use crate::{panda, Gripper, HalError};
 use franka::{
-    ControllerMode, FciVersion, FrankaError, JointVelocities, RealtimeConfig, Robot, RobotOptions,
-    RobotState, MAX_CUTOFF_FREQUENCY,
+    realtime, ControllerMode, FciVersion, FrankaError, JointVelocities, RealtimeConfig, Robot,
+    RobotOptions, RobotState, MAX_CUTOFF_FREQUENCY,
 };
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
@@ -82,6 +88,7 @@ pub struct MotionSummary {
 /// A connected Panda. Configured (collision behaviour, load) on connect, so motion may start.
 pub struct PandaArm {
     robot: Robot,
+    realtime: bool,
     fault: Option<ArmFault>,
     client_rate_limit: bool,
     cutoff_hz: f64,
@@ -126,14 +133,26 @@ fn franka_err(context: &str, e: FrankaError) -> HalError {
         FrankaError::Realtime(d) => HalError::InvalidRequest {
             device: ARM,
             detail: format!(
-                "{context}: {d}. Run on a PREEMPT_RT kernel with realtime priority allowed \
-                 (limits.conf rtprio 99), or set realtime = false for a simulator"
+                "{context}: {}. Run on a PREEMPT_RT kernel with realtime priority allowed \
+                 (limits.conf rtprio 99); only a simulator may do without (`--allow-non-realtime`, \
+                 PandaConfig::realtime = false)",
+                d.trim_end_matches('.')
             ),
         },
         other => HalError::InvalidRequest {
             device: ARM,
             detail: format!("{context}: {other}"),
         },
+    }
+}
+
+/// Put the calling thread back on the default time-sharing scheduler. Failing to is harmless
+/// (it can only fail for a thread that was never raised), so the result is not reported.
+fn normal_scheduling() {
+    // SAFETY: plain syscall wrappers on the calling thread with a zeroed parameter block.
+    unsafe {
+        let param: libc::sched_param = std::mem::zeroed();
+        libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_OTHER, &param);
     }
 }
 
@@ -176,7 +195,9 @@ impl PandaArm {
             RealtimeConfig::Ignore
         };
         let robot = Robot::with_options(&cfg.host, RobotOptions::new(realtime))
-            .map_err(|e| franka_err(&format!("connecting to {}", cfg.host), e))?;
+            .map_err(|e| franka_err(&format!("connecting to {}", cfg.host), e));
+        normal_scheduling();
+        let robot = robot?;
         let lower = cfg.torque_stop_nm.map(|t| 0.5 * t);
         let lower_f = cfg.force_stop.map(|f| 0.5 * f);
         robot
@@ -187,6 +208,7 @@ impl PandaArm {
             .map_err(|e| franka_err("setting the load", e))?;
         let arm = Self {
             robot,
+            realtime: cfg.realtime,
             fault: None,
             client_rate_limit: cfg.client_rate_limit,
             cutoff_hz: cfg.cutoff_hz,
@@ -241,6 +263,14 @@ impl PandaArm {
                     .to_string(),
             });
         }
+        if let Err(detail) = realtime::set_current_thread_to_highest_scheduler_priority() {
+            if self.realtime {
+                return Err(franka_err(
+                    "raising the control thread's priority",
+                    FrankaError::Realtime(detail),
+                ));
+            }
+        }
         let mut cycles = 0u64;
         let result = self.robot.control_joint_velocities(
             |s, period| {
@@ -254,6 +284,7 @@ impl PandaArm {
             self.client_rate_limit,
             self.cutoff_hz,
         );
+        normal_scheduling();
         match result {
             Ok(()) => Ok(MotionSummary { cycles }),
             Err(e) => {
@@ -302,8 +333,12 @@ struct HandShared {
 
 /// The Franka Hand. Commands go to a worker thread (the FCI gripper calls block until the
 /// fingers stop) and a second thread keeps the latest state, so [`Gripper`] calls return at once.
+/// Dropping it ends both threads and closes the connection (the hand serves one client).
 pub struct PandaHand {
-    commands: mpsc::Sender<HandCommand>,
+    /// `None` only while dropping: closing the channel ends the command thread.
+    commands: Option<mpsc::Sender<HandCommand>>,
+    closed: Arc<AtomicBool>,
+    threads: Vec<thread::JoinHandle<()>>,
     shared: Arc<Mutex<HandShared>>,
     moving: Arc<AtomicBool>,
     max_width_m: f64,
@@ -342,11 +377,13 @@ impl PandaHand {
             s.state = Some(to_state(&first, false));
         }
         let (tx, rx) = mpsc::channel::<HandCommand>();
+        let closed = Arc::new(AtomicBool::new(false));
+        let mut threads = Vec::with_capacity(2);
         {
             let gripper = Arc::clone(&gripper);
             let shared = Arc::clone(&shared);
             let moving = Arc::clone(&moving);
-            thread::Builder::new()
+            let handle = thread::Builder::new()
                 .name("franka-hand-cmd".into())
                 .spawn(move || {
                     for cmd in rx {
@@ -374,20 +411,24 @@ impl PandaHand {
                     device: HAND,
                     detail: format!("could not start the command thread: {e}"),
                 })?;
+            threads.push(handle);
         }
         {
             let shared = Arc::clone(&shared);
             let moving = Arc::clone(&moving);
-            thread::Builder::new()
+            let closed = Arc::clone(&closed);
+            let handle = thread::Builder::new()
                 .name("franka-hand-state".into())
-                .spawn(move || loop {
-                    let r = gripper.read_once();
-                    let Ok(mut s) = shared.lock() else { return };
-                    match r {
-                        Ok(g) => s.state = Some(to_state(&g, moving.load(Ordering::SeqCst))),
-                        Err(e) => {
-                            s.last_error = Some(hand_err("reading the hand state", e));
-                            return;
+                .spawn(move || {
+                    while !closed.load(Ordering::SeqCst) {
+                        let r = gripper.read_once();
+                        let Ok(mut s) = shared.lock() else { return };
+                        match r {
+                            Ok(g) => s.state = Some(to_state(&g, moving.load(Ordering::SeqCst))),
+                            Err(e) => {
+                                s.last_error = Some(hand_err("reading the hand state", e));
+                                return;
+                            }
                         }
                     }
                 })
@@ -395,9 +436,12 @@ impl PandaHand {
                     device: HAND,
                     detail: format!("could not start the state thread: {e}"),
                 })?;
+            threads.push(handle);
         }
         Ok(Self {
-            commands: tx,
+            commands: Some(tx),
+            closed,
+            threads,
             shared,
             moving,
             max_width_m: first.max_width,
@@ -434,12 +478,17 @@ impl PandaHand {
                     .to_string(),
             });
         }
-        self.commands.send(cmd).map_err(|_| {
-            self.moving.store(false, Ordering::SeqCst);
-            HalError::Communication {
-                device: HAND,
-                detail: "the hand's command thread has stopped; reconnect".to_string(),
-            }
+        let sent = match &self.commands {
+            Some(c) => c.send(cmd).is_ok(),
+            None => false,
+        };
+        if sent {
+            return Ok(());
+        }
+        self.moving.store(false, Ordering::SeqCst);
+        Err(HalError::Communication {
+            device: HAND,
+            detail: "the hand's command thread has stopped; reconnect".to_string(),
         })
     }
 
@@ -456,6 +505,17 @@ impl PandaHand {
                 device: HAND,
                 detail: format!("width {width_m} m is outside 0..{max} m"),
             })
+        }
+    }
+}
+
+impl Drop for PandaHand {
+    /// Waits for a finger motion in progress to end, then for the state thread's last read.
+    fn drop(&mut self) {
+        self.closed.store(true, Ordering::SeqCst);
+        self.commands = None;
+        for t in self.threads.drain(..) {
+            let _ = t.join();
         }
     }
 }

@@ -9,6 +9,8 @@ pub mod mailbox;
 #[cfg(feature = "panda")]
 pub mod panda_loop;
 pub mod shaper;
+pub mod state_ring;
 
 pub use mailbox::{Mailbox, TimedTwist};
 pub use shaper::{CommandShaper, ShaperConfig, ShaperStatus, Workspace};
+pub use state_ring::{StateRing, StateSample};

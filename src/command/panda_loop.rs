@@ -1,9 +1,11 @@
 //! The command path on the real Panda (feature `panda`): the 1 kHz FCI callback takes the newest
 //! target from the mailbox (lock-free SPSC), runs [`CommandShaper::tick`] and returns its joint
-//! velocities. Nothing inside the callback allocates, locks or blocks.
+//! velocities, and records the measured state in a [`StateRing`] for the camera side. Nothing
+//! inside the callback allocates, locks or blocks.
 
 use super::mailbox::Receiver;
 use super::shaper::CommandShaper;
+use super::state_ring::{StateRing, StateSample};
 use hal::arm::{ArmCommand, DOF};
 use hal::panda;
 use hal::panda_backend::PandaArm;
@@ -16,6 +18,12 @@ use std::time::Instant;
 /// last one, so shaping over the real period would look like twice the acceleration to the
 /// robot's discontinuity checks. The shaper therefore always steps one FCI cycle per command.
 const FCI_CYCLE_S: f64 = 0.001;
+
+/// The motion ends once the commands are at rest *and* the measured joint speeds are below
+/// this (rad/s), so the robot is never handed back while it still coasts on its servo lag...
+const MEASURED_REST_RAD_S: f64 = 0.005;
+/// ...or this many cycles after the commands came to rest, whichever is first.
+const MAX_SETTLE_CYCLES: u32 = 1000;
 
 /// What one shaped motion did.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -34,10 +42,12 @@ pub struct LoopReport {
     pub last_dq_rad_s: [f64; DOF],
 }
 
-/// Drive `arm` from `inbox` until `stop` is raised and the shaper has braked to rest.
+/// Drive `arm` from `inbox` until `stop` is raised, the shaper has braked to rest and the arm
+/// has settled; every cycle's measured state goes into `states`, stamped on the same clock.
 ///
-/// Targets' `issued_s` and the watchdog are measured from `epoch`, which the publishing side
-/// must share. The shaper must be in joint-velocity mode (see [`hal::panda_backend`] for why)
+/// Targets' `issued_s`, the watchdog and the state stamps are measured from `epoch`, which the
+/// publishing side must share. The shaper must be in joint-velocity mode (see
+/// [`hal::panda_backend`] for why)
 /// and at rest. A reflex or communication error ends the motion and is returned in words; the
 /// shaper is then reset to rest by the caller creating a new one.
 pub fn run_shaped_motion(
@@ -46,6 +56,7 @@ pub fn run_shaped_motion(
     inbox: &mut Receiver<'_>,
     epoch: Instant,
     stop: &AtomicBool,
+    states: &StateRing,
 ) -> Result<LoopReport, HalError> {
     if !shaper.config().joint_velocity_mode {
         return Err(HalError::InvalidRequest {
@@ -71,7 +82,14 @@ pub fn run_shaped_motion(
         last_dq_rad_s: [0.0; DOF],
     };
     let mut stopping = false;
+    let mut settle_cycles = 0u32;
     let summary = arm.run_joint_velocity(|state, period_s| {
+        let now_s = epoch.elapsed().as_secs_f64();
+        states.push(&StateSample {
+            t_s: now_s,
+            q_rad: state.q_rad,
+            dq_rad_s: state.dq_rad_s,
+        });
         if period_s <= 0.0 {
             // First cycle: the robot is at rest and expects zero velocity.
             return (report.last_dq_rad_s, false);
@@ -80,7 +98,6 @@ pub fn run_shaped_motion(
             shaper.request_stop();
             stopping = true;
         }
-        let now_s = epoch.elapsed().as_secs_f64();
         let (command, status) = shaper.tick(now_s, FCI_CYCLE_S, state, inbox);
         for (d, v) in report
             .commanded_displacement_m
@@ -92,8 +109,14 @@ pub fn run_shaped_motion(
         if status.watchdog_tripped {
             report.watchdog_cycles += 1;
         }
+        let commands_at_rest = stopping && shaper.at_rest();
+        if commands_at_rest {
+            settle_cycles += 1;
+        }
+        let measured_rest = state.dq_rad_s.iter().all(|v| v.abs() < MEASURED_REST_RAD_S);
+        let settled = commands_at_rest && (measured_rest || settle_cycles >= MAX_SETTLE_CYCLES);
         let (dq, finished) = match command {
-            ArmCommand::JointVelocity(dq) => (dq, stopping && shaper.at_rest()),
+            ArmCommand::JointVelocity(dq) => (dq, settled),
             // Excluded by the mode check above; brake by ending at zero if it ever happened.
             ArmCommand::EeTwist(_) => ([0.0; DOF], true),
         };
