@@ -16,6 +16,8 @@ pub mod machine;
 pub mod perception;
 pub mod plot;
 pub mod profile;
+pub mod realtime;
+pub mod run_cli;
 pub mod sim_cli;
 pub mod sim_view;
 pub mod trial;

@@ -3,7 +3,7 @@
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 use vsgrasp::experiments::{experiment1, experiment2, sweep};
-use vsgrasp::{calibrate_cli, grasp, sim_cli, sim_view};
+use vsgrasp::{calibrate_cli, grasp, run_cli, sim_cli, sim_view};
 
 /// Closed-loop visual grasping of moving objects (Haviland, Dayoub, Corke).
 #[derive(Debug, Parser)]
@@ -19,6 +19,9 @@ enum Command {
     SimView(sim_view::SimViewArgs),
     /// Run one grasp trial on the simulated world and print a JSON summary.
     Sim(sim_cli::SimArgs),
+    /// One grasp on the real Panda with the wrist D415 (build with --features hardware); prints
+    /// the plan and waits for typed confirmation before moving.
+    Run(run_cli::RunArgs),
     /// Hand-eye calibration of the wrist camera: writes ee_T_cam and its quality to a TOML file.
     Calibrate(calibrate_cli::CalibrateArgs),
     /// Run a grasp synthesiser on a saved depth image; write Q/Φ/W maps and print the best grasp.
@@ -42,6 +45,7 @@ fn main() -> ExitCode {
     let result = match &cli.command {
         Command::Sim(args) => sim_cli::run(args),
         Command::SimView(args) => sim_view::run(args),
+        Command::Run(args) => run_cli::run(args),
         Command::Calibrate(args) => calibrate_cli::run(args),
         Command::GraspMaps(args) => grasp::cli::run(args),
         Command::Experiment1(args) => experiment1::run(args),

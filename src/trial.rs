@@ -100,6 +100,19 @@ impl CommandStats {
     }
 }
 
+/// From a trial's frame log: the sensed object distance on the last frame before Handover, and
+/// the mean feature error on the last IBVS frame.
+pub fn log_figures(log: &[crate::machine::FrameLog]) -> (Option<f64>, Option<f64>) {
+    let handover_distance_m = log
+        .iter()
+        .position(|l| l.state != "approach")
+        .and_then(|i| log[..i].iter().rev().find_map(|l| l.object_depth_m));
+    (
+        handover_distance_m,
+        log.iter().rev().find_map(|l| l.mean_error_px),
+    )
+}
+
 /// Sees every camera frame with the log entry the controller wrote for it (figures, frame
 /// strips). Runs on the 30 Hz side only.
 pub type FrameObserver<'a> = &'a mut dyn FnMut(&hal::RgbdFrame, &crate::machine::FrameLog);
@@ -156,6 +169,15 @@ impl FrameController for Machine<'_> {
     }
 }
 
+/// The grasp state machine from its first state, as the loops drive it (lockstep here, real
+/// time in [`crate::realtime`]).
+pub fn grasp_machine(ctx: &mut Ctx) -> impl FrameController + '_ {
+    Machine {
+        phase: Some(Phase::Approach(Approach::new(ctx.cfg.grasp_tracker))),
+        ctx,
+    }
+}
+
 /// Run one grasp on `world` until the machine reaches an outcome and the arm is at rest.
 pub fn run_trial<W>(
     world: &mut W,
@@ -167,10 +189,7 @@ where
     W: Arm + Gripper + RgbdCamera + Ticker,
 {
     let (shaper, timeout_s) = (ctx.cfg.shaper, ctx.cfg.trial_timeout_s);
-    let mut machine = Machine {
-        phase: Some(Phase::Approach(Approach::new(ctx.cfg.grasp_tracker))),
-        ctx,
-    };
+    let mut machine = grasp_machine(ctx);
     run_lockstep(world, &mut machine, shaper, timeout_s, timing, observer)
 }
 
@@ -307,11 +326,7 @@ where
         }
     }
     let log = controller.log();
-    let handover_distance_m = log
-        .iter()
-        .position(|l| l.state != "approach")
-        .and_then(|i| log[..i].iter().rev().find_map(|l| l.object_depth_m));
-    let final_feature_error_px = log.iter().rev().find_map(|l| l.mean_error_px);
+    let (handover_distance_m, final_feature_error_px) = log_figures(log);
     Ok(TrialSummary {
         outcome: outcome.unwrap_or(Outcome::Aborted(AbortReason::Timeout)),
         terminal_state: last_state,

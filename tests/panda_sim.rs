@@ -15,7 +15,7 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 use vsgrasp::command::mailbox::split;
 use vsgrasp::command::panda_loop::run_shaped_motion;
-use vsgrasp::command::{CommandShaper, Mailbox, ShaperConfig, TimedTwist};
+use vsgrasp::command::{CommandShaper, Mailbox, ShaperConfig, StateRing, TimedTwist};
 
 /// Counts allocations made on threads that opted in (the thread running the control loop).
 struct Counting;
@@ -76,6 +76,7 @@ fn shaped_twists_move_the_arm_continuously_and_the_watchdog_stops_it() {
     let mut mailbox = Mailbox::new();
     let (mut tx, mut rx) = split(&mut mailbox);
     let stop = AtomicBool::new(false);
+    let states = StateRing::new();
     let epoch = Instant::now();
     // (until_s, twist): the twist is published every 33 ms until `until_s`.
     let schedule = [
@@ -109,7 +110,7 @@ fn shaped_twists_move_the_arm_continuously_and_the_watchdog_stops_it() {
             ));
             stop.store(true, Ordering::SeqCst);
         });
-        run_shaped_motion(&mut arm, &mut shaper, &mut rx, epoch, &stop)
+        run_shaped_motion(&mut arm, &mut shaper, &mut rx, epoch, &stop, &states)
     });
     let report = report.unwrap_or_else(|e| panic!("motion aborted: {e}"));
     let end = arm.read_state().expect("read state after motion");
@@ -230,6 +231,7 @@ fn allocations_over_motion(arm: &mut PandaArm, hold_s: f64) -> (usize, u64) {
     let mut mailbox = Mailbox::new();
     let (mut tx, mut rx) = split(&mut mailbox);
     let stop = AtomicBool::new(false);
+    let states = StateRing::new();
     let epoch = Instant::now();
     tx.send(TimedTwist {
         base_twist: Twist::new(Vector3::new(0.02, 0.0, 0.0), Vector3::zeros()),
@@ -243,7 +245,7 @@ fn allocations_over_motion(arm: &mut PandaArm, hold_s: f64) -> (usize, u64) {
         });
         let before = ALLOCS.load(Ordering::SeqCst);
         COUNT_HERE.with(|c| c.set(true));
-        let r = run_shaped_motion(arm, &mut shaper, &mut rx, epoch, &stop);
+        let r = run_shaped_motion(arm, &mut shaper, &mut rx, epoch, &stop, &states);
         COUNT_HERE.with(|c| c.set(false));
         r.map(|r| (ALLOCS.load(Ordering::SeqCst) - before, r.cycles))
     });
