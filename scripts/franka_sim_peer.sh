@@ -1,14 +1,21 @@
 #!/usr/bin/env bash
 # franka-sim peer for the Panda backend tests.
 #   scripts/franka_sim_peer.sh setup   idempotent: venv with franka-sim in .cache/peers, offline model
-#   scripts/franka_sim_peer.sh test    setup, build the test, then run server + test in a private
+#   scripts/franka_sim_peer.sh test [ARGS]  setup, build the tests, then run server + tests (ARGS go
+#                                      to the test binaries, e.g. --ignored) in a private
 #                                      network namespace (loopback only), each bounded by a timeout
+# The tests: tests/panda_sim.rs (backend), tests/run_realtime.rs (the real-time runner of
+# `vsgrasp run`), tests/run_cli.rs (the command's failures; needs VSGRASP_FEATURES=hardware and
+# librealsense, see scripts/peer_tests.sh). Needs root (or CAP_SYS_ADMIN) for `unshare -n`.
 set -euo pipefail
 ROOT="$(cd "$(dirname "$0")/.." && pwd)"
 CACHE="$ROOT/.cache/peers"
 VENV="$CACHE/franka-sim-venv"
 MODEL="$CACHE/fr3_nomesh.xml"
 FRANKA_SIM_VERSION=1.1.7
+FEATURES="${VSGRASP_FEATURES:-panda}"
+TESTS=()
+for t in ${VSGRASP_SIM_TESTS:-panda_sim run_realtime run_cli}; do TESTS+=(--test "$t"); done
 
 setup() {
     mkdir -p "$CACHE"
@@ -26,7 +33,9 @@ setup() {
 inner() {
     ip link set lo up
     local log="$CACHE/franka_sim_server.log"
-    timeout 600 "$VENV/bin/python" "$ROOT/scripts/franka_sim_peer.py" serve "$MODEL" \
+    # The simulated control box gets the CPU first, as the real one has its own computer; the
+    # tests' own perception work must not slow its 1 kHz physics below real time.
+    timeout 900 nice -n -5 "$VENV/bin/python" "$ROOT/scripts/franka_sim_peer.py" serve "$MODEL" \
         --protocol-version 5 --gripper-object-width 0.03 >"$log" 2>&1 &
     SERVER_PID=$!
     trap 'kill "$SERVER_PID" 2>/dev/null || true; wait "$SERVER_PID" 2>/dev/null || true' EXIT
@@ -45,7 +54,8 @@ inner() {
         exit 1
     fi
     cd "$ROOT"
-    timeout 300 cargo test --offline --release --features panda --test panda_sim -- --test-threads=1 --nocapture
+    timeout 900 cargo test --offline --no-fail-fast --release --features "$FEATURES" "${TESTS[@]}" \
+        -- --test-threads=1 --nocapture "$@"
 }
 
 case "${1:-}" in
@@ -53,9 +63,14 @@ case "${1:-}" in
     test)
         setup
         cd "$ROOT"
-        cargo test --release --features panda --test panda_sim --no-run
-        unshare -n "$0" inner
+        cargo test --release --features "$FEATURES" "${TESTS[@]}" --no-run
+        if ! unshare -n true 2>/dev/null; then
+            echo "franka_sim_peer: cannot create a network namespace (unshare -n needs root or" \
+                "CAP_SYS_ADMIN); run as root, e.g. sudo $0 test" >&2
+            exit 1
+        fi
+        unshare -n "$0" inner "${@:2}"
         ;;
-    inner) inner ;;
+    inner) inner "${@:2}" ;;
     *) echo "usage: $0 setup|test" >&2; exit 2 ;;
 esac

@@ -105,8 +105,10 @@ pub fn run(args: &CalibrateArgs) -> Result<(), String> {
     let cfg = args.capture_config()?;
     if args.robot.is_some() {
         return Err(
-            "this build has no Panda backend; rebuild with --features hardware (the Panda and \
-             D415 backends are not part of this build)"
+            "calibrating on the robot is not wired to the Panda and D415 backends yet: the \
+             routine drives the arm tick by tick through the Arm/Ticker traits, which the \
+             realtime FCI loop does not offer. Calibrate with your own hand-eye tool and write \
+             the file in the format of calibration/src/file.rs, or use --sim"
                 .into(),
         );
     }
@@ -192,7 +194,7 @@ mod tests {
     }
 
     #[test]
-    fn robot_without_a_backend_says_how_to_get_one() {
+    fn robot_calibration_says_it_is_not_wired_yet() {
         let args = parse(&[
             "--robot",
             "172.16.0.2",
@@ -203,10 +205,7 @@ mod tests {
         ])
         .unwrap();
         let e = run(&args).unwrap_err();
-        assert!(
-            e.contains("no Panda backend") && e.contains("--features hardware"),
-            "{e}"
-        );
+        assert!(e.contains("not wired") && e.contains("--sim"), "{e}");
     }
 
     #[test]

@@ -1,0 +1,54 @@
+#!/usr/bin/env bash
+# The real backends' tests and lints, as CI runs them after `cargo test --workspace --release`:
+#   1. clippy over every target with every feature (the hardware backends included), -D warnings;
+#   2. the D415 backend against librealsense's software device (tests/d415_software.rs);
+#   3. the Panda backend, the real-time runner and `vsgrasp run`'s failures against franka-sim in
+#      a private network namespace (tests/panda_sim.rs, run_realtime.rs, run_cli.rs).
+# One feature set (`hardware`) for all, so everything is built once. Idempotent set-up: Debian
+# packages when missing, the Python peers from PyPI into .cache/peers (git-ignored).
+#   scripts/peer_tests.sh          set up and run everything
+#   scripts/peer_tests.sh setup    set up only (what .ci/run does before the README's command)
+# Needs root (apt-get, and `unshare -n` for the namespace).
+set -euo pipefail
+ROOT="$(cd "$(dirname "$0")/.." && pwd)"
+cd "$ROOT"
+
+need_root() {
+    if [ "$(id -u)" -ne 0 ] && ! unshare -n true 2>/dev/null; then
+        echo "peer_tests: the franka-sim tests run in a private network namespace (unshare -n)," \
+            "which needs root or CAP_SYS_ADMIN; run as root: sudo $0" >&2
+        exit 1
+    fi
+}
+
+setup() {
+    need_root
+    local need=()
+    python3 -c 'import ensurepip, venv' 2>/dev/null || need+=(python3-venv)
+    /sbin/ldconfig -p | grep -q "libusb-1.0.so.0" || need+=(libusb-1.0-0)
+    /sbin/ldconfig -p | grep -q "libpython3.11.so.1.0" || need+=(libpython3.11)
+    command -v ip >/dev/null 2>&1 || need+=(iproute2)
+    command -v unshare >/dev/null 2>&1 || need+=(util-linux)
+    if [ ${#need[@]} -gt 0 ]; then
+        echo "peer_tests: installing ${need[*]}" >&2
+        local sudo_cmd=()
+        [ "$(id -u)" -eq 0 ] || sudo_cmd=(sudo)
+        "${sudo_cmd[@]}" apt-get update -qq
+        DEBIAN_FRONTEND=noninteractive "${sudo_cmd[@]}" apt-get install -y -qq "${need[@]}" >/dev/null
+    fi
+    scripts/franka_sim_peer.sh setup
+    scripts/realsense_peer.sh setup
+}
+
+case "${1:-all}" in
+    setup) setup ;;
+    all)
+        setup
+        eval "$(scripts/realsense_peer.sh env 2>/dev/null)"
+        cargo clippy --release --workspace --all-targets --all-features -- -D warnings
+        timeout 900 cargo test --release --features hardware --test d415_software
+        VSGRASP_FEATURES=hardware scripts/franka_sim_peer.sh test
+        echo "peer_tests: all passed"
+        ;;
+    *) echo "usage: $0 [setup]" >&2; exit 2 ;;
+esac
