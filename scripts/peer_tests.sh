@@ -23,10 +23,11 @@ need_root() {
 
 setup() {
     need_root
+    # No `grep -q` after a pipe: under pipefail its early exit fails the producer (SIGPIPE).
     local need=()
     python3 -c 'import ensurepip, venv' 2>/dev/null || need+=(python3-venv)
-    /sbin/ldconfig -p | grep -q "libusb-1.0.so.0" || need+=(libusb-1.0-0)
-    /sbin/ldconfig -p | grep -q "libpython3.11.so.1.0" || need+=(libpython3.11)
+    /sbin/ldconfig -p | grep "libusb-1.0.so.0" >/dev/null || need+=(libusb-1.0-0)
+    /sbin/ldconfig -p | grep "libpython3.11.so.1.0" >/dev/null || need+=(libpython3.11)
     command -v ip >/dev/null 2>&1 || need+=(iproute2)
     command -v unshare >/dev/null 2>&1 || need+=(util-linux)
     if [ ${#need[@]} -gt 0 ]; then
