@@ -3,6 +3,8 @@
 //! no motion. The hardware cases run inside `scripts/franka_sim_peer.sh test` (franka-sim in a
 //! private network namespace, no camera attached).
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -14,38 +16,12 @@ fn inputs(name: &str) -> (PathBuf, PathBuf) {
     let text = toml::to_string(&vsgrasp::config::ControllerConfig::default()).unwrap();
     std::fs::write(&config, text).unwrap();
     let calibration = dir.join("calibration.toml");
-    calibration_file().save(&calibration).unwrap();
+    std::fs::write(
+        &calibration,
+        common::calibration_text(hal::Intrinsics::d415_640x480()),
+    )
+    .unwrap();
     (config, calibration)
-}
-
-fn calibration_file() -> calibration::CalibrationFile {
-    use calibration::file::{MethodResiduals, Residuals};
-    use calibration::Method;
-    calibration::CalibrationFile {
-        ee_T_cam: sim_hal::default_ee_T_cam(),
-        intrinsics: hal::Intrinsics::d415_640x480(),
-        created: std::time::SystemTime::now(),
-        method: Method::Park,
-        residuals: Residuals {
-            views: 15,
-            corner_rms_mm: 0.4,
-            translation_rms_mm: 0.3,
-            translation_max_mm: 0.6,
-            rotation_rms_deg: 0.05,
-            rotation_max_deg: 0.1,
-            chain_reprojection_rms_px: 0.2,
-            view_reprojection_mean_px: 0.1,
-            rotation_spread_deg: [60.0, 30.0, 20.0],
-            poorly_conditioned: false,
-        },
-        methods: vec![MethodResiduals {
-            name: Method::Park,
-            corner_rms_mm: 0.4,
-            translation_rms_mm: 0.3,
-            rotation_rms_deg: 0.05,
-            chain_reprojection_rms_px: 0.2,
-        }],
-    }
 }
 
 fn vsgrasp_run(robot: &str, config: &Path, calibration: &Path, extra: &[&str]) -> Output {

@@ -187,18 +187,25 @@ mod tests {
             .collect()
     }
 
-    #[test]
-    fn pregrasp_goals_are_the_view_from_above_the_grasp() {
+    /// The scene's goal path with the given pre-grasp height, and the grasp's own goals.
+    fn path(pregrasp_height_m: f64) -> (Vec<Point3<f64>>, GoalPath, Vec<Point2<f64>>) {
         let (points, base_T_grasp, ee_T_cam) = setup();
         let grasp_goals = project_all(&points, &(base_T_grasp * ee_T_cam));
-        let mut path = GoalPath::new(
+        let path = GoalPath::new(
             &points,
-            grasp_goals,
+            grasp_goals.clone(),
             base_T_grasp,
             ee_T_cam,
             Intrinsics::d415_640x480(),
-            0.04,
+            pregrasp_height_m,
         );
+        (points, path, grasp_goals)
+    }
+
+    #[test]
+    fn pregrasp_goals_are_the_view_from_above_the_grasp() {
+        let (points, mut path, _) = path(0.04);
+        let (_, base_T_grasp, ee_T_cam) = setup();
         assert!(path.in_pregrasp());
         // Independently: the camera 4 cm up the world's vertical (the hand points straight down).
         let base_T_cam_pre = Translation3::new(0.0, 0.0, 0.04) * base_T_grasp * ee_T_cam;
@@ -210,16 +217,8 @@ mod tests {
 
     #[test]
     fn descent_moves_the_goal_at_the_gated_speed_and_ends_at_the_grasp() {
-        let (points, base_T_grasp, ee_T_cam) = setup();
-        let grasp_goals = project_all(&points, &(base_T_grasp * ee_T_cam));
-        let mut path = GoalPath::new(
-            &points,
-            grasp_goals.clone(),
-            base_T_grasp,
-            ee_T_cam,
-            Intrinsics::d415_640x480(),
-            0.04,
-        );
+        let (points, mut path, grasp_goals) = path(0.04);
+        let (_, base_T_grasp, ee_T_cam) = setup();
         let rule = DescentRule {
             speed_m_s: 0.1,
             gate_px: 20.0,
@@ -280,16 +279,7 @@ mod tests {
 
     #[test]
     fn no_pregrasp_height_servos_straight_to_the_grasp() {
-        let (points, base_T_grasp, ee_T_cam) = setup();
-        let grasp_goals = project_all(&points, &(base_T_grasp * ee_T_cam));
-        let mut path = GoalPath::new(
-            &points,
-            grasp_goals.clone(),
-            base_T_grasp,
-            ee_T_cam,
-            Intrinsics::d415_640x480(),
-            0.0,
-        );
+        let (points, mut path, grasp_goals) = path(0.0);
         assert!(path.at_grasp());
         assert_eq!(path.goals(&points, 0.0), grasp_goals.as_slice());
     }

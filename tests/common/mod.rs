@@ -3,15 +3,11 @@
 use calibration::file::{MethodResiduals, Residuals};
 use calibration::{CalibrationFile, Method};
 use hal::Intrinsics;
-use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 
-/// A calibration file as `vsgrasp calibrate` writes it, for the sim's camera.
+/// A calibration file as `vsgrasp calibrate` writes it, for the sim's camera mount.
 pub fn calibration_text(intrinsics: Intrinsics) -> String {
     CalibrationFile {
-        ee_T_cam: Isometry3::from_parts(
-            Translation3::new(0.035, 0.0, -0.085),
-            UnitQuaternion::from_euler_angles(0.0, -0.26, 0.0),
-        ),
+        ee_T_cam: sim_hal::default_ee_T_cam(),
         intrinsics,
         created: std::time::UNIX_EPOCH + std::time::Duration::from_secs(1_700_000_000),
         method: Method::Park,
