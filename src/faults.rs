@@ -38,19 +38,6 @@ pub const JOINT_MARGIN_RAD: f64 = 0.02;
 /// on the boundary; this absorbs the filter's last sub-millimetre.
 pub const POSITION_TOLERANCE_M: f64 = 0.001;
 
-/// The objects the scenarios cycle through by seed (all textured; the low-texture scenario uses
-/// `white_block`).
-pub const TEXTURED_OBJECTS: [&str; 8] = [
-    "tea_box",
-    "soup_can",
-    "cube",
-    "wallet",
-    "mug",
-    "soap_box",
-    "pill_bottle",
-    "sponge",
-];
-
 /// Mid-trial fault times (s): on a static object the controller hands over to IBVS after
 /// ~0.6–1.2 s, so 1 s is mid-approach motion and 2 s is mid-servo.
 const MID_APPROACH_S: f64 = 1.0;
@@ -139,7 +126,10 @@ impl Scenario {
     pub fn trial_spec(&self, seed: u64, controller: ControllerKind) -> TrialSpec {
         let object = match self {
             Scenario::LowTexture => "white_block",
-            _ => TEXTURED_OBJECTS[(seed % TEXTURED_OBJECTS.len() as u64) as usize],
+            _ => {
+                let textured: Vec<&str> = sim_hal::objects::textured_objects().collect();
+                textured[(seed % textured.len() as u64) as usize]
+            }
         };
         let speed_m_s = if *self == Scenario::FastObject {
             0.3

@@ -115,6 +115,14 @@ pub const SMALL_OBJECTS: [&str; 2] = ["cube", "pill_bottle"];
 /// Objects deliberately made poor in features.
 pub const LOW_TEXTURE_OBJECTS: [&str; 1] = ["white_block"];
 
+/// The textured household objects (the catalogue without the low-texture ones), in catalogue
+/// order.
+pub fn textured_objects() -> impl Iterator<Item = &'static str> {
+    OBJECT_NAMES
+        .into_iter()
+        .filter(|n| !LOW_TEXTURE_OBJECTS.contains(n))
+}
+
 /// Texture resolution: 0.125 mm per texel, finer than a pixel at the closest grasp view.
 pub const TEXELS_PER_M: f64 = 8000.0;
 

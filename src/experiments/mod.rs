@@ -82,10 +82,8 @@ impl CommonArgs {
 
 /// The objects to use: the given list, checked, or the textured household set.
 pub fn objects(list: &Option<Vec<String>>) -> Result<Vec<String>, String> {
-    let textured: Vec<String> = sim_hal::objects::OBJECT_NAMES
-        .iter()
-        .filter(|n| !sim_hal::objects::LOW_TEXTURE_OBJECTS.contains(n))
-        .map(|s| s.to_string())
+    let textured: Vec<String> = sim_hal::objects::textured_objects()
+        .map(String::from)
         .collect();
     match list {
         None => Ok(textured),
