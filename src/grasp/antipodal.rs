@@ -357,7 +357,7 @@ pub struct AntipodalSynthesizer {
     rotations: Vec<Rotation>,
     rot_size: usize,
     /// The window's centre (image px) instead of the configured offset, see `focus`.
-    focus_px: Option<(i64, i64)>,
+    focus_px: Option<(i32, i32)>,
 }
 
 impl AntipodalSynthesizer {
@@ -514,10 +514,11 @@ impl AntipodalSynthesizer {
                 cfg.num_angles
             )));
         }
+        // The offset from the image centre; `crop_window` keeps the window inside the image.
         let crop_offset_px = match self.focus_px {
             Some((u, v)) => (
-                (u - depth.width as i64 / 2).clamp(-(1 << 20), 1 << 20) as i32,
-                (v - depth.height as i64 / 2).clamp(-(1 << 20), 1 << 20) as i32,
+                u.saturating_sub(depth.width as i32 / 2),
+                v.saturating_sub(depth.height as i32 / 2),
             ),
             None => cfg.crop_offset_px,
         };
@@ -692,7 +693,7 @@ impl GraspSynthesizer for AntipodalSynthesizer {
     fn focus(&mut self, image_px: Option<nalgebra::Point2<f64>>) {
         self.focus_px = image_px
             .filter(|p| p.x.is_finite() && p.y.is_finite())
-            .map(|p| (p.x.round() as i64, p.y.round() as i64));
+            .map(|p| (p.x.round() as i32, p.y.round() as i32)); // `as` saturates
     }
 
     fn grasp_maps(
