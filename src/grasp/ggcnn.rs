@@ -3,11 +3,14 @@
 //! layer with TensorFlow's `padding='same'`.
 //!
 //! Implementation: planar (channel, row, column) f32 tensors; each convolution is an im2col
-//! copy followed by one single-threaded SGEMM; each transposed convolution is split into its
+//! copy (from the polyphase planes of its padded input, so every row segment is one contiguous
+//! copy) followed by one single-threaded SGEMM; each transposed convolution is split into its
 //! stride² sub-pixel phases, each an ordinary stride-1 correlation with a sub-kernel over the
 //! same input windows, so all phases run as one GEMM with the phases stacked as rows (no
-//! multiply by inserted zeros, one im2col per layer). The 2×2 heads read the last layer's
-//! planes in place, one GEMM per tap, band by band as that layer finishes its rows.
+//! multiply by inserted zeros, one im2col per layer). The last one, 0.83 of the network's
+//! 1.05 GFLOP, runs its phases with Winograd's F(2×2, 3×3) instead (`winograd.rs`), handing
+//! its output over band by band; the 2×2 heads read each band's planes in place, one GEMM per
+//! tap, while it is in cache.
 //!
 //! Weights come from a safetensors file in the layout of the Keras HDF5 file (names
 //! `<layer>/<layer>/kernel` and `.../bias`, kernels H,W,in,out for convolutions and H,W,out,in
@@ -16,6 +19,7 @@
 
 use super::postprocess::{postprocess, PostprocessConfig};
 use super::preprocess::{preprocess, PreprocessConfig, Preprocessed};
+use super::winograd::{WinogradConvT, WinogradScratch};
 use super::{validate_frame, GraspError, GraspMaps, GraspSynthesizer};
 use hal::{DepthImage, Intrinsics};
 use safetensors::{Dtype, SafeTensors};
@@ -63,11 +67,11 @@ struct ConvT {
 
 /// A planar tensor `[c][h][w]`.
 #[derive(Debug, Clone, Default)]
-struct Tensor {
-    c: usize,
-    h: usize,
-    w: usize,
-    data: Vec<f32>,
+pub(super) struct Tensor {
+    pub(super) c: usize,
+    pub(super) h: usize,
+    pub(super) w: usize,
+    pub(super) data: Vec<f32>,
 }
 
 /// The four raw head outputs, 300×300 each, row-major, before any post-processing.
@@ -87,12 +91,15 @@ pub struct GgCnn {
     conv3: Conv,
     convt1: ConvT,
     convt2: ConvT,
-    convt3: ConvT,
+    convt3: WinogradConvT,
     /// The four 2×2 heads stacked as one 4-output convolution: pos, cos, sin, width.
     heads: Conv,
+    /// Polyphase planes of a strided convolution's padded input.
+    phases: Vec<f32>,
     cols: Vec<f32>,
     stacked: Vec<f32>,
     acts: [Tensor; 7],
+    winograd: WinogradScratch,
 }
 
 /// The 10 layers: (name, kind, filters, kernel, stride) from the published architecture.
@@ -207,38 +214,61 @@ fn sgemm(m: usize, k: usize, n: usize, a: &[f32], b: &[f32], c: &mut [f32], ldc:
 /// packing, it should not leave the L2 cache.
 const COLS_TILE_FLOATS: usize = 1 << 17;
 
-/// One im2col row segment: `dst[o] = src[o·s + off]` where that index is inside `src`, else 0
+/// One im2col row segment: `dst[o] = src[o + off]` where that index is inside `src`, else 0
 /// (the zero padding).
-fn gather_row(dst: &mut [f32], src: &[f32], s: usize, off: isize) {
-    let (n, w, si) = (dst.len() as isize, src.len() as isize, s as isize);
-    // Valid o: 0 ≤ o·s + off ≤ w − 1.
-    let lo = if off >= 0 { 0 } else { (-off + si - 1) / si }.min(n);
-    let hi = if w - 1 - off < 0 {
-        0
-    } else {
-        (w - 1 - off) / si + 1
-    }
-    .clamp(lo, n);
-    let (lo, hi) = (lo as usize, hi as usize);
+fn gather_row(dst: &mut [f32], src: &[f32], off: isize) {
+    let (n, w) = (dst.len() as isize, src.len() as isize);
+    // Valid o: 0 ≤ o + off ≤ w − 1.
+    let lo = (-off).clamp(0, n) as usize;
+    let hi = (w - off).clamp(lo as isize, n) as usize;
     dst[..lo].fill(0.0);
     dst[hi..].fill(0.0);
-    let start = (lo as isize * si + off) as usize;
-    if s == 1 {
-        dst[lo..hi].copy_from_slice(&src[start..start + (hi - lo)]);
-    } else {
-        for (i, d) in dst[lo..hi].iter_mut().enumerate() {
-            *d = src[start + i * s];
-        }
-    }
+    let start = (lo as isize + off) as usize;
+    dst[lo..hi].copy_from_slice(&src[start..start + (hi - lo)]);
 }
 
 /// Convolution with TensorFlow 'same' padding: im2col of the padded input windows into
 /// `cols[(in, kh, kw)][(oy, ox)]`, then `out = W · cols`, plus bias and optional ReLU.
-fn conv2d_same(x: &Tensor, conv: &Conv, relu: bool, cols: &mut Vec<f32>, out: &mut Tensor) {
+///
+/// The zero-padded input is first split into its s² polyphase planes
+/// `phases[in][py][px][t][u] = x_pad[t s + py][u s + px]`, so that every im2col row segment is
+/// one contiguous copy: tap (kh, kw) of output row oy reads phase (kh mod s, kw mod s), row
+/// `oy + kh / s`, from column `kw / s`.
+fn conv2d_same(
+    x: &Tensor,
+    conv: &Conv,
+    relu: bool,
+    phases: &mut Vec<f32>,
+    cols: &mut Vec<f32>,
+    out: &mut Tensor,
+) {
     let (ho, pad_y) = tf_same_padding(x.h, conv.k, conv.s);
     let (wo, pad_x) = tf_same_padding(x.w, conv.k, conv.s);
     let (k, s) = (conv.k, conv.s);
     let kdim = conv.cin * k * k;
+    let (ph, pw) = (ho + (k - 1) / s, wo + (k - 1) / s);
+    phases.clear();
+    phases.resize(conv.cin * s * s * ph * pw, 0.0);
+    for ci in 0..conv.cin {
+        let plane = &x.data[ci * x.h * x.w..][..x.h * x.w];
+        for py in 0..s {
+            for px in 0..s {
+                let dst = &mut phases[((ci * s + py) * s + px) * ph * pw..][..ph * pw];
+                for (t, drow) in dst.chunks_exact_mut(pw).enumerate() {
+                    let Some(iy) = (t * s + py).checked_sub(pad_y).filter(|&iy| iy < x.h) else {
+                        continue;
+                    };
+                    let srow = &plane[iy * x.w..][..x.w];
+                    for (u, d) in drow.iter_mut().enumerate() {
+                        if let Some(v) = (u * s + px).checked_sub(pad_x).and_then(|ix| srow.get(ix))
+                        {
+                            *d = *v;
+                        }
+                    }
+                }
+            }
+        }
+    }
     // Tile over output rows so the im2col block stays in the L2 cache.
     let rows_per_tile = COLS_TILE_FLOATS / (kdim * wo).max(1);
     let rows_per_tile = rows_per_tile.clamp(1, ho);
@@ -252,32 +282,47 @@ fn conv2d_same(x: &Tensor, conv: &Conv, relu: bool, cols: &mut Vec<f32>, out: &m
         let oy1 = (oy0 + rows_per_tile).min(ho);
         let n = (oy1 - oy0) * wo;
         for ci in 0..conv.cin {
-            let plane = &x.data[ci * x.h * x.w..(ci + 1) * x.h * x.w];
             for kh in 0..k {
                 for kw in 0..k {
+                    let phase = ((ci * s + kh % s) * s + kw % s) * ph * pw;
                     let row = &mut cols[((ci * k + kh) * k + kw) * n..][..n];
-                    for oy in oy0..oy1 {
-                        let dst = &mut row[(oy - oy0) * wo..][..wo];
-                        let iy = (oy * s + kh) as isize - pad_y as isize;
-                        if iy < 0 || iy >= x.h as isize {
-                            dst.fill(0.0);
-                            continue;
-                        }
-                        let src = &plane[iy as usize * x.w..][..x.w];
-                        gather_row(dst, src, s, kw as isize - pad_x as isize);
+                    for (dst, oy) in row.chunks_exact_mut(wo).zip(oy0..oy1) {
+                        let at = phase + (oy + kh / s) * pw + kw / s;
+                        dst.copy_from_slice(&phases[at..at + wo]);
                     }
                 }
             }
         }
-        sgemm(
-            conv.cout,
-            kdim,
-            n,
-            &conv.w,
-            &cols[..kdim * n],
-            &mut out.data[oy0 * wo..],
-            ho * wo,
-        );
+        // Cᵀ[p][co] = Σ cols[kk][p] · W[co][kk]: the pixels as the GEMM's long, vectorised side
+        // (gemm strides are (column, row)).
+        let plane = ho * wo;
+        assert!(cols.len() >= kdim * n && conv.w.len() >= conv.cout * kdim);
+        assert!(out.data.len() >= (conv.cout - 1) * plane + oy0 * wo + n);
+        // SAFETY: cols holds kdim·n floats, the weights cout·kdim, and the largest index
+        // written, (cout − 1)·plane + oy0·wo + n − 1, is inside out (asserted).
+        unsafe {
+            gemm::gemm(
+                n,
+                conv.cout,
+                kdim,
+                out.data.as_mut_ptr().add(oy0 * wo),
+                plane as isize,
+                1,
+                false,
+                cols.as_ptr(),
+                n as isize,
+                1,
+                conv.w.as_ptr(),
+                kdim as isize,
+                1,
+                0.0,
+                1.0,
+                false,
+                false,
+                false,
+                gemm::Parallelism::None,
+            );
+        }
         oy0 = oy1;
     }
     bias_activation(out, &conv.b, relu);
@@ -427,7 +472,7 @@ fn conv2d_transpose_same(
                             dst.fill(0.0);
                             continue;
                         }
-                        gather_row(dst, &plane[iy as usize * x.w..][..x.w], 1, -(b as isize));
+                        gather_row(dst, &plane[iy as usize * x.w..][..x.w], -(b as isize));
                     }
                 }
             }
@@ -524,7 +569,10 @@ impl GgCnn {
             conv3: conv(CONV_LAYERS[2])?,
             convt1: convt(CONVT_LAYERS[0])?,
             convt2: convt(CONVT_LAYERS[1])?,
-            convt3: convt(CONVT_LAYERS[2])?,
+            convt3: {
+                let t = convt(CONVT_LAYERS[2])?;
+                WinogradConvT::from_stacked(&t.w, t.cin, t.cout, t.k, t.s, &t.b)
+            },
             heads: Conv {
                 cin: HEAD_CIN,
                 cout: 4,
@@ -533,9 +581,11 @@ impl GgCnn {
                 w: head_w,
                 b: head_b,
             },
+            phases: Vec::new(),
             cols: Vec::new(),
             stacked: Vec::new(),
             acts: Default::default(),
+            winograd: WinogradScratch::default(),
         })
     }
 
@@ -570,35 +620,37 @@ impl GgCnn {
         a0.data.clear();
         a0.data.extend_from_slice(input);
         let (cols, ph) = (&mut self.cols, &mut self.stacked);
-        conv2d_same(a0, &self.conv1, true, cols, a1);
-        conv2d_same(a1, &self.conv2, true, cols, a2);
-        conv2d_same(a2, &self.conv3, true, cols, a3);
+        let phases = &mut self.phases;
+        conv2d_same(a0, &self.conv1, true, phases, cols, a1);
+        conv2d_same(a1, &self.conv2, true, phases, cols, a2);
+        conv2d_same(a2, &self.conv3, true, phases, cols, a3);
         conv2d_transpose_same(a3, &self.convt1, cols, ph, a4, |_, _| {});
         conv2d_transpose_same(a4, &self.convt2, cols, ph, a5, |_, _| {});
-        // The heads (into a1, reused) run on each band of convt3's output as soon as the band
-        // and the row below it are final, while it is still in cache.
-        alloc_zeroed(a1, self.heads.cout, INPUT_SIZE, INPUT_SIZE);
-        let (heads, mut done) = (&self.heads, 0);
-        conv2d_transpose_same(a5, &self.convt3, cols, ph, a6, |t, complete| {
-            let ready = if complete == t.h {
-                t.h
-            } else {
-                complete.saturating_sub(1)
-            };
-            if ready > done {
-                conv2d_same_s1_tail_padded_rows(t, heads, a1, done..ready);
-                done = ready;
-            }
-        });
-        bias_activation(a1, &self.heads.b, false);
-        let plane = INPUT_SIZE * INPUT_SIZE;
-        for (i, dst) in [&mut raw.pos, &mut raw.cos, &mut raw.sin, &mut raw.width]
-            .into_iter()
-            .enumerate()
-        {
+        // The heads run on each band of convt3's output while it is in cache (into a1).
+        let mut raw = [&mut raw.pos, &mut raw.cos, &mut raw.sin, &mut raw.width];
+        for dst in raw.iter_mut() {
             dst.clear();
-            dst.extend_from_slice(&a1.data[i * plane..(i + 1) * plane]);
+            dst.resize(INPUT_SIZE * INPUT_SIZE, 0.0);
         }
+        let heads = &self.heads;
+        self.convt3
+            .run(a5, &mut self.winograd, a6, |band, y0, last| {
+                // Band row r is output row y0 + r − 1; the heads need rows r and r + 1.
+                let n = band.h - 1;
+                let rows = usize::from(y0 == 0)..if last { n + 1 } else { n };
+                alloc_zeroed(a1, heads.cout, band.h, band.w);
+                conv2d_same_s1_tail_padded_rows(band, heads, a1, rows.clone());
+                let plane = band.h * band.w;
+                for (i, dst) in raw.iter_mut().enumerate() {
+                    for r in rows.clone() {
+                        let y = y0 + r - 1;
+                        let src = &a1.data[i * plane + r * band.w..][..band.w];
+                        for (d, v) in dst[y * INPUT_SIZE..][..INPUT_SIZE].iter_mut().zip(src) {
+                            *d = v + heads.b[i];
+                        }
+                    }
+                }
+            });
         Ok(())
     }
 }
@@ -801,7 +853,7 @@ mod tests {
                 b: bias.clone(),
             };
             let (mut cols, mut out) = (Vec::new(), Tensor::default());
-            conv2d_same(&x, &conv, false, &mut cols, &mut out);
+            conv2d_same(&x, &conv, false, &mut Vec::new(), &mut cols, &mut out);
             let want = direct_conv(&x, &hwio, &bias, cout, k, s);
             assert_eq!((out.h, out.w), (want.h, want.w));
             assert!(max_abs_diff(&out.data, &want.data) < 1e-5, "k{k} s{s}");
@@ -884,6 +936,54 @@ mod tests {
             let want = scatter_convt(&x, &hwoi, &bias, cout, k, s);
             assert_eq!((out.h, out.w), (want.h, want.w));
             assert!(max_abs_diff(&out.data, &want.data) < 1e-5, "k{k} s{s}");
+        }
+    }
+
+    #[test]
+    fn winograd_transposed_conv_matches_scatter_definition() {
+        // GG-CNN's convt3 shape on a small input, and another stride with 3×3 phase taps.
+        for &(cin, cout, k, s, h, w) in
+            &[(16, 32, 9, 3, 7, 6), (3, 2, 5, 2, 5, 4), (2, 4, 9, 3, 1, 2)]
+        {
+            let x = Tensor {
+                c: cin,
+                h,
+                w,
+                data: pseudo_random(cin * h * w, 9),
+            };
+            let hwoi = pseudo_random(k * k * cout * cin, 10);
+            let bias = pseudo_random(cout, 11);
+            let (_, stacked) = stack_phases(&hwoi, cin, cout, k, s);
+            let layer = WinogradConvT::from_stacked(&stacked, cin, cout, k, s, &bias);
+            let want = scatter_convt(&x, &hwoi, &bias, cout, k, s);
+            let (ho, wo) = (want.h, want.w);
+            let mut got = vec![f32::NAN; cout * ho * wo];
+            let (mut next, mut finished) = (0, false);
+            let (mut scratch, mut band) = (WinogradScratch::default(), Tensor::default());
+            layer.run(&x, &mut scratch, &mut band, |b, y0, last| {
+                assert!(!finished && y0 == next, "bands in order, each once");
+                let plane = b.h * b.w;
+                for co in 0..cout {
+                    let row0 = &b.data[co * plane..][..wo];
+                    if y0 == 0 {
+                        assert!(row0.iter().all(|&v| v == 0.0), "zero row above the image");
+                    } else {
+                        let prev = &got[(co * ho + y0 - 1) * wo..][..wo];
+                        assert_eq!(row0, prev, "row 0 carries the previous band's last row");
+                    }
+                    for r in 1..b.h {
+                        got[(co * ho + y0 + r - 1) * wo..][..wo]
+                            .copy_from_slice(&b.data[co * plane + r * wo..][..wo]);
+                    }
+                }
+                next = y0 + b.h - 1;
+                finished = last;
+            });
+            assert!(
+                finished && next == ho,
+                "every row handed over, the last band marked"
+            );
+            assert!(max_abs_diff(&got, &want.data) < 1e-5, "k{k} s{s} {h}x{w}");
         }
     }
 

@@ -15,6 +15,7 @@ pub mod ggcnn;
 pub mod postprocess;
 pub mod preprocess;
 pub mod tracker;
+mod winograd;
 
 pub use antipodal::{AntipodalConfig, AntipodalSynthesizer, TablePlane};
 pub use ggcnn::{GgCnn, GgCnnSynthesizer, RawOutputs};
