@@ -626,7 +626,7 @@ impl GgCnn {
         conv2d_same(a2, &self.conv3, true, phases, cols, a3);
         conv2d_transpose_same(a3, &self.convt1, cols, ph, a4, |_, _| {});
         conv2d_transpose_same(a4, &self.convt2, cols, ph, a5, |_, _| {});
-        // The heads run on each band of convt3's output while it is in cache (into a1).
+        // The heads run on each band of convt3's output (in a6) while it is in cache (into a1).
         let mut raw = [&mut raw.pos, &mut raw.cos, &mut raw.sin, &mut raw.width];
         for dst in raw.iter_mut() {
             dst.clear();
