@@ -179,28 +179,64 @@ fn stack_phases(hwoi: &[f32], cin: usize, cout: usize, k: usize, s: usize) -> (u
     (j, w)
 }
 
-/// `C[m×n] = A[m×k] · B[k×n]`, all row-major, C with row stride `ldc`; one thread
-/// (`gemm` crate, runtime-dispatched to AVX-512/AVX2/SSE kernels).
-fn sgemm(m: usize, k: usize, n: usize, a: &[f32], b: &[f32], c: &mut [f32], ldc: usize) {
-    assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= (m - 1) * ldc + n);
-    // gemm's strides are (column, row): A row-major is (1, k), B (1, n), C (1, ldc).
+/// How a matrix lies in its slice: element (i, j) is `data[i·row + j·col]`.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Strides {
+    pub(super) row: usize,
+    pub(super) col: usize,
+}
+
+impl Strides {
+    /// Row-major with `n` floats from one row to the next.
+    pub(super) fn rows_of(n: usize) -> Self {
+        Self { row: n, col: 1 }
+    }
+
+    /// Column-major with `n` floats from one column to the next.
+    pub(super) fn cols_of(n: usize) -> Self {
+        Self { row: 1, col: n }
+    }
+
+    /// Floats an `r × c` matrix spans (r, c ≥ 1).
+    fn reach(self, r: usize, c: usize) -> usize {
+        (r - 1) * self.row + (c - 1) * self.col + 1
+    }
+}
+
+/// `C[m×n] = A[m×k] · B[k×n]`, or `C += A · B` with `accumulate`, each matrix a slice with its
+/// strides; one thread (`gemm` crate, runtime-dispatched to AVX-512/AVX2/SSE kernels, fastest
+/// when A and C are contiguous down their columns). Panics if a matrix reaches past its slice.
+pub(super) fn sgemm(
+    (m, n, k): (usize, usize, usize),
+    (c, cs): (&mut [f32], Strides),
+    accumulate: bool,
+    (a, as_): (&[f32], Strides),
+    (b, bs): (&[f32], Strides),
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    assert!(k > 0, "empty inner dimension");
+    assert!(cs.reach(m, n) <= c.len() && as_.reach(m, k) <= a.len() && bs.reach(k, n) <= b.len());
+    let alpha = if accumulate { 1.0 } else { 0.0 };
     // SAFETY: the assertion above keeps every index the kernel touches inside the slices.
+    // gemm takes each stride pair as (column, row).
     unsafe {
         gemm::gemm(
             m,
             n,
             k,
             c.as_mut_ptr(),
-            1,
-            ldc as isize,
-            false,
+            cs.col as isize,
+            cs.row as isize,
+            accumulate,
             a.as_ptr(),
-            1,
-            k as isize,
+            as_.col as isize,
+            as_.row as isize,
             b.as_ptr(),
-            1,
-            n as isize,
-            0.0,
+            bs.col as isize,
+            bs.row as isize,
+            alpha,
             1.0,
             false,
             false,
@@ -293,36 +329,14 @@ fn conv2d_same(
                 }
             }
         }
-        // Cᵀ[p][co] = Σ cols[kk][p] · W[co][kk]: the pixels as the GEMM's long, vectorised side
-        // (gemm strides are (column, row)).
-        let plane = ho * wo;
-        assert!(cols.len() >= kdim * n && conv.w.len() >= conv.cout * kdim);
-        assert!(out.data.len() >= (conv.cout - 1) * plane + oy0 * wo + n);
-        // SAFETY: cols holds kdim·n floats, the weights cout·kdim, and the largest index
-        // written, (cout − 1)·plane + oy0·wo + n − 1, is inside out (asserted).
-        unsafe {
-            gemm::gemm(
-                n,
-                conv.cout,
-                kdim,
-                out.data.as_mut_ptr().add(oy0 * wo),
-                plane as isize,
-                1,
-                false,
-                cols.as_ptr(),
-                n as isize,
-                1,
-                conv.w.as_ptr(),
-                kdim as isize,
-                1,
-                0.0,
-                1.0,
-                false,
-                false,
-                false,
-                gemm::Parallelism::None,
-            );
-        }
+        // Cᵀ[p][co] = Σ cols[kk][p] · W[co][kk]: the pixels as the GEMM's long, vectorised side.
+        sgemm(
+            (n, conv.cout, kdim),
+            (&mut out.data[oy0 * wo..], Strides::cols_of(ho * wo)),
+            false,
+            (&cols[..kdim * n], Strides::cols_of(n)),
+            (&conv.w, Strides::cols_of(kdim)),
+        );
         oy0 = oy1;
     }
     bias_activation(out, &conv.b, relu);
@@ -364,32 +378,19 @@ fn conv2d_same_s1_tail_padded_rows(
             }
             let n = p1 - p0;
             // Cᵀ[p, co] += Σ_ci x[ci, p + shift] · W[co, ci, kh, kw], the long side down the kernel.
-            // SAFETY: the largest index read is (cin − 1)·hw + p1 − 1 + shift < cin·hw, the
-            // largest weight index (cout − 1)·cin·kk + (cin − 1)·kk + kh·k + kw < cout·cin·kk,
-            // and the largest written (cout − 1)·hw + p1 − 1 < cout·hw.
-            unsafe {
-                gemm::gemm(
-                    n,
-                    cout,
-                    cin,
-                    out.data.as_mut_ptr().add(p0),
-                    hw as isize,
-                    1,
-                    true,
-                    x.data.as_ptr().add(p0 + shift),
-                    hw as isize,
-                    1,
-                    conv.w.as_ptr().add(kh * k + kw),
-                    (cin * kk) as isize,
-                    kk as isize,
-                    1.0,
-                    1.0,
-                    false,
-                    false,
-                    false,
-                    gemm::Parallelism::None,
-                );
-            }
+            sgemm(
+                (n, cout, cin),
+                (&mut out.data[p0..], Strides::cols_of(hw)),
+                true,
+                (&x.data[p0 + shift..], Strides::cols_of(hw)),
+                (
+                    &conv.w[kh * k + kw..],
+                    Strides {
+                        row: kk,
+                        col: cin * kk,
+                    },
+                ),
+            );
             // Undo the wrap: outputs with x + kw ≥ w that the GEMM reached.
             for y in rows.clone() {
                 for xo in x.w.saturating_sub(kw)..x.w {
@@ -478,7 +479,13 @@ fn conv2d_transpose_same(
             }
         }
         stacked.resize(m * n, 0.0);
-        sgemm(m, kdim, n, &layer.w, &cols[..kdim * n], stacked, n);
+        sgemm(
+            (m, n, kdim),
+            (stacked, Strides::rows_of(n)),
+            false,
+            (&layer.w, Strides::rows_of(kdim)),
+            (&cols[..kdim * n], Strides::rows_of(n)),
+        );
         for ry in 0..s {
             for rx in 0..s {
                 // Valid q along x: 0 ≤ q s + rx − pad_x < wo.
@@ -904,36 +911,50 @@ mod tests {
         }
     }
 
+    /// A random input, Keras kernel `[kh][kw][out][in]` and the phase-stacked layer made from
+    /// it (seeds `seed`, `seed + 1`, `seed + 2` for input, kernel, bias).
+    fn random_convt(
+        cin: usize,
+        cout: usize,
+        k: usize,
+        s: usize,
+        (h, w): (usize, usize),
+        seed: u32,
+    ) -> (Tensor, Vec<f32>, ConvT) {
+        let x = Tensor {
+            c: cin,
+            h,
+            w,
+            data: pseudo_random(cin * h * w, seed),
+        };
+        let hwoi = pseudo_random(k * k * cout * cin, seed + 1);
+        let (j, stacked) = stack_phases(&hwoi, cin, cout, k, s);
+        let layer = ConvT {
+            cin,
+            cout,
+            k,
+            s,
+            j,
+            w: stacked,
+            b: pseudo_random(cout, seed + 2),
+        };
+        (x, hwoi, layer)
+    }
+
     #[test]
     fn phase_transposed_conv_matches_scatter_definition() {
         for &(cin, cout, k, s, h, w) in
             &[(2, 3, 3, 2, 5, 6), (3, 2, 5, 2, 4, 7), (2, 4, 9, 3, 6, 5)]
         {
-            let x = Tensor {
-                c: cin,
-                h,
-                w,
-                data: pseudo_random(cin * h * w, 4),
-            };
-            let hwoi = pseudo_random(k * k * cout * cin, 5);
-            let bias = pseudo_random(cout, 6);
-            let (j, w) = stack_phases(&hwoi, cin, cout, k, s);
-            let layer = ConvT {
-                cin,
-                cout,
-                k,
-                s,
-                j,
-                w,
-                b: bias.clone(),
-            };
+            let (x, hwoi, layer) = random_convt(cin, cout, k, s, (h, w), 4);
+            let bias = &layer.b;
             let (mut cols, mut ph, mut out) = (Vec::new(), Vec::new(), Tensor::default());
             let mut reported = Vec::new();
             conv2d_transpose_same(&x, &layer, &mut cols, &mut ph, &mut out, |_, n| {
                 reported.push(n)
             });
             assert_eq!(reported.last(), Some(&(h * s)), "all rows reported final");
-            let want = scatter_convt(&x, &hwoi, &bias, cout, k, s);
+            let want = scatter_convt(&x, &hwoi, bias, cout, k, s);
             assert_eq!((out.h, out.w), (want.h, want.w));
             assert!(max_abs_diff(&out.data, &want.data) < 1e-5, "k{k} s{s}");
         }
@@ -945,17 +966,9 @@ mod tests {
         for &(cin, cout, k, s, h, w) in
             &[(16, 32, 9, 3, 7, 6), (3, 2, 5, 2, 5, 4), (2, 4, 9, 3, 1, 2)]
         {
-            let x = Tensor {
-                c: cin,
-                h,
-                w,
-                data: pseudo_random(cin * h * w, 9),
-            };
-            let hwoi = pseudo_random(k * k * cout * cin, 10);
-            let bias = pseudo_random(cout, 11);
-            let (_, stacked) = stack_phases(&hwoi, cin, cout, k, s);
-            let layer = WinogradConvT::from_stacked(&stacked, cin, cout, k, s, &bias);
-            let want = scatter_convt(&x, &hwoi, &bias, cout, k, s);
+            let (x, hwoi, t) = random_convt(cin, cout, k, s, (h, w), 9);
+            let layer = WinogradConvT::from_stacked(&t.w, cin, cout, k, s, &t.b);
+            let want = scatter_convt(&x, &hwoi, &t.b, cout, k, s);
             let (ho, wo) = (want.h, want.w);
             let mut got = vec![f32::NAN; cout * ho * wo];
             let (mut next, mut finished) = (0, false);

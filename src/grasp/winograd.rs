@@ -14,7 +14,7 @@
 //! handed to the caller while it is in cache: the whole 300×300×32 map (11.5 MB) is never
 //! written, the heads consume it band by band.
 
-use super::ggcnn::{tf_same_padding, Tensor};
+use super::ggcnn::{sgemm, tf_same_padding, Strides, Tensor};
 
 /// Winograd F(2, 3) tile: 4 input samples per axis give 2 outputs of a 3-tap correlation.
 const TILE_IN: usize = 4;
@@ -181,14 +181,21 @@ impl WinogradConvT {
         scratch.band.resize(band_rows * wo * cout, 0.0);
         for ty in 0..ty_n {
             input_transform(xs, xw, cin, ty, tx_n, &mut scratch.v);
+            // mm[e][t][m] = Σ_in v[e][t][in] · u[e][in][m], the output channels (contiguous in
+            // u and mm) as the GEMM's long side.
             for e in 0..ELEMS {
-                products(
-                    cin,
-                    m,
-                    tx_n,
-                    &self.u[e * cin * m..][..cin * m],
-                    &scratch.v[e * tx_n * cin..][..tx_n * cin],
-                    &mut scratch.m[e * tx_n * m..][..tx_n * m],
+                sgemm(
+                    (m, tx_n, cin),
+                    (
+                        &mut scratch.m[e * tx_n * m..][..tx_n * m],
+                        Strides::cols_of(m),
+                    ),
+                    false,
+                    (&self.u[e * cin * m..][..cin * m], Strides::cols_of(m)),
+                    (
+                        &scratch.v[e * tx_n * cin..][..tx_n * cin],
+                        Strides::cols_of(cin),
+                    ),
                 );
             }
             for tx in 0..tx_n {
@@ -280,38 +287,5 @@ fn output_transform(mm: &[f32], tx_n: usize, tx: usize, m: usize, y: &mut [f32])
         y1[i] = t0[1] - t0[2] - t0[3];
         y2[i] = t1[0] + t1[1] + t1[2];
         y3[i] = t1[1] - t1[2] - t1[3];
-    }
-}
-
-/// `mm[t][m] = Σ_in v[t][in] · u[in][m]` for one transformed element: the GEMM with the output
-/// channels (contiguous in `u` and `mm`) as its long, vectorised side.
-fn products(cin: usize, m: usize, tiles: usize, u: &[f32], v: &[f32], mm: &mut [f32]) {
-    // gemm's strides are (column, row); as column-major matrices: dst = mmᵀ [m × tiles] with
-    // column stride m, lhs = uᵀ [m × cin] with column stride m, rhs = vᵀ [cin × tiles] with
-    // column stride cin.
-    // SAFETY: the slices hold exactly m·tiles, cin·m and tiles·cin floats, the largest
-    // indices the strides reach.
-    unsafe {
-        gemm::gemm(
-            m,
-            tiles,
-            cin,
-            mm.as_mut_ptr(),
-            m as isize,
-            1,
-            false,
-            u.as_ptr(),
-            m as isize,
-            1,
-            v.as_ptr(),
-            cin as isize,
-            1,
-            0.0,
-            1.0,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        );
     }
 }
