@@ -165,24 +165,43 @@ mod tests {
 
     #[test]
     fn a_reader_racing_the_writer_never_sees_a_torn_sample() {
+        // The writer runs until the reader has checked enough samples, so the race happens
+        // whatever the scheduler does (a fixed write count can finish before the reader starts).
         let ring = StateRing::new();
-        let done = std::sync::atomic::AtomicBool::new(false);
+        let stop = std::sync::atomic::AtomicBool::new(false);
         std::thread::scope(|s| {
             s.spawn(|| {
-                for k in 0..200_000u64 {
+                let mut k = 0u64;
+                while !stop.load(Ordering::Relaxed) {
                     ring.push(&sample(k as f64));
+                    k += 1;
                 }
-                done.store(true, Ordering::SeqCst);
             });
-            let mut seen = 0u64;
-            while !done.load(Ordering::SeqCst) {
-                if let Some(x) = ring.latest() {
-                    assert!(x.q_rad.iter().all(|q| *q == x.t_s), "{x:?}");
-                    assert!(x.dq_rad_s.iter().all(|v| *v == -x.t_s), "{x:?}");
-                    seen += 1;
+            // Torn samples are collected, not asserted on the spot, so a failure still stops
+            // the writer instead of hanging the scope.
+            let (mut torn, mut distinct, mut last_t_s) = (Vec::new(), 0u64, f64::NAN);
+            while distinct < 2_000 && torn.is_empty() {
+                // The oldest samples (in the slots the writer overwrites next), each of which
+                // must be the very sample asked for, and the newest.
+                let n = ring.len();
+                let oldest = n.saturating_sub(RING_LEN as u64);
+                let reads = (oldest..(oldest + 4).min(n)).map(|k| (Some(k), ring.read(k)));
+                for (k, x) in reads.chain([(None, ring.latest())]) {
+                    let Some(x) = x else { continue };
+                    let whole = x.q_rad.iter().all(|q| *q == x.t_s)
+                        && x.dq_rad_s.iter().all(|v| *v == -x.t_s)
+                        && k.is_none_or(|k| x.t_s == k as f64);
+                    if !whole {
+                        torn.push(x);
+                    }
+                    if x.t_s != last_t_s {
+                        distinct += 1;
+                        last_t_s = x.t_s;
+                    }
                 }
             }
-            assert!(seen > 0);
+            stop.store(true, Ordering::Relaxed);
+            assert!(torn.is_empty(), "torn samples: {torn:?}");
         });
     }
 }
