@@ -31,6 +31,8 @@ struct Level {
     w: usize,
     h: usize,
     rgb: Vec<[u8; 3]>,
+    /// Texels of this level per metre of surface.
+    texels_per_m: f64,
 }
 
 /// A texture over a rectangle of the surface, `width_m` × `height_m`, with its mip chain.
@@ -44,7 +46,12 @@ impl Texture {
     /// Build from a base level; the chain is made by 2×2 box filtering.
     pub fn from_rgb(w: usize, h: usize, rgb: Vec<[u8; 3]>, texels_per_m: f64) -> Self {
         assert_eq!(rgb.len(), w * h, "texture buffer does not match its size");
-        let mut levels = vec![Level { w, h, rgb }];
+        let mut levels = vec![Level {
+            w,
+            h,
+            rgb,
+            texels_per_m,
+        }];
         while let Some(last) = levels.last() {
             if last.w <= 1 && last.h <= 1 {
                 break;
@@ -69,10 +76,12 @@ impl Texture {
                     ]);
                 }
             }
+            let texels_per_m = texels_per_m / (1u64 << levels.len()) as f64;
             levels.push(Level {
                 w: nw,
                 h: nh,
                 rgb: out,
+                texels_per_m,
             });
         }
         Self {
@@ -86,7 +95,12 @@ impl Texture {
     /// [0, 1].
     pub fn sample(&self, s_m: f64, t_m: f64, footprint_m: f64) -> [f32; 3] {
         let texels = (footprint_m * self.texels_per_m).max(1.0);
-        let lod = (texels.log2() as f32).min((self.levels.len() - 1) as f32);
+        // A footprint of at most one texel reads the base level: log2(1) = 0 without libm.
+        let lod = if texels == 1.0 {
+            0.0
+        } else {
+            (texels.log2() as f32).min((self.levels.len() - 1) as f32)
+        };
         // lod ≥ 0, so truncation is the floor (and needs no libm call).
         let l0 = lod as usize;
         let frac = lod - l0 as f32;
@@ -104,7 +118,7 @@ impl Texture {
 
     fn bilinear(&self, level: usize, s_m: f64, t_m: f64) -> [f32; 3] {
         let lv = &self.levels[level];
-        let scale = self.texels_per_m / (1u64 << level) as f64;
+        let scale = lv.texels_per_m;
         let x = (s_m * scale - 0.5).clamp(0.0, (lv.w - 1) as f64);
         let y = (t_m * scale - 0.5).clamp(0.0, (lv.h - 1) as f64);
         // Clamped to ≥ 0 above: truncation is the floor.
