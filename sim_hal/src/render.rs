@@ -319,8 +319,9 @@ pub fn render(
         })
         .collect();
     let inv_f = 1.0 / intr.fx_px.min(intr.fy_px);
-    let sample = |u: f64, v: f64| -> (Option<Hit>, [f32; 3]) {
-        let dir = intr.pixel_ray(u, v);
+    // `ray` is (x, y) of the pixel ray of (u, v), `intr.pixel_ray(u, v)`.
+    let sample = |u: f64, v: f64, ray: (f64, f64)| -> (Option<Hit>, [f32; 3]) {
+        let dir = Vector3::new(ray.0, ray.1, 1.0);
         let world_dir = world_R_cam * dir;
         match cast(scene, &prepared, &world_origin, &dir, &world_dir, (u, v)) {
             Some(hit) => {
@@ -336,10 +337,14 @@ pub fn render(
     };
     let mut linear = std::mem::take(&mut out.linear);
     linear.resize(w * h, [0.0; 3]);
+    // Pixel-centre rays: x depends on the column only, y on the row (the values `pixel_ray`
+    // gives, without its two divisions per pixel).
+    let ray_x: Vec<f64> = (0..w).map(|u| intr.pixel_ray(u as f64, 0.0).x).collect();
     for v in 0..h {
-        for u in 0..w {
+        let ray_y = intr.pixel_ray(0.0, v as f64).y;
+        for (u, &ray_x) in ray_x.iter().enumerate() {
             let i = v * w + u;
-            let (hit, c) = sample(u as f64, v as f64);
+            let (hit, c) = sample(u as f64, v as f64, (ray_x, ray_y));
             linear[i] = c;
             match hit {
                 Some(hit) => {
@@ -379,7 +384,9 @@ pub fn render(
                 }
                 let mut acc = linear[i];
                 for (du, dv) in OFFS {
-                    let (_, c) = sample(u as f64 + du, v as f64 + dv);
+                    let (u, v) = (u as f64 + du, v as f64 + dv);
+                    let ray = intr.pixel_ray(u, v);
+                    let (_, c) = sample(u, v, (ray.x, ray.y));
                     for k in 0..3 {
                         acc[k] += c[k];
                     }
