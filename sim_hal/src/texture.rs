@@ -33,6 +33,22 @@ struct Level {
     rgb: Vec<[u8; 3]>,
     /// Texels of this level per metre of surface.
     texels_per_m: f64,
+    /// The last column and row, `w − 1` and `h − 1`.
+    max_x: f64,
+    max_y: f64,
+}
+
+impl Level {
+    fn new(w: usize, h: usize, rgb: Vec<[u8; 3]>, texels_per_m: f64) -> Self {
+        Self {
+            w,
+            h,
+            rgb,
+            texels_per_m,
+            max_x: (w - 1) as f64,
+            max_y: (h - 1) as f64,
+        }
+    }
 }
 
 /// A texture over a rectangle of the surface, `width_m` × `height_m`, with its mip chain.
@@ -46,12 +62,7 @@ impl Texture {
     /// Build from a base level; the chain is made by 2×2 box filtering.
     pub fn from_rgb(w: usize, h: usize, rgb: Vec<[u8; 3]>, texels_per_m: f64) -> Self {
         assert_eq!(rgb.len(), w * h, "texture buffer does not match its size");
-        let mut levels = vec![Level {
-            w,
-            h,
-            rgb,
-            texels_per_m,
-        }];
+        let mut levels = vec![Level::new(w, h, rgb, texels_per_m)];
         while let Some(last) = levels.last() {
             if last.w <= 1 && last.h <= 1 {
                 break;
@@ -77,12 +88,7 @@ impl Texture {
                 }
             }
             let texels_per_m = texels_per_m / (1u64 << levels.len()) as f64;
-            levels.push(Level {
-                w: nw,
-                h: nh,
-                rgb: out,
-                texels_per_m,
-            });
+            levels.push(Level::new(nw, nh, out, texels_per_m));
         }
         Self {
             levels,
@@ -119,14 +125,22 @@ impl Texture {
     fn bilinear(&self, level: usize, s_m: f64, t_m: f64) -> [f32; 3] {
         let lv = &self.levels[level];
         let scale = lv.texels_per_m;
-        let x = (s_m * scale - 0.5).clamp(0.0, (lv.w - 1) as f64);
-        let y = (t_m * scale - 0.5).clamp(0.0, (lv.h - 1) as f64);
-        // Clamped to ≥ 0 above: truncation is the floor.
-        let (x0, y0) = (x as usize, y as usize);
-        let (x1, y1) = ((x0 + 1).min(lv.w - 1), (y0 + 1).min(lv.h - 1));
+        let x = (s_m * scale - 0.5).clamp(0.0, lv.max_x);
+        let y = (t_m * scale - 0.5).clamp(0.0, lv.max_y);
+        // In [0, size − 1] after the clamp, so truncation to i32 is the floor.
+        let (x0, y0) = (x as i32, y as i32);
         let (fx, fy) = ((x - x0 as f64) as f32, (y - y0 as f64) as f32);
-        let p = |xx: usize, yy: usize| lv.rgb[yy * lv.w + xx];
-        let (p00, p10, p01, p11) = (p(x0, y0), p(x1, y0), p(x0, y1), p(x1, y1));
+        let (x0, y0) = (x0 as usize, y0 as usize);
+        // Offsets to the right and lower neighbours (0 on the last column / row).
+        let dx = usize::from(x0 + 1 < lv.w);
+        let dy = if y0 + 1 < lv.h { lv.w } else { 0 };
+        let i = y0 * lv.w + x0;
+        let (p00, p10, p01, p11) = (
+            lv.rgb[i],
+            lv.rgb[i + dx],
+            lv.rgb[i + dy],
+            lv.rgb[i + dy + dx],
+        );
         let mut out = [0f32; 3];
         for c in 0..3 {
             let top = p00[c] as f32 + (p10[c] as f32 - p00[c] as f32) * fx;
