@@ -126,6 +126,8 @@ fn weights() -> Option<PathBuf> {
 
 fn bench<M: Measurement>(c: &mut Criterion<M>, clock: &str) {
     opencv::core::set_num_threads(1).expect("OpenCV thread count");
+    // As the `vsgrasp` binary does at start-up.
+    vsgrasp::allocator::keep_freed_memory();
     let k = Intrinsics::d415_640x480();
     let depth = scene(&k);
 

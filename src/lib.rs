@@ -4,6 +4,7 @@
 //! last valid depth frame. The controller talks only to `hal`'s traits.
 #![allow(non_snake_case)]
 
+pub mod allocator;
 pub mod batch;
 pub mod calibrate_cli;
 pub mod command;

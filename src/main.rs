@@ -40,6 +40,7 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    vsgrasp::allocator::keep_freed_memory();
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
         .with_writer(std::io::stderr)
