@@ -281,12 +281,13 @@ fn cast(
     best
 }
 
-fn shade(scene: &Scene, hit: &Hit, footprint_m: f64, gain: f32) -> [f32; 3] {
-    let albedo = match hit.texture {
-        Some((obj, face)) => {
-            scene.objects[obj].object.faces[face].sample(hit.s_m, hit.t_m, footprint_m)
-        }
-        None => scene.table.texture.sample(hit.s_m, hit.t_m, footprint_m),
+/// `footprint_m` is `None` for a table pixel known to cover at most one texel.
+fn shade(scene: &Scene, hit: &Hit, footprint_m: Option<f64>, gain: f32) -> [f32; 3] {
+    let (s, t) = (hit.s_m, hit.t_m);
+    let albedo = match (hit.texture, footprint_m) {
+        (Some((obj, face)), Some(f)) => scene.objects[obj].object.faces[face].sample(s, t, f),
+        (None, Some(f)) => scene.table.texture.sample(s, t, f),
+        (_, None) => scene.table.texture.sample_base_level(s, t),
     };
     let lambert = hit.world_normal.dot(&scene.light_dir).max(0.0) as f32;
     let k = (scene.ambient + scene.diffuse * lambert) * gain;
@@ -319,16 +320,26 @@ pub fn render(
         })
         .collect();
     let inv_f = 1.0 / intr.fx_px.min(intr.fy_px);
+    // On the table plane the footprint below is t·|d|·f⁻¹ / cos = t²·|d|²·f⁻¹ / |h − z_cam|
+    // (cos = |d_z| / |d|, t = (h − z_cam) / d_z), or less where cos is clamped. A table pixel
+    // whose t²·|d|² times this factor is clearly below one texel reads the base level without
+    // the exact footprint's square root and two divisions; the result is the same.
+    let table_gap_m = (scene.table.height_m - world_origin.z).abs();
+    let table_texels_per_t2 = inv_f * scene.table.texture.texels_per_m() / table_gap_m;
     // `ray` is (x, y) of the pixel ray of (u, v), `intr.pixel_ray(u, v)`.
     let sample = |u: f64, v: f64, ray: (f64, f64)| -> (Option<Hit>, [f32; 3]) {
         let dir = Vector3::new(ray.0, ray.1, 1.0);
         let world_dir = world_R_cam * dir;
         match cast(scene, &prepared, &world_origin, &dir, &world_dir, (u, v)) {
             Some(hit) => {
-                let len = world_dir.norm();
-                let cos_inc = (hit.world_normal.dot(&world_dir).abs() / len).max(0.15);
-                // Pixel footprint on the surface: ray length per pixel over the incidence.
-                let footprint = hit.t * len * inv_f / cos_inc;
+                let within_a_texel = hit.texture.is_none()
+                    && hit.t * hit.t * world_dir.norm_squared() * table_texels_per_t2 <= 1.0 - 1e-9;
+                let footprint = (!within_a_texel).then(|| {
+                    let len = world_dir.norm();
+                    let cos_inc = (hit.world_normal.dot(&world_dir).abs() / len).max(0.15);
+                    // Pixel footprint on the surface: ray length per pixel over the incidence.
+                    hit.t * len * inv_f / cos_inc
+                });
                 let c = shade(scene, &hit, footprint, opts.brightness_gain);
                 (Some(hit), c)
             }

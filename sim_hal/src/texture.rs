@@ -122,6 +122,16 @@ impl Texture {
         ]
     }
 
+    /// What [`Texture::sample`] returns for a footprint of at most one texel.
+    pub fn sample_base_level(&self, s_m: f64, t_m: f64) -> [f32; 3] {
+        self.bilinear(0, s_m, t_m)
+    }
+
+    /// Texels per metre of the base level.
+    pub fn texels_per_m(&self) -> f64 {
+        self.texels_per_m
+    }
+
     fn bilinear(&self, level: usize, s_m: f64, t_m: f64) -> [f32; 3] {
         let lv = &self.levels[level];
         let scale = lv.texels_per_m;
