@@ -40,11 +40,12 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    vsgrasp::allocator::keep_freed_memory();
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
         .with_writer(std::io::stderr)
         .init();
+    // After the subscriber, so that a refusal is logged.
+    vsgrasp::allocator::keep_freed_memory();
     let cli = Cli::parse();
     let result = match &cli.command {
         Command::Sim(args) => sim_cli::run(args),
