@@ -431,16 +431,12 @@ fn bias_activation(t: &mut Tensor, bias: &[f32], relu: bool) {
 /// correlation over the same input windows. So one im2col of the windows `x[q − a, q − b]`
 /// and one GEMM with all s² phases stacked as rows give every output, which is then scattered
 /// to `o = q s + r − pad` (bias, ReLU).
-///
-/// After each tile of rows, `rows_done(out, n)` is told that output rows `0..n` are final, so
-/// a following layer can consume them while they are still in cache.
 fn conv2d_transpose_same(
     x: &Tensor,
     layer: &ConvT,
     cols: &mut Vec<f32>,
     stacked: &mut Vec<f32>,
     out: &mut Tensor,
-    mut rows_done: impl FnMut(&Tensor, usize),
 ) {
     let (s, k, j) = (layer.s, layer.k, layer.j);
     let (ho, wo) = (x.h * s, x.w * s);
@@ -510,7 +506,6 @@ fn conv2d_transpose_same(
                 }
             }
         }
-        rows_done(out, (ty1 * s).saturating_sub(pad_y).min(ho));
         ty0 = ty1;
     }
 }
@@ -631,8 +626,8 @@ impl GgCnn {
         conv2d_same(a0, &self.conv1, true, phases, cols, a1);
         conv2d_same(a1, &self.conv2, true, phases, cols, a2);
         conv2d_same(a2, &self.conv3, true, phases, cols, a3);
-        conv2d_transpose_same(a3, &self.convt1, cols, ph, a4, |_, _| {});
-        conv2d_transpose_same(a4, &self.convt2, cols, ph, a5, |_, _| {});
+        conv2d_transpose_same(a3, &self.convt1, cols, ph, a4);
+        conv2d_transpose_same(a4, &self.convt2, cols, ph, a5);
         // The heads run on each band of convt3's output (in a6) while it is in cache (into a1).
         let mut raw = [&mut raw.pos, &mut raw.cos, &mut raw.sin, &mut raw.width];
         for dst in raw.iter_mut() {
@@ -949,11 +944,7 @@ mod tests {
             let (x, hwoi, layer) = random_convt(cin, cout, k, s, (h, w), 4);
             let bias = &layer.b;
             let (mut cols, mut ph, mut out) = (Vec::new(), Vec::new(), Tensor::default());
-            let mut reported = Vec::new();
-            conv2d_transpose_same(&x, &layer, &mut cols, &mut ph, &mut out, |_, n| {
-                reported.push(n)
-            });
-            assert_eq!(reported.last(), Some(&(h * s)), "all rows reported final");
+            conv2d_transpose_same(&x, &layer, &mut cols, &mut ph, &mut out);
             let want = scatter_convt(&x, &hwoi, bias, cout, k, s);
             assert_eq!((out.h, out.w), (want.h, want.w));
             assert!(max_abs_diff(&out.data, &want.data) < 1e-5, "k{k} s{s}");
