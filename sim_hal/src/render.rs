@@ -281,13 +281,15 @@ fn cast(
     best
 }
 
-/// `footprint_m` is `None` for a table pixel known to cover at most one texel.
+/// `footprint_m` is `None` for a pixel known to cover at most one texel.
 fn shade(scene: &Scene, hit: &Hit, footprint_m: Option<f64>, gain: f32) -> [f32; 3] {
-    let (s, t) = (hit.s_m, hit.t_m);
-    let albedo = match (hit.texture, footprint_m) {
-        (Some((obj, face)), Some(f)) => scene.objects[obj].object.faces[face].sample(s, t, f),
-        (None, Some(f)) => scene.table.texture.sample(s, t, f),
-        (_, None) => scene.table.texture.sample_base_level(s, t),
+    let texture = match hit.texture {
+        Some((obj, face)) => &scene.objects[obj].object.faces[face],
+        None => &scene.table.texture,
+    };
+    let albedo = match footprint_m {
+        Some(f) => texture.sample(hit.s_m, hit.t_m, f),
+        None => texture.sample_base_level(hit.s_m, hit.t_m),
     };
     let lambert = hit.world_normal.dot(&scene.light_dir).max(0.0) as f32;
     let k = (scene.ambient + scene.diffuse * lambert) * gain;
@@ -323,7 +325,8 @@ pub fn render(
     // On the table plane the footprint below is t·|d|·f⁻¹ / cos = t²·|d|²·f⁻¹ / |h − z_cam|
     // (cos = |d_z| / |d|, t = (h − z_cam) / d_z), or less where cos is clamped. A table pixel
     // whose t²·|d|² times this factor is clearly below one texel reads the base level without
-    // the exact footprint's square root and two divisions; the result is the same.
+    // the exact footprint's square root and two divisions; the result is the same. (A camera
+    // on the plane makes the factor infinite or NaN: no shortcut.)
     let table_gap_m = (scene.table.height_m - world_origin.z).abs();
     let table_texels_per_t2 = inv_f * scene.table.texture.texels_per_m() / table_gap_m;
     // `ray` is (x, y) of the pixel ray of (u, v), `intr.pixel_ray(u, v)`.

@@ -54,8 +54,8 @@ impl Level {
 /// A texture over a rectangle of the surface, `width_m` × `height_m`, with its mip chain.
 #[derive(Debug, Clone)]
 pub struct Texture {
+    /// The mip chain, base level first; never empty.
     levels: Vec<Level>,
-    texels_per_m: f64,
 }
 
 impl Texture {
@@ -90,17 +90,14 @@ impl Texture {
             let texels_per_m = texels_per_m / (1u64 << levels.len()) as f64;
             levels.push(Level::new(nw, nh, out, texels_per_m));
         }
-        Self {
-            levels,
-            texels_per_m,
-        }
+        Self { levels }
     }
 
     /// Trilinear sample at surface coordinates `(s_m, t_m)` from the texture's top-left corner,
     /// for a pixel whose footprint on the surface is `footprint_m` wide. Returns linear RGB in
     /// [0, 1].
     pub fn sample(&self, s_m: f64, t_m: f64, footprint_m: f64) -> [f32; 3] {
-        let texels = (footprint_m * self.texels_per_m).max(1.0);
+        let texels = (footprint_m * self.texels_per_m()).max(1.0);
         // A footprint of at most one texel reads the base level: log2(1) = 0 without libm.
         let lod = if texels == 1.0 {
             0.0
@@ -129,7 +126,7 @@ impl Texture {
 
     /// Texels per metre of the base level.
     pub fn texels_per_m(&self) -> f64 {
-        self.texels_per_m
+        self.levels[0].texels_per_m
     }
 
     fn bilinear(&self, level: usize, s_m: f64, t_m: f64) -> [f32; 3] {
