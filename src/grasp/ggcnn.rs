@@ -9,14 +9,15 @@
 //! same input windows, so all phases run as one GEMM with the phases stacked as rows (no
 //! multiply by inserted zeros, one im2col per layer). The last one, 0.83 of the network's
 //! 1.05 GFLOP, runs its phases with Winograd's F(2×2, 3×3) instead (`winograd.rs`), handing
-//! its output over band by band; the 2×2 heads read each band's planes in place, one GEMM per
-//! tap, while it is in cache.
+//! its output over band by band, channels-last; the 2×2 heads (`heads.rs`) take each band while
+//! it is in cache.
 //!
 //! Weights come from a safetensors file in the layout of the Keras HDF5 file (names
 //! `<layer>/<layer>/kernel` and `.../bias`, kernels H,W,in,out for convolutions and H,W,out,in
 //! for transposed convolutions); `docs/ggcnn.md` describes it and `tools/ggcnn_to_safetensors.py`
 //! writes it from the published Keras or PyTorch files.
 
+use super::heads::{Heads, HeadsScratch};
 use super::postprocess::{postprocess, PostprocessConfig};
 use super::preprocess::{preprocess, PreprocessConfig, Preprocessed};
 use super::winograd::{WinogradConvT, WinogradScratch};
@@ -92,14 +93,14 @@ pub struct GgCnn {
     convt1: ConvT,
     convt2: ConvT,
     convt3: WinogradConvT,
-    /// The four 2×2 heads stacked as one 4-output convolution: pos, cos, sin, width.
-    heads: Conv,
+    heads: Heads,
     /// Polyphase planes of a strided convolution's padded input.
     phases: Vec<f32>,
     cols: Vec<f32>,
     stacked: Vec<f32>,
-    acts: [Tensor; 7],
+    acts: [Tensor; 6],
     winograd: WinogradScratch,
+    heads_scratch: HeadsScratch,
 }
 
 /// The 10 layers: (name, kind, filters, kernel, stride) from the published architecture.
@@ -342,77 +343,6 @@ fn conv2d_same(
     bias_activation(out, &conv.b, relu);
 }
 
-/// Sets a tensor's shape and zeroes it.
-fn alloc_zeroed(t: &mut Tensor, c: usize, h: usize, w: usize) {
-    t.c = c;
-    t.h = h;
-    t.w = w;
-    t.data.clear();
-    t.data.resize(c * h * w, 0.0);
-}
-
-/// Stride-1 convolution whose 'same' padding is all at the end (the 2×2 heads): no im2col.
-/// Tap (kh, kw) adds `W_tap · x` with x read in place, shifted by `kh·w + kw` — one GEMM per
-/// tap over the flattened planes. Outputs whose window runs off the bottom are simply not
-/// reached (the zero padding); those whose window runs off the right edge would read the next
-/// row's first pixels, so that wrapped contribution is subtracted again.
-///
-/// Computes the output rows `rows` only, adding into `out` (already shaped, those rows zero);
-/// reads input rows `rows.start ..= rows.end` (the last only if it exists).
-fn conv2d_same_s1_tail_padded_rows(
-    x: &Tensor,
-    conv: &Conv,
-    out: &mut Tensor,
-    rows: std::ops::Range<usize>,
-) {
-    let (k, cin, cout) = (conv.k, conv.cin, conv.cout);
-    let hw = x.h * x.w;
-    let kk = k * k;
-    let p0 = rows.start * x.w;
-    for kh in 0..k {
-        for kw in 0..k {
-            let shift = kh * x.w + kw;
-            let p1 = (rows.end * x.w).min(hw.saturating_sub(shift));
-            if p1 <= p0 {
-                continue;
-            }
-            let n = p1 - p0;
-            // Cᵀ[p, co] += Σ_ci x[ci, p + shift] · W[co, ci, kh, kw], the long side down the kernel.
-            sgemm(
-                (n, cout, cin),
-                (&mut out.data[p0..], Strides::cols_of(hw)),
-                true,
-                (&x.data[p0 + shift..], Strides::cols_of(hw)),
-                (
-                    &conv.w[kh * k + kw..],
-                    Strides {
-                        row: kk,
-                        col: cin * kk,
-                    },
-                ),
-            );
-            // Undo the wrap: outputs with x + kw ≥ w that the GEMM reached.
-            for y in rows.clone() {
-                for xo in x.w.saturating_sub(kw)..x.w {
-                    let p = y * x.w + xo;
-                    if p + shift >= hw {
-                        continue;
-                    }
-                    for co in 0..cout {
-                        let wrap: f32 = (0..cin)
-                            .map(|ci| {
-                                conv.w[(co * cin + ci) * kk + kh * k + kw]
-                                    * x.data[ci * hw + p + shift]
-                            })
-                            .sum();
-                        out.data[co * hw + p] -= wrap;
-                    }
-                }
-            }
-        }
-    }
-}
-
 /// Adds the per-channel bias and applies ReLU if asked.
 fn bias_activation(t: &mut Tensor, bias: &[f32], relu: bool) {
     let plane = t.h * t.w;
@@ -559,11 +489,11 @@ impl GgCnn {
             })
         };
         let mut head_w = Vec::with_capacity(4 * HEAD_CIN * HEAD_K * HEAD_K);
-        let mut head_b = Vec::with_capacity(4);
-        for name in HEADS {
+        let mut head_b = [0.0; HEADS.len()];
+        for (name, b) in HEADS.into_iter().zip(&mut head_b) {
             let hwio = read_tensor(&st, &kernel(name), &[HEAD_K, HEAD_K, HEAD_CIN, 1])?;
             head_w.extend(conv_from_hwio(&hwio, HEAD_CIN, 1, HEAD_K));
-            head_b.extend(read_tensor(&st, &bias(name), &[1])?);
+            *b = read_tensor(&st, &bias(name), &[1])?[0];
         }
         Ok(Self {
             conv1: conv(CONV_LAYERS[0])?,
@@ -575,19 +505,13 @@ impl GgCnn {
                 let t = convt(CONVT_LAYERS[2])?;
                 WinogradConvT::from_stacked(&t.w, t.cin, t.cout, t.k, t.s, &t.b)
             },
-            heads: Conv {
-                cin: HEAD_CIN,
-                cout: 4,
-                k: HEAD_K,
-                s: 1,
-                w: head_w,
-                b: head_b,
-            },
+            heads: Heads::new(&head_w, HEAD_CIN, head_b),
             phases: Vec::new(),
             cols: Vec::new(),
             stacked: Vec::new(),
             acts: Default::default(),
             winograd: WinogradScratch::default(),
+            heads_scratch: HeadsScratch::default(),
         })
     }
 
@@ -615,7 +539,7 @@ impl GgCnn {
                 i % INPUT_SIZE
             )));
         }
-        let [a0, a1, a2, a3, a4, a5, a6] = &mut self.acts;
+        let [a0, a1, a2, a3, a4, a5] = &mut self.acts;
         a0.c = 1;
         a0.h = INPUT_SIZE;
         a0.w = INPUT_SIZE;
@@ -628,31 +552,16 @@ impl GgCnn {
         conv2d_same(a2, &self.conv3, true, phases, cols, a3);
         conv2d_transpose_same(a3, &self.convt1, cols, ph, a4);
         conv2d_transpose_same(a4, &self.convt2, cols, ph, a5);
-        // The heads run on each band of convt3's output (in a6) while it is in cache (into a1).
+        // The heads run on each band of convt3's output while it is in cache.
         let mut raw = [&mut raw.pos, &mut raw.cos, &mut raw.sin, &mut raw.width];
         for dst in raw.iter_mut() {
             dst.clear();
             dst.resize(INPUT_SIZE * INPUT_SIZE, 0.0);
         }
-        let heads = &self.heads;
-        self.convt3
-            .run(a5, &mut self.winograd, a6, |band, y0, last| {
-                // Band row r is output row y0 + r − 1; the heads need rows r and r + 1.
-                let n = band.h - 1;
-                let rows = usize::from(y0 == 0)..if last { n + 1 } else { n };
-                alloc_zeroed(a1, heads.cout, band.h, band.w);
-                conv2d_same_s1_tail_padded_rows(band, heads, a1, rows.clone());
-                let plane = band.h * band.w;
-                for (i, dst) in raw.iter_mut().enumerate() {
-                    for r in rows.clone() {
-                        let y = y0 + r - 1;
-                        let src = &a1.data[i * plane + r * band.w..][..band.w];
-                        for (d, v) in dst[y * INPUT_SIZE..][..INPUT_SIZE].iter_mut().zip(src) {
-                            *d = v + heads.b[i];
-                        }
-                    }
-                }
-            });
+        let (heads, hs) = (&self.heads, &mut self.heads_scratch);
+        self.convt3.run(a5, &mut self.winograd, |rows, y0, last| {
+            heads.band(rows, INPUT_SIZE, (y0, last), hs, &mut raw);
+        });
         Ok(())
     }
 }
@@ -862,47 +771,50 @@ mod tests {
         }
     }
 
-    /// The whole output of [`conv2d_same_s1_tail_padded_rows`] at once.
-    fn conv2d_same_s1_tail_padded(x: &Tensor, conv: &Conv, out: &mut Tensor) {
-        alloc_zeroed(out, conv.cout, x.h, x.w);
-        conv2d_same_s1_tail_padded_rows(x, conv, out, 0..x.h);
-    }
-
     #[test]
-    fn in_place_stride1_conv_matches_direct_convolution() {
-        for &(cin, cout, h, w) in &[(32, 4, 9, 11), (3, 9, 5, 4), (1, 1, 1, 3)] {
-            let k = 2;
-            assert_eq!(tf_same_padding(h, k, 1), (h, 0));
+    fn banded_heads_match_direct_convolution() {
+        // GG-CNN's heads (32 → 4, 2×2, stride 1) on a small map, handed over in uneven bands.
+        for &(cin, h, w, bands) in &[
+            (32, 9, 11, &[2, 3, 4][..]),
+            (3, 5, 4, &[5]),
+            (1, 3, 1, &[1, 1, 1]),
+        ] {
             let x = Tensor {
                 c: cin,
                 h,
                 w,
                 data: pseudo_random(cin * h * w, 7),
             };
-            let hwio = pseudo_random(k * k * cin * cout, 8);
-            let conv = Conv {
-                cin,
-                cout,
-                k,
-                s: 1,
-                w: conv_from_hwio(&hwio, cin, cout, k),
-                b: vec![0.0; cout],
-            };
-            let mut out = Tensor::default();
-            conv2d_same_s1_tail_padded(&x, &conv, &mut out);
-            let want = direct_conv(&x, &hwio, &vec![0.0; cout], cout, k, 1);
-            assert_eq!((out.c, out.h, out.w), (want.c, want.h, want.w));
-            assert!(max_abs_diff(&out.data, &want.data) < 1e-5, "{cin}x{h}x{w}");
-            // Band by band, as the heads run on convt3's tiles.
-            let mut banded = Tensor::default();
-            alloc_zeroed(&mut banded, cout, h, w);
-            for rows in [0..h / 2, h / 2..h] {
-                conv2d_same_s1_tail_padded_rows(&x, &conv, &mut banded, rows);
+            let hwio = pseudo_random(2 * 2 * cin * HEADS.len(), 8);
+            let bias = pseudo_random(HEADS.len(), 9);
+            let want = direct_conv(&x, &hwio, &bias, HEADS.len(), 2, 1);
+            let w_oikk: Vec<f32> = (0..HEADS.len())
+                .flat_map(|h| {
+                    let one: Vec<f32> = hwio.iter().skip(h).step_by(HEADS.len()).copied().collect();
+                    conv_from_hwio(&one, cin, 1, 2)
+                })
+                .collect();
+            let heads = Heads::new(&w_oikk, cin, std::array::from_fn(|i| bias[i]));
+            let mut planes: [Vec<f32>; 4] = Default::default();
+            for p in &mut planes {
+                p.resize(h * w, f32::NAN);
             }
-            assert!(
-                max_abs_diff(&banded.data, &want.data) < 1e-5,
-                "banded {cin}x{h}x{w}"
-            );
+            let [a, b, c, d] = &mut planes;
+            let mut out = [a, b, c, d];
+            let mut scratch = HeadsScratch::default();
+            let mut y0 = 0;
+            for &n in bands {
+                let mut rows = Vec::new();
+                for y in y0..y0 + n {
+                    for col in 0..w {
+                        rows.extend((0..cin).map(|ci| x.data[(ci * h + y) * w + col]));
+                    }
+                }
+                heads.band(&rows, w, (y0, y0 + n == h), &mut scratch, &mut out);
+                y0 += n;
+            }
+            let got: Vec<f32> = planes.concat();
+            assert!(max_abs_diff(&got, &want.data) < 1e-5, "{cin}x{h}x{w}");
         }
     }
 
@@ -963,24 +875,15 @@ mod tests {
             let (ho, wo) = (want.h, want.w);
             let mut got = vec![f32::NAN; cout * ho * wo];
             let (mut next, mut finished) = (0, false);
-            let (mut scratch, mut band) = (WinogradScratch::default(), Tensor::default());
-            layer.run(&x, &mut scratch, &mut band, |b, y0, last| {
+            let mut scratch = WinogradScratch::default();
+            layer.run(&x, &mut scratch, |rows, y0, last| {
                 assert!(!finished && y0 == next, "bands in order, each once");
-                let plane = b.h * b.w;
-                for co in 0..cout {
-                    let row0 = &b.data[co * plane..][..wo];
-                    if y0 == 0 {
-                        assert!(row0.iter().all(|&v| v == 0.0), "zero row above the image");
-                    } else {
-                        let prev = &got[(co * ho + y0 - 1) * wo..][..wo];
-                        assert_eq!(row0, prev, "row 0 carries the previous band's last row");
-                    }
-                    for r in 1..b.h {
-                        got[(co * ho + y0 + r - 1) * wo..][..wo]
-                            .copy_from_slice(&b.data[co * plane + r * wo..][..wo]);
-                    }
+                let n = rows.len() / (wo * cout);
+                for (i, v) in rows.iter().enumerate() {
+                    let (p, co) = (i / cout, i % cout);
+                    got[(co * ho + y0 + p / wo) * wo + p % wo] = *v;
                 }
-                next = y0 + b.h - 1;
+                next = y0 + n;
                 finished = last;
             });
             assert!(

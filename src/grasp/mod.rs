@@ -12,6 +12,7 @@
 pub mod antipodal;
 pub mod cli;
 pub mod ggcnn;
+mod heads;
 pub mod postprocess;
 pub mod preprocess;
 pub mod tracker;

@@ -10,9 +10,9 @@
 //! the multiply count drops 2.25× and the transforms are a few additions per value.
 //!
 //! Each tile's 2×2 outputs of every phase go (bias, ReLU) to their sub-pixel positions in a
-//! channels-last band of one tile row (contiguous per phase), which is then turned planar and
-//! handed to the caller while it is in cache: the whole 300×300×32 map (11.5 MB) is never
-//! written, the heads consume it band by band.
+//! channels-last band of one tile row (contiguous per phase), handed to the caller while it is
+//! in cache: the whole 300×300×32 map (11.5 MB) is never written, the heads consume it band by
+//! band.
 
 use super::ggcnn::{sgemm, tf_same_padding, Strides, Tensor};
 
@@ -48,8 +48,6 @@ pub(super) struct WinogradScratch {
     y: Vec<f32>,
     /// One tile row's outputs, channels-last `[row][x][out]`.
     band: Vec<f32>,
-    /// The band's last row, planar, carried to the next band.
-    carry: Vec<f32>,
 }
 
 /// `G g Gᵀ` with `G = [[1, 0, 0], [½, ½, ½], [½, −½, ½], [0, 0, 1]]` (in f64, rounded once).
@@ -122,16 +120,14 @@ impl WinogradConvT {
 
     /// Runs the layer (bias and ReLU included) on `x`: output `h·s × w·s` with TensorFlow
     /// 'same' padding, handed over band by band so that it never leaves the cache (the whole
-    /// 300×300×32 map is 11.5 MB). For each tile row the new output rows `y0 .. y0 + n` go to
-    /// `band` rows `1 ..= n`, row 0 holding output row `y0 − 1` (zeros when `y0 = 0`), so a
-    /// following 2-row kernel sees every pair of rows; then `emit(band, y0, last)` is called,
-    /// `last` on the final band.
+    /// 300×300×32 map is 11.5 MB). For each tile row, `emit(rows, y0, last)` gets the new
+    /// output rows `y0 .. y0 + n` channels-last (`rows[(r·w·s + x)·cout + out]`, output row
+    /// `y0 + r`), in order, `last` on the final band.
     pub(super) fn run(
         &self,
         x: &Tensor,
         scratch: &mut WinogradScratch,
-        band: &mut Tensor,
-        mut emit: impl FnMut(&Tensor, usize, bool),
+        mut emit: impl FnMut(&[f32], usize, bool),
     ) {
         let (cin, cout, s) = (self.cin, self.cout, self.s);
         let (h, w) = (x.h, x.w);
@@ -139,11 +135,6 @@ impl WinogradConvT {
         let (ho, wo) = (h * s, w * s);
         let pad_y = tf_same_padding(ho, self.k, s).1;
         let pad_x = tf_same_padding(wo, self.k, s).1;
-        band.c = cout;
-        band.w = wo;
-        band.h = 1;
-        band.data.clear();
-        band.data.resize(cout * wo, 0.0);
         let x = &x.data;
         // Output o = q s + r − pad: the q range that reaches [0, len) in some phase r.
         let q_range = |len: usize, pad: usize| {
@@ -215,36 +206,15 @@ impl WinogradConvT {
                     }
                 }
             }
-            // Carry the last row to band row 0, then the new rows channels-last → planar.
             let base = (qy0 + 2 * ty) * s;
             let r_lo = pad_y.saturating_sub(base).min(band_rows);
             let r_hi = (ho + pad_y).saturating_sub(base).min(band_rows);
             if r_hi <= r_lo {
                 continue;
             }
-            let (y0, n) = (base + r_lo - pad_y, r_hi - r_lo);
-            let prev = band.h;
-            scratch.carry.clear();
-            for co in 0..cout {
-                let plane = &band.data[co * prev * wo..][..prev * wo];
-                scratch.carry.extend_from_slice(&plane[(prev - 1) * wo..]);
-            }
-            band.h = n + 1;
-            band.data.resize(cout * band.h * wo, 0.0);
-            let plane = band.h * wo;
-            for co in 0..cout {
-                band.data[co * plane..][..wo].copy_from_slice(&scratch.carry[co * wo..][..wo]);
-            }
-            for (i, r) in (r_lo..r_hi).enumerate() {
-                let src_row = &scratch.band[r * wo * cout..][..wo * cout];
-                for co in 0..cout {
-                    let dst = &mut band.data[co * plane + (i + 1) * wo..][..wo];
-                    for (o, px) in dst.iter_mut().zip(src_row.chunks_exact(cout)) {
-                        *o = px[co];
-                    }
-                }
-            }
-            emit(band, y0, y0 + n == ho);
+            let y0 = base + r_lo - pad_y;
+            let rows = &scratch.band[r_lo * wo * cout..r_hi * wo * cout];
+            emit(rows, y0, y0 + r_hi - r_lo == ho);
         }
     }
 }
