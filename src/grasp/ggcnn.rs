@@ -8,7 +8,7 @@
 //! stride² sub-pixel phases, each an ordinary stride-1 correlation with a sub-kernel over the
 //! same input windows, so all phases run as one GEMM with the phases stacked as rows (no
 //! multiply by inserted zeros, one im2col per layer). The last one, 0.83 of the network's
-//! 1.05 GFLOP, runs its phases with Winograd's F(2×2, 3×3) instead (`winograd.rs`), handing
+//! 1.05 GFLOP, runs its phases with Winograd's F(4×4, 3×3) instead (`winograd.rs`), handing
 //! its output over band by band, channels-last; the 2×2 heads (`heads.rs`) take each band while
 //! it is in cache.
 //!
@@ -890,7 +890,11 @@ mod tests {
                 finished && next == ho,
                 "every row handed over, the last band marked"
             );
-            assert!(max_abs_diff(&got, &want.data) < 1e-5, "k{k} s{s} {h}x{w}");
+            // F(4, 3)'s transforms scale values by up to 10 each way: f32 rounding relative to
+            // the outputs' size (here up to ~14; 2.6e-6 of it measured on the first case).
+            let scale = want.data.iter().fold(1.0f32, |a, v| a.max(v.abs()));
+            let err = max_abs_diff(&got, &want.data);
+            assert!(err < 1e-5 * scale, "k{k} s{s} {h}x{w}: {err} of {scale}");
         }
     }
 

@@ -1,24 +1,28 @@
 //! GG-CNN's last transposed convolution (16 → 32 channels, 9×9 kernel, stride 3, 300×300
-//! output: 0.83 of the network's 1.05 GFLOP) with Winograd's minimal filtering F(2×2, 3×3)
+//! output: 0.83 of the network's 1.05 GFLOP) with Winograd's minimal filtering F(4×4, 3×3)
 //! (Lavin & Gray, "Fast Algorithms for Convolutional Neural Networks", CVPR 2016).
 //!
 //! Split into its s² sub-pixel phases (see `ggcnn::ConvT`), a stride-s transposed convolution
 //! whose phases have 3×3 taps is one stride-1 3×3 correlation of the input with s²·cout output
-//! channels. F(2×2, 3×3) computes each 2×2 block of that correlation from a 4×4 input tile with
-//! 16 element-wise products per channel pair instead of 36: `Y = Aᵀ [(G g Gᵀ) ⊙ (Bᵀ d B)] A`.
-//! The 16 products over all channel pairs are 16 GEMMs `[tiles × cin] · [cin × s²·cout]`, so
-//! the multiply count drops 2.25× and the transforms are a few additions per value.
+//! channels. F(4×4, 3×3) computes each 4×4 block of that correlation from a 6×6 input tile with
+//! 36 element-wise products per channel pair instead of 144: `Y = Aᵀ [(G g Gᵀ) ⊙ (Bᵀ d B)] A`.
+//! The 36 products over all channel pairs are 36 GEMMs `[tiles × cin] · [cin × s²·cout]`, so
+//! the multiply count drops 4× and the transforms are a few additions per value. (F(2×2, 3×3),
+//! 2.25× fewer, had smaller rounding; F(4×4) stays within 2×10⁻⁶ of TensorFlow on the
+//! reference cases.) The transforms run as `pulp` kernels, compiled for the CPU's widest
+//! vectors (AVX-512 here) and picked at run time.
 //!
-//! Each tile's 2×2 outputs of every phase go (bias, ReLU) to their sub-pixel positions in a
+//! Each tile's 4×4 outputs of every phase go (bias, ReLU) to their sub-pixel positions in a
 //! channels-last band of one tile row (contiguous per phase), handed to the caller while it is
 //! in cache: the whole 300×300×32 map (11.5 MB) is never written, the heads consume it band by
 //! band.
 
 use super::ggcnn::{sgemm, tf_same_padding, Strides, Tensor};
 
-/// Winograd F(2, 3) tile: 4 input samples per axis give 2 outputs of a 3-tap correlation.
-const TILE_IN: usize = 4;
+/// Winograd F(4, 3) tile: 6 input samples per axis give 4 outputs of a 3-tap correlation.
+const OUT: usize = 4;
 const TAPS: usize = 3;
+const TILE_IN: usize = OUT + TAPS - 1;
 /// Element-wise products per tile and channel pair.
 const ELEMS: usize = TILE_IN * TILE_IN;
 
@@ -30,7 +34,7 @@ pub(super) struct WinogradConvT {
     cout: usize,
     k: usize,
     s: usize,
-    /// `G g Gᵀ` for every (phase, out, in) as 16 GEMM right-hand sides `[e][in][(phase, out)]`.
+    /// `G g Gᵀ` for every (phase, out, in) as 36 GEMM right-hand sides `[e][in][(phase, out)]`.
     u: Vec<f32>,
     b: Vec<f32>,
 }
@@ -44,18 +48,21 @@ pub(super) struct WinogradScratch {
     v: Vec<f32>,
     /// One tile row of products `[e][tile][(phase, out)]`.
     m: Vec<f32>,
-    /// One tile's 2×2 outputs `[dy·2 + dx][(phase, out)]`.
+    /// One tile's 4×4 outputs `[dy·4 + dx][(phase, out)]`.
     y: Vec<f32>,
     /// One tile row's outputs, channels-last `[row][x][out]`.
     band: Vec<f32>,
 }
 
-/// `G g Gᵀ` with `G = [[1, 0, 0], [½, ½, ½], [½, −½, ½], [0, 0, 1]]` (in f64, rounded once).
+/// `G g Gᵀ` with Lavin & Gray's F(4, 3) `G` (interpolation points 0, ±1, ±2, ∞; in f64,
+/// rounded once).
 fn kernel_transform(g: &[[f64; TAPS]; TAPS]) -> [[f64; TILE_IN]; TILE_IN] {
     let gm = [
-        [1.0, 0.0, 0.0],
-        [0.5, 0.5, 0.5],
-        [0.5, -0.5, 0.5],
+        [1.0 / 4.0, 0.0, 0.0],
+        [-1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0],
+        [-1.0 / 6.0, 1.0 / 6.0, -1.0 / 6.0],
+        [1.0 / 24.0, 1.0 / 12.0, 1.0 / 6.0],
+        [1.0 / 24.0, -1.0 / 12.0, 1.0 / 6.0],
         [0.0, 0.0, 1.0],
     ];
     let mut u = [[0.0; TILE_IN]; TILE_IN];
@@ -86,7 +93,7 @@ impl WinogradConvT {
         assert_eq!(
             k.div_ceil(s),
             TAPS,
-            "Winograd F(2,3) needs 3×3 taps per phase"
+            "Winograd F(4,3) needs 3×3 taps per phase"
         );
         let m = s * s * cout;
         let kdim = cin * TAPS * TAPS;
@@ -143,9 +150,9 @@ impl WinogradConvT {
         };
         let (qy0, qy1) = q_range(ho, pad_y);
         let (qx0, qx1) = q_range(wo, pad_x);
-        let (ty_n, tx_n) = ((qy1 - qy0).div_ceil(2), (qx1 - qx0).div_ceil(2));
+        let (ty_n, tx_n) = ((qy1 - qy0).div_ceil(OUT), (qx1 - qx0).div_ceil(OUT));
         // Correlation input X'[y'][x'] = x[y' + q0 − 2][x' + q0 − 2], zero outside.
-        let (xh, xw) = (2 * ty_n + 2, 2 * tx_n + 2);
+        let (xh, xw) = (OUT * ty_n + TAPS - 1, OUT * tx_n + TAPS - 1);
         let xs = &mut scratch.x;
         xs.clear();
         xs.resize(xh * xw * cin, 0.0);
@@ -165,13 +172,22 @@ impl WinogradConvT {
         let m = s * s * cout;
         scratch.v.resize(ELEMS * tx_n * cin, 0.0);
         scratch.m.resize(ELEMS * tx_n * m, 0.0);
-        scratch.y.resize(4 * m, 0.0);
+        scratch.y.resize(OUT * OUT * m, 0.0);
         // One tile row's outputs, channels-last: band row r = dy·s + ry is output row
-        // (qy0 + 2ty)·s + r − pad_y.
-        let band_rows = 2 * s;
+        // (qy0 + OUT·ty)·s + r − pad_y.
+        let band_rows = OUT * s;
         scratch.band.resize(band_rows * wo * cout, 0.0);
+        // The transforms are compiled for the best vector instructions the CPU has.
+        let arch = pulp::Arch::new();
         for ty in 0..ty_n {
-            input_transform(xs, xw, cin, ty, tx_n, &mut scratch.v);
+            arch.dispatch(InputTiles {
+                xs,
+                xw,
+                cin,
+                ty,
+                tx_n,
+                v: &mut scratch.v,
+            });
             // mm[e][t][m] = Σ_in v[e][t][in] · u[e][in][m], the output channels (contiguous in
             // u and mm) as the GEMM's long side.
             for e in 0..ELEMS {
@@ -189,24 +205,18 @@ impl WinogradConvT {
                     ),
                 );
             }
-            for tx in 0..tx_n {
-                output_transform(&scratch.m, tx_n, tx, m, &mut scratch.y);
-                for (d, yd) in scratch.y.chunks_exact(m).enumerate() {
-                    let qx = qx0 + 2 * tx + d % 2;
-                    for (p, yp) in yd.chunks_exact(cout).enumerate() {
-                        let Some(ox) = (qx * s + p % s).checked_sub(pad_x).filter(|&o| o < wo)
-                        else {
-                            continue;
-                        };
-                        let r = (d / 2) * s + p / s;
-                        let dst = &mut scratch.band[(r * wo + ox) * cout..][..cout];
-                        for ((o, v), b) in dst.iter_mut().zip(yp).zip(&self.b) {
-                            *o = (v + b).max(0.0);
-                        }
-                    }
-                }
-            }
-            let base = (qy0 + 2 * ty) * s;
+            arch.dispatch(OutputTiles {
+                mm: &scratch.m,
+                y: &mut scratch.y,
+                band: &mut scratch.band,
+                bias: &self.b,
+                s,
+                tx_n,
+                qx0,
+                pad_x,
+                wo,
+            });
+            let base = (qy0 + OUT * ty) * s;
             let r_lo = pad_y.saturating_sub(base).min(band_rows);
             let r_hi = (ho + pad_y).saturating_sub(base).min(band_rows);
             if r_hi <= r_lo {
@@ -219,43 +229,222 @@ impl WinogradConvT {
     }
 }
 
-/// `V = Bᵀ d B` for the 4×4 tiles of tile row `ty`, `Bᵀ = [[1, 0, −1, 0], [0, 1, 1, 0],
-/// [0, −1, 1, 0], [0, 1, 0, −1]]`, into `v[e][tile][in]`; vectorised over the channels.
-fn input_transform(xs: &[f32], xw: usize, cin: usize, ty: usize, tx_n: usize, v: &mut [f32]) {
-    // Bᵀ applied to 4 samples.
-    let bt = |d: [f32; TILE_IN]| [d[0] - d[2], d[1] + d[2], d[2] - d[1], d[1] - d[3]];
-    let stride_e = tx_n * cin;
-    for tx in 0..tx_n {
-        let at = |r: usize, c: usize| &xs[((2 * ty + r) * xw + 2 * tx + c) * cin..][..cin];
-        for ci in 0..cin {
-            // Down each column c: t[c][ξ] = (Bᵀ d)[ξ][c]; then along each row ξ.
-            let t: [[f32; TILE_IN]; TILE_IN] =
-                std::array::from_fn(|c| bt(std::array::from_fn(|r| at(r, c)[ci])));
-            for xi in 0..TILE_IN {
-                let row = bt(std::array::from_fn(|c| t[c][xi]));
-                for (nu, val) in row.into_iter().enumerate() {
-                    v[(xi * TILE_IN + nu) * stride_e + tx * cin + ci] = val;
+/// Tile row `ty`'s input transforms (`input_transform`), as a `pulp` kernel: compiled for the
+/// widest vectors the CPU has.
+struct InputTiles<'a> {
+    xs: &'a [f32],
+    xw: usize,
+    cin: usize,
+    ty: usize,
+    tx_n: usize,
+    v: &'a mut [f32],
+}
+
+impl pulp::WithSimd for InputTiles<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _: S) {
+        input_transform(self.xs, self.xw, self.cin, self.ty, self.tx_n, self.v);
+    }
+}
+
+/// A tile row's output transforms from `mm[e][tile][(phase, out)]`, each tile's outputs
+/// (bias, ReLU) scattered to their pixels in the channels-last band; a `pulp` kernel like
+/// [`InputTiles`].
+struct OutputTiles<'a> {
+    mm: &'a [f32],
+    y: &'a mut [f32],
+    band: &'a mut [f32],
+    bias: &'a [f32],
+    s: usize,
+    tx_n: usize,
+    qx0: usize,
+    pad_x: usize,
+    wo: usize,
+}
+
+impl pulp::WithSimd for OutputTiles<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _: S) {
+        let (s, cout) = (self.s, self.bias.len());
+        let m = s * s * cout;
+        for tx in 0..self.tx_n {
+            output_transform(self.mm, self.tx_n, tx, m, self.y);
+            for (d, yd) in self.y.chunks_exact(m).enumerate() {
+                let qx = self.qx0 + OUT * tx + d % OUT;
+                for (p, yp) in yd.chunks_exact(cout).enumerate() {
+                    let Some(ox) = (qx * s + p % s)
+                        .checked_sub(self.pad_x)
+                        .filter(|&o| o < self.wo)
+                    else {
+                        continue;
+                    };
+                    let r = (d / OUT) * s + p / s;
+                    let dst = &mut self.band[(r * self.wo + ox) * cout..][..cout];
+                    for ((o, v), b) in dst.iter_mut().zip(yp).zip(self.bias) {
+                        *o = (v + b).max(0.0);
+                    }
                 }
             }
         }
     }
 }
 
-/// `Y = Aᵀ M A` for tile `tx`, `Aᵀ = [[1, 1, 1, 0], [0, 1, −1, −1]]`, from `mm[e][tile][m]`
-/// into `y[dy·2 + dx][m]`; vectorised over the output channels.
+/// `L` lanes of one transform value — a block of channels — so that each transform is written
+/// once and runs vectorised across the channels.
+#[derive(Clone, Copy)]
+struct Lanes<const L: usize>([f32; L]);
+
+impl<const L: usize> Lanes<L> {
+    #[inline(always)]
+    fn load(src: &[f32]) -> Self {
+        let mut v = [0.0; L];
+        v.copy_from_slice(&src[..L]);
+        Self(v)
+    }
+}
+
+impl<const L: usize> std::ops::Add for Lanes<L> {
+    type Output = Self;
+    #[inline(always)]
+    fn add(mut self, o: Self) -> Self {
+        for (a, b) in self.0.iter_mut().zip(o.0) {
+            *a += b;
+        }
+        self
+    }
+}
+
+impl<const L: usize> std::ops::Sub for Lanes<L> {
+    type Output = Self;
+    #[inline(always)]
+    fn sub(mut self, o: Self) -> Self {
+        for (a, b) in self.0.iter_mut().zip(o.0) {
+            *a -= b;
+        }
+        self
+    }
+}
+
+impl<const L: usize> std::ops::Mul<Lanes<L>> for f32 {
+    type Output = Lanes<L>;
+    #[inline(always)]
+    fn mul(self, mut o: Lanes<L>) -> Lanes<L> {
+        for a in &mut o.0 {
+            *a *= self;
+        }
+        o
+    }
+}
+
+/// Channels per vector block of the transforms (one AVX-512 register).
+const BLOCK: usize = 16;
+
+/// Lavin & Gray's F(4, 3) `Bᵀ` applied to 6 samples.
+#[inline(always)]
+fn bt<const L: usize>(d: [Lanes<L>; TILE_IN]) -> [Lanes<L>; TILE_IN] {
+    [
+        4.0 * d[0] - 5.0 * d[2] + d[4],
+        d[3] + d[4] - 4.0 * (d[1] + d[2]),
+        4.0 * (d[1] - d[2]) - d[3] + d[4],
+        2.0 * (d[3] - d[1]) - d[2] + d[4],
+        2.0 * (d[1] - d[3]) - d[2] + d[4],
+        4.0 * d[1] - 5.0 * d[3] + d[5],
+    ]
+}
+
+/// F(4, 3)'s `Aᵀ = [[1, 1, 1, 1, 1, 0], [0, 1, −1, 2, −2, 0], [0, 1, 1, 4, 4, 0],
+/// [0, 1, −1, 8, −8, 1]]` applied to 6 products.
+#[inline(always)]
+fn at<const L: usize>(v: [Lanes<L>; TILE_IN]) -> [Lanes<L>; OUT] {
+    let (a, b) = (v[1] + v[2], v[1] - v[2]);
+    let (c, d) = (v[3] + v[4], v[3] - v[4]);
+    [v[0] + a + c, b + 2.0 * d, a + 4.0 * c, b + 8.0 * d + v[5]]
+}
+
+/// `V = Bᵀ d B` for the 6×6 tiles of tile row `ty`, into `v[e][tile][in]`.
+#[inline(always)]
+fn input_transform(xs: &[f32], xw: usize, cin: usize, ty: usize, tx_n: usize, v: &mut [f32]) {
+    let stride_e = tx_n * cin;
+    for tx in 0..tx_n {
+        let mut ci = 0;
+        while ci < cin {
+            if cin - ci >= BLOCK {
+                input_block::<BLOCK>(xs, (xw, cin, stride_e), (ty, tx, ci), v);
+                ci += BLOCK;
+            } else {
+                input_block::<1>(xs, (xw, cin, stride_e), (ty, tx, ci), v);
+                ci += 1;
+            }
+        }
+    }
+}
+
+/// [`input_transform`] for input channels `ci .. ci + L` of tile (ty, tx).
+#[inline(always)]
+fn input_block<const L: usize>(
+    xs: &[f32],
+    (xw, cin, stride_e): (usize, usize, usize),
+    (ty, tx, ci): (usize, usize, usize),
+    v: &mut [f32],
+) {
+    let at = |r: usize, c: usize| {
+        Lanes::<L>::load(&xs[((OUT * ty + r) * xw + OUT * tx + c) * cin + ci..])
+    };
+    // Down each column c: t[c][ξ] = (Bᵀ d)[ξ][c]; then along each row ξ.
+    let mut t = [[Lanes([0.0; L]); TILE_IN]; TILE_IN];
+    for (c, tc) in t.iter_mut().enumerate() {
+        *tc = bt([at(0, c), at(1, c), at(2, c), at(3, c), at(4, c), at(5, c)]);
+    }
+    for xi in 0..TILE_IN {
+        let row = bt([t[0][xi], t[1][xi], t[2][xi], t[3][xi], t[4][xi], t[5][xi]]);
+        for (nu, val) in row.into_iter().enumerate() {
+            v[(xi * TILE_IN + nu) * stride_e + tx * cin + ci..][..L].copy_from_slice(&val.0);
+        }
+    }
+}
+
+/// `Y = Aᵀ M A` for tile `tx`, from `mm[e][tile][m]` into `y[dy·4 + dx][m]`.
+#[inline(always)]
 fn output_transform(mm: &[f32], tx_n: usize, tx: usize, m: usize, y: &mut [f32]) {
-    let e: [&[f32]; ELEMS] = std::array::from_fn(|e| &mm[(e * tx_n + tx) * m..][..m]);
-    let (y0, rest) = y[..4 * m].split_at_mut(m);
-    let (y1, rest) = rest.split_at_mut(m);
-    let (y2, y3) = rest.split_at_mut(m);
-    for i in 0..m {
-        let v: [f32; ELEMS] = std::array::from_fn(|k| e[k][i]);
-        // Rows: t0 = M₀ + M₁ + M₂, t1 = M₁ − M₂ − M₃ (each a row of 4).
-        let t0: [f32; TILE_IN] = std::array::from_fn(|c| v[c] + v[4 + c] + v[8 + c]);
-        let t1: [f32; TILE_IN] = std::array::from_fn(|c| v[4 + c] - v[8 + c] - v[12 + c]);
-        y0[i] = t0[0] + t0[1] + t0[2];
-        y1[i] = t0[1] - t0[2] - t0[3];
-        y2[i] = t1[0] + t1[1] + t1[2];
-        y3[i] = t1[1] - t1[2] - t1[3];
+    let mut i = 0;
+    while i < m {
+        if m - i >= BLOCK {
+            output_block::<BLOCK>(mm, (tx_n, tx, m), i, y);
+            i += BLOCK;
+        } else {
+            output_block::<1>(mm, (tx_n, tx, m), i, y);
+            i += 1;
+        }
+    }
+}
+
+/// [`output_transform`] for outputs `i .. i + L`.
+#[inline(always)]
+fn output_block<const L: usize>(
+    mm: &[f32],
+    (tx_n, tx, m): (usize, usize, usize),
+    i: usize,
+    y: &mut [f32],
+) {
+    let ld = |e: usize| Lanes::<L>::load(&mm[(e * tx_n + tx) * m + i..]);
+    // Down each column, then along each of the 4 rows.
+    let mut t = [[Lanes([0.0; L]); OUT]; TILE_IN];
+    for (c, tc) in t.iter_mut().enumerate() {
+        *tc = at([
+            ld(c),
+            ld(6 + c),
+            ld(12 + c),
+            ld(18 + c),
+            ld(24 + c),
+            ld(30 + c),
+        ]);
+    }
+    for dy in 0..OUT {
+        let row = at([t[0][dy], t[1][dy], t[2][dy], t[3][dy], t[4][dy], t[5][dy]]);
+        for (dx, val) in row.into_iter().enumerate() {
+            y[(dy * OUT + dx) * m + i..][..L].copy_from_slice(&val.0);
+        }
     }
 }
