@@ -2,15 +2,16 @@
 //! Keras model: 3 strided convolutions, 3 transposed convolutions, 4 linear 2×2 heads, every
 //! layer with TensorFlow's `padding='same'`.
 //!
-//! Implementation: planar (channel, row, column) f32 tensors; each convolution is an im2col
-//! copy (from the polyphase planes of its padded input, so every row segment is one contiguous
-//! copy) followed by one single-threaded SGEMM; each transposed convolution is split into its
+//! Implementation: planar (channel, row, column) f32 tensors, single-threaded SGEMMs. A
+//! convolution is an im2col copy (from the polyphase planes of its padded input, so every row
+//! segment is one contiguous copy) and one GEMM; each transposed convolution is split into its
 //! stride² sub-pixel phases, each an ordinary stride-1 correlation with a sub-kernel over the
 //! same input windows, so all phases run as one GEMM with the phases stacked as rows (no
-//! multiply by inserted zeros, one im2col per layer). The last one, 0.83 of the network's
-//! 1.05 GFLOP, runs its phases with Winograd's F(4×4, 3×3) instead (`winograd.rs`), handing
-//! its output over band by band, channels-last; the 2×2 heads (`heads.rs`) take each band while
-//! it is in cache.
+//! multiply by inserted zeros, one im2col per layer). The layers whose phases or polyphase
+//! planes have 3×3 taps run as Winograd F(4×4, 3×3) correlations instead: conv1 and conv2
+//! (`winograd_conv.rs`) and the last transposed convolution, 0.83 of the network's 1.05 GFLOP
+//! (`winograd.rs`), which hands its output over band by band, channels-last; the 2×2 heads
+//! (`heads.rs`) take each band while it is in cache.
 //!
 //! Weights come from a safetensors file in the layout of the Keras HDF5 file (names
 //! `<layer>/<layer>/kernel` and `.../bias`, kernels H,W,in,out for convolutions and H,W,out,in
@@ -21,6 +22,7 @@ use super::heads::{Heads, HeadsScratch};
 use super::postprocess::{postprocess, PostprocessConfig};
 use super::preprocess::{preprocess, PreprocessConfig, Preprocessed};
 use super::winograd::{WinogradConvT, WinogradScratch};
+use super::winograd_conv::{WinogradConv, WinogradConvScratch};
 use super::{validate_frame, GraspError, GraspMaps, GraspSynthesizer};
 use hal::{DepthImage, Intrinsics};
 use safetensors::{Dtype, SafeTensors};
@@ -87,8 +89,8 @@ pub struct RawOutputs {
 /// GG-CNN with loaded weights and reusable scratch buffers.
 #[derive(Debug, Clone)]
 pub struct GgCnn {
-    conv1: Conv,
-    conv2: Conv,
+    conv1: WinogradConv,
+    conv2: WinogradConv,
     conv3: Conv,
     convt1: ConvT,
     convt2: ConvT,
@@ -100,6 +102,7 @@ pub struct GgCnn {
     stacked: Vec<f32>,
     acts: [Tensor; 6],
     winograd: WinogradScratch,
+    winograd_conv: WinogradConvScratch,
     heads_scratch: HeadsScratch,
 }
 
@@ -475,6 +478,10 @@ impl GgCnn {
                 b: read_tensor(&st, &bias(name), &[cout])?,
             })
         };
+        let winograd_conv = |layer| {
+            let c: Conv = conv(layer)?;
+            Ok::<_, GraspError>(WinogradConv::new(&c.w, c.cin, c.cout, (c.k, c.s), &c.b))
+        };
         let convt = |(name, cin, cout, k, s): (&str, usize, usize, usize, usize)| {
             let hwoi = read_tensor(&st, &kernel(name), &[k, k, cout, cin])?;
             let (j, w) = stack_phases(&hwoi, cin, cout, k, s);
@@ -496,8 +503,8 @@ impl GgCnn {
             *b = read_tensor(&st, &bias(name), &[1])?[0];
         }
         Ok(Self {
-            conv1: conv(CONV_LAYERS[0])?,
-            conv2: conv(CONV_LAYERS[1])?,
+            conv1: winograd_conv(CONV_LAYERS[0])?,
+            conv2: winograd_conv(CONV_LAYERS[1])?,
             conv3: conv(CONV_LAYERS[2])?,
             convt1: convt(CONVT_LAYERS[0])?,
             convt2: convt(CONVT_LAYERS[1])?,
@@ -511,6 +518,7 @@ impl GgCnn {
             stacked: Vec::new(),
             acts: Default::default(),
             winograd: WinogradScratch::default(),
+            winograd_conv: WinogradConvScratch::default(),
             heads_scratch: HeadsScratch::default(),
         })
     }
@@ -547,8 +555,8 @@ impl GgCnn {
         a0.data.extend_from_slice(input);
         let (cols, ph) = (&mut self.cols, &mut self.stacked);
         let phases = &mut self.phases;
-        conv2d_same(a0, &self.conv1, true, phases, cols, a1);
-        conv2d_same(a1, &self.conv2, true, phases, cols, a2);
+        self.conv1.run(a0, &mut self.winograd_conv, a1);
+        self.conv2.run(a1, &mut self.winograd_conv, a2);
         conv2d_same(a2, &self.conv3, true, phases, cols, a3);
         conv2d_transpose_same(a3, &self.convt1, cols, ph, a4);
         conv2d_transpose_same(a4, &self.convt2, cols, ph, a5);
@@ -738,6 +746,43 @@ mod tests {
             .zip(b)
             .map(|(x, y)| (x - y).abs())
             .fold(0.0, f32::max)
+    }
+
+    #[test]
+    fn winograd_strided_conv_matches_direct_convolution() {
+        // GG-CNN's conv1 and conv2 (conv1's 25 tile rows go 3 to a GEMM, the last group
+        // short), and odd sizes with channel counts off the vector blocks.
+        for &(cin, cout, k, s, h, w) in &[
+            (1, 32, 9, 3, 300, 300),
+            (32, 16, 5, 2, 100, 100),
+            (3, 5, 5, 2, 11, 12),
+            (2, 3, 9, 3, 7, 20),
+        ] {
+            let x = Tensor {
+                c: cin,
+                h,
+                w,
+                data: pseudo_random(cin * h * w, 11),
+            };
+            let hwio = pseudo_random(k * k * cin * cout, 12);
+            let bias = pseudo_random(cout, 13);
+            let layer = WinogradConv::new(
+                &conv_from_hwio(&hwio, cin, cout, k),
+                cin,
+                cout,
+                (k, s),
+                &bias,
+            );
+            let mut out = Tensor::default();
+            layer.run(&x, &mut WinogradConvScratch::default(), &mut out);
+            let mut want = direct_conv(&x, &hwio, &bias, cout, k, s);
+            want.data.iter_mut().for_each(|v| *v = v.max(0.0));
+            assert_eq!((out.c, out.h, out.w), (want.c, want.h, want.w));
+            // Relative to the outputs' size, as for convt3's F(4, 3).
+            let scale = want.data.iter().fold(1.0f32, |a, v| a.max(v.abs()));
+            let err = max_abs_diff(&out.data, &want.data);
+            assert!(err < 1e-5 * scale, "k{k} s{s} {h}x{w}: {err} of {scale}");
+        }
     }
 
     #[test]

@@ -17,6 +17,7 @@ pub mod postprocess;
 pub mod preprocess;
 pub mod tracker;
 mod winograd;
+mod winograd_conv;
 
 pub use antipodal::{AntipodalConfig, AntipodalSynthesizer, TablePlane};
 pub use ggcnn::{GgCnn, GgCnnSynthesizer, RawOutputs};

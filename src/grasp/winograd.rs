@@ -20,11 +20,11 @@
 use super::ggcnn::{sgemm, tf_same_padding, Strides, Tensor};
 
 /// Winograd F(4, 3) tile: 6 input samples per axis give 4 outputs of a 3-tap correlation.
-const OUT: usize = 4;
-const TAPS: usize = 3;
-const TILE_IN: usize = OUT + TAPS - 1;
+pub(super) const OUT: usize = 4;
+pub(super) const TAPS: usize = 3;
+pub(super) const TILE_IN: usize = OUT + TAPS - 1;
 /// Element-wise products per tile and channel pair.
-const ELEMS: usize = TILE_IN * TILE_IN;
+pub(super) const ELEMS: usize = TILE_IN * TILE_IN;
 
 /// A transposed convolution whose sub-pixel phases have 3×3 taps (`ceil(k / s) = 3`), with its
 /// weights in the Winograd domain.
@@ -56,7 +56,7 @@ pub(super) struct WinogradScratch {
 
 /// `G g Gᵀ` with Lavin & Gray's F(4, 3) `G` (interpolation points 0, ±1, ±2, ∞; in f64,
 /// rounded once).
-fn kernel_transform(g: &[[f64; TAPS]; TAPS]) -> [[f64; TILE_IN]; TILE_IN] {
+pub(super) fn kernel_transform(g: &[[f64; TAPS]; TAPS]) -> [[f64; TILE_IN]; TILE_IN] {
     let gm = [
         [1.0 / 4.0, 0.0, 0.0],
         [-1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0],
@@ -184,27 +184,11 @@ impl WinogradConvT {
                 xs,
                 xw,
                 cin,
-                ty,
+                rows: ty..ty + 1,
                 tx_n,
                 v: &mut scratch.v,
             });
-            // mm[e][t][m] = Σ_in v[e][t][in] · u[e][in][m], the output channels (contiguous in
-            // u and mm) as the GEMM's long side.
-            for e in 0..ELEMS {
-                sgemm(
-                    (m, tx_n, cin),
-                    (
-                        &mut scratch.m[e * tx_n * m..][..tx_n * m],
-                        Strides::cols_of(m),
-                    ),
-                    false,
-                    (&self.u[e * cin * m..][..cin * m], Strides::cols_of(m)),
-                    (
-                        &scratch.v[e * tx_n * cin..][..tx_n * cin],
-                        Strides::cols_of(cin),
-                    ),
-                );
-            }
+            products(&self.u, &scratch.v, &mut scratch.m, (m, tx_n, cin));
             arch.dispatch(OutputTiles {
                 mm: &scratch.m,
                 y: &mut scratch.y,
@@ -229,22 +213,48 @@ impl WinogradConvT {
     }
 }
 
-/// Tile row `ty`'s input transforms (`input_transform`), as a `pulp` kernel: compiled for the
-/// widest vectors the CPU has.
-struct InputTiles<'a> {
-    xs: &'a [f32],
-    xw: usize,
-    cin: usize,
-    ty: usize,
-    tx_n: usize,
-    v: &'a mut [f32],
+/// The 36 element-wise products of one tile row's `tiles` tiles as GEMMs,
+/// `mm[e][tile][m] = Σ_in v[e][tile][in] · u[e][in][m]`, the output channels (contiguous in u
+/// and mm) as the GEMM's long side.
+pub(super) fn products(
+    u: &[f32],
+    v: &[f32],
+    mm: &mut [f32],
+    (m, tiles, cin): (usize, usize, usize),
+) {
+    for e in 0..ELEMS {
+        sgemm(
+            (m, tiles, cin),
+            (&mut mm[e * tiles * m..][..tiles * m], Strides::cols_of(m)),
+            false,
+            (&u[e * cin * m..][..cin * m], Strides::cols_of(m)),
+            (&v[e * tiles * cin..][..tiles * cin], Strides::cols_of(cin)),
+        );
+    }
+}
+
+/// The input transforms (`input_transform`) of tile rows `rows`, `tx_n` tiles each, as a `pulp`
+/// kernel: compiled for the widest vectors the CPU has.
+pub(super) struct InputTiles<'a> {
+    pub(super) xs: &'a [f32],
+    pub(super) xw: usize,
+    pub(super) cin: usize,
+    pub(super) rows: std::ops::Range<usize>,
+    pub(super) tx_n: usize,
+    pub(super) v: &'a mut [f32],
 }
 
 impl pulp::WithSimd for InputTiles<'_> {
     type Output = ();
     #[inline(always)]
     fn with_simd<S: pulp::Simd>(self, _: S) {
-        input_transform(self.xs, self.xw, self.cin, self.ty, self.tx_n, self.v);
+        let tiles = self.rows.len() * self.tx_n;
+        for (i, ty) in self.rows.enumerate() {
+            for tx in 0..self.tx_n {
+                let tile = (i * self.tx_n + tx, tiles);
+                input_transform(self.xs, (self.xw, self.cin), (ty, tx), tile, self.v);
+            }
+        }
     }
 }
 
@@ -363,32 +373,35 @@ fn at<const L: usize>(v: [Lanes<L>; TILE_IN]) -> [Lanes<L>; OUT] {
     [v[0] + a + c, b + 2.0 * d, a + 4.0 * c, b + 8.0 * d + v[5]]
 }
 
-/// `V = Bᵀ d B` for the 6×6 tiles of tile row `ty`, into `v[e][tile][in]`.
+/// `V = Bᵀ d B` for the 6×6 tile (ty, tx) of `xs[(y·xw + x)·in + c]`, into `v[e][tile][in]` as
+/// tile `tile.0` of `tile.1`.
 #[inline(always)]
-fn input_transform(xs: &[f32], xw: usize, cin: usize, ty: usize, tx_n: usize, v: &mut [f32]) {
-    let stride_e = tx_n * cin;
-    for tx in 0..tx_n {
-        let mut ci = 0;
-        while ci < cin {
-            if cin - ci >= BLOCK {
-                input_block::<BLOCK>(xs, (xw, cin, stride_e), (ty, tx, ci), v);
-                ci += BLOCK;
-            } else {
-                input_block::<1>(xs, (xw, cin, stride_e), (ty, tx, ci), v);
-                ci += 1;
-            }
-        }
+fn input_transform(
+    xs: &[f32],
+    (xw, cin): (usize, usize),
+    (ty, tx): (usize, usize),
+    (tile, tiles): (usize, usize),
+    v: &mut [f32],
+) {
+    let geometry = (xw, cin, tiles * cin, tile * cin);
+    let mut ci = 0;
+    while ci < cin {
+        ci += match cin - ci {
+            r if r >= BLOCK => input_block::<BLOCK>(xs, geometry, (ty, tx, ci), v),
+            r if r >= BLOCK / 2 => input_block::<{ BLOCK / 2 }>(xs, geometry, (ty, tx, ci), v),
+            _ => input_block::<1>(xs, geometry, (ty, tx, ci), v),
+        };
     }
 }
 
-/// [`input_transform`] for input channels `ci .. ci + L` of tile (ty, tx).
+/// [`input_transform`] for input channels `ci .. ci + L`; returns `L`.
 #[inline(always)]
 fn input_block<const L: usize>(
     xs: &[f32],
-    (xw, cin, stride_e): (usize, usize, usize),
+    (xw, cin, stride_e, at_tile): (usize, usize, usize, usize),
     (ty, tx, ci): (usize, usize, usize),
     v: &mut [f32],
-) {
+) -> usize {
     let at = |r: usize, c: usize| {
         Lanes::<L>::load(&xs[((OUT * ty + r) * xw + OUT * tx + c) * cin + ci..])
     };
@@ -400,34 +413,33 @@ fn input_block<const L: usize>(
     for xi in 0..TILE_IN {
         let row = bt([t[0][xi], t[1][xi], t[2][xi], t[3][xi], t[4][xi], t[5][xi]]);
         for (nu, val) in row.into_iter().enumerate() {
-            v[(xi * TILE_IN + nu) * stride_e + tx * cin + ci..][..L].copy_from_slice(&val.0);
+            v[(xi * TILE_IN + nu) * stride_e + at_tile + ci..][..L].copy_from_slice(&val.0);
         }
     }
+    L
 }
 
-/// `Y = Aᵀ M A` for tile `tx`, from `mm[e][tile][m]` into `y[dy·4 + dx][m]`.
+/// `Y = Aᵀ M A` for tile `tile` of `tiles`, from `mm[e][tile][m]` into `y[dy·4 + dx][m]`.
 #[inline(always)]
-fn output_transform(mm: &[f32], tx_n: usize, tx: usize, m: usize, y: &mut [f32]) {
+pub(super) fn output_transform(mm: &[f32], tiles: usize, tile: usize, m: usize, y: &mut [f32]) {
     let mut i = 0;
     while i < m {
-        if m - i >= BLOCK {
-            output_block::<BLOCK>(mm, (tx_n, tx, m), i, y);
-            i += BLOCK;
-        } else {
-            output_block::<1>(mm, (tx_n, tx, m), i, y);
-            i += 1;
-        }
+        i += match m - i {
+            r if r >= BLOCK => output_block::<BLOCK>(mm, (tiles, tile, m), i, y),
+            r if r >= BLOCK / 2 => output_block::<{ BLOCK / 2 }>(mm, (tiles, tile, m), i, y),
+            _ => output_block::<1>(mm, (tiles, tile, m), i, y),
+        };
     }
 }
 
-/// [`output_transform`] for outputs `i .. i + L`.
+/// [`output_transform`] for outputs `i .. i + L`; returns `L`.
 #[inline(always)]
 fn output_block<const L: usize>(
     mm: &[f32],
     (tx_n, tx, m): (usize, usize, usize),
     i: usize,
     y: &mut [f32],
-) {
+) -> usize {
     let ld = |e: usize| Lanes::<L>::load(&mm[(e * tx_n + tx) * m + i..]);
     // Down each column, then along each of the 4 rows.
     let mut t = [[Lanes([0.0; L]); OUT]; TILE_IN];
@@ -447,4 +459,5 @@ fn output_block<const L: usize>(
             y[(dy * OUT + dx) * m + i..][..L].copy_from_slice(&val.0);
         }
     }
+    L
 }
