@@ -22,7 +22,7 @@ use super::heads::{Heads, HeadsScratch};
 use super::postprocess::{postprocess, PostprocessConfig};
 use super::preprocess::{preprocess, PreprocessConfig, Preprocessed};
 use super::winograd::{WinogradConvT, WinogradScratch};
-use super::winograd_conv::{WinogradConv, WinogradConvScratch};
+use super::winograd_conv::{Layout, WinogradConv, WinogradConvScratch};
 use super::{validate_frame, GraspError, GraspMaps, GraspSynthesizer};
 use hal::{DepthImage, Intrinsics};
 use safetensors::{Dtype, SafeTensors};
@@ -555,8 +555,11 @@ impl GgCnn {
         a0.data.extend_from_slice(input);
         let (cols, ph) = (&mut self.cols, &mut self.stacked);
         let phases = &mut self.phases;
-        self.conv1.run(a0, &mut self.winograd_conv, a1);
-        self.conv2.run(a1, &mut self.winograd_conv, a2);
+        // conv1's output stays channels-last, what conv2 reads.
+        self.conv1
+            .run(a0, &mut self.winograd_conv, a1, Layout::ChannelsLast);
+        self.conv2
+            .run(a1, &mut self.winograd_conv, a2, Layout::Planar);
         conv2d_same(a2, &self.conv3, true, phases, cols, a3);
         conv2d_transpose_same(a3, &self.convt1, cols, ph, a4);
         conv2d_transpose_same(a4, &self.convt2, cols, ph, a5);
@@ -773,8 +776,19 @@ mod tests {
                 (k, s),
                 &bias,
             );
+            // The layer reads channels-last.
+            let mut x_hwc = x.clone();
+            for (i, v) in x_hwc.data.iter_mut().enumerate() {
+                let (p, ci) = (i / cin, i % cin);
+                *v = x.data[ci * h * w + p];
+            }
             let mut out = Tensor::default();
-            layer.run(&x, &mut WinogradConvScratch::default(), &mut out);
+            layer.run(
+                &x_hwc,
+                &mut WinogradConvScratch::default(),
+                &mut out,
+                Layout::Planar,
+            );
             let mut want = direct_conv(&x, &hwio, &bias, cout, k, s);
             want.data.iter_mut().for_each(|v| *v = v.max(0.0));
             assert_eq!((out.c, out.h, out.w), (want.c, want.h, want.w));

@@ -11,6 +11,15 @@
 use super::ggcnn::{tf_same_padding, Tensor};
 use super::winograd::{kernel_transform, output_transform, products, InputTiles, ELEMS, OUT, TAPS};
 
+/// How a layer's output lies in its tensor's data.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Layout {
+    /// `[c][y][x]`, as [`Tensor`] says.
+    Planar,
+    /// `[y][x][c]`, what [`WinogradConv::run`] reads.
+    ChannelsLast,
+}
+
 /// Fewest tiles per GEMM (tile rows are grouped to reach it)...
 const MIN_TILES: usize = 128;
 /// ... unless their transformed inputs and products exceed this many floats (512 KiB).
@@ -23,7 +32,7 @@ pub(super) struct WinogradConv {
     cout: usize,
     k: usize,
     s: usize,
-    /// `G g Gᵀ` of every (out, in, py, px) plane kernel, as 36 GEMM LHS `[e][(in, py, px)][out]`.
+    /// `G g Gᵀ` of every (out, py, px, in) plane kernel, as 36 GEMM LHS `[e][(py, px, in)][out]`.
     u: Vec<f32>,
     b: Vec<f32>,
 }
@@ -31,11 +40,11 @@ pub(super) struct WinogradConv {
 /// Scratch buffers of [`WinogradConv::run`], reused between frames.
 #[derive(Debug, Clone, Default)]
 pub(super) struct WinogradConvScratch {
-    /// The polyphase planes of the padded input, channels-last `[t][u][(in, py, px)]`.
+    /// The polyphase planes of the padded input, channels-last `[t][u][(py, px, in)]`.
     x: Vec<f32>,
-    /// One tile row of transformed input `[e][tile][(in, py, px)]`.
+    /// A group of tile rows' transformed input `[e][tile][(py, px, in)]`.
     v: Vec<f32>,
-    /// One tile row of products `[e][tile][out]`.
+    /// Their products `[e][tile][out]`.
     m: Vec<f32>,
     /// One tile's 4×4 outputs `[dy·4 + dx][out]`.
     y: Vec<f32>,
@@ -72,7 +81,7 @@ impl WinogradConv {
                                 }
                             }
                         }
-                        let c = (ci * s + py) * s + px;
+                        let c = (py * s + px) * cin + ci;
                         for (e, v) in kernel_transform(&g).iter().flatten().enumerate() {
                             u[(e * c2 + c) * cout + co] = *v as f32;
                         }
@@ -90,9 +99,16 @@ impl WinogradConv {
         }
     }
 
-    /// Runs the layer (bias and ReLU included) on `x` with TensorFlow 'same' padding into
-    /// `out`.
-    pub(super) fn run(&self, x: &Tensor, scratch: &mut WinogradConvScratch, out: &mut Tensor) {
+    /// Runs the layer (bias and ReLU included) with TensorFlow 'same' padding on `x`, whose
+    /// data is **channels-last** (`x.data[(y·w + x)·c + ch]`; for one channel the same as
+    /// planar), into `out`, planar or channels-last as `out_layout` says.
+    pub(super) fn run(
+        &self,
+        x: &Tensor,
+        scratch: &mut WinogradConvScratch,
+        out: &mut Tensor,
+        out_layout: Layout,
+    ) {
         let (cin, cout, k, s) = (self.cin, self.cout, self.k, self.s);
         assert_eq!(x.c, cin);
         let (ho, pad_y) = tf_same_padding(x.h, k, s);
@@ -100,29 +116,25 @@ impl WinogradConv {
         let (ty_n, tx_n) = (ho.div_ceil(OUT), wo.div_ceil(OUT));
         let (xh, xw) = (OUT * ty_n + TAPS - 1, OUT * tx_n + TAPS - 1);
         let c2 = cin * s * s;
-        // Plane (py, px) of channel ci at (t, u) is x_pad[t·s + py][u·s + px].
+        // Plane (py, px) at (t, u) is x_pad[t·s + py][u·s + px]: all channels of one input
+        // pixel, contiguous in both.
         let xs = &mut scratch.x;
         xs.clear();
         xs.resize(xh * xw * c2, 0.0);
-        for ci in 0..cin {
-            let plane = &x.data[ci * x.h * x.w..][..x.h * x.w];
-            for (iy, row) in plane.chunks_exact(x.w).enumerate() {
-                let (t, py) = ((iy + pad_y) / s, (iy + pad_y) % s);
-                if t >= xh {
+        for (iy, row) in x.data.chunks_exact(x.w * cin).enumerate() {
+            let (t, py) = ((iy + pad_y) / s, (iy + pad_y) % s);
+            if t >= xh {
+                break;
+            }
+            let (mut u, mut px) = (pad_x / s, pad_x % s);
+            for pixel in row.chunks_exact(cin) {
+                if u >= xw {
                     break;
                 }
-                // Along the row ix = u·s + px − pad_x: px runs 0..s within each u.
-                let base = t * xw * c2 + (ci * s + py) * s;
-                let (mut u, mut px) = (pad_x / s, pad_x % s);
-                for v in row {
-                    if u >= xw {
-                        break;
-                    }
-                    xs[base + u * c2 + px] = *v;
-                    px += 1;
-                    if px == s {
-                        (u, px) = (u + 1, 0);
-                    }
+                xs[(t * xw + u) * c2 + (py * s + px) * cin..][..cin].copy_from_slice(pixel);
+                px += 1;
+                if px == s {
+                    (u, px) = (u + 1, 0);
                 }
             }
         }
@@ -162,6 +174,7 @@ impl WinogradConv {
                 rows,
                 tx_n,
                 size: (ho, wo),
+                layout: out_layout,
             });
         }
     }
@@ -176,6 +189,7 @@ struct OutputPlanes<'a> {
     rows: std::ops::Range<usize>,
     tx_n: usize,
     size: (usize, usize),
+    layout: Layout,
 }
 
 impl pulp::WithSimd for OutputPlanes<'_> {
@@ -195,8 +209,18 @@ impl pulp::WithSimd for OutputPlanes<'_> {
                 if oy >= ho || ox >= wo {
                     continue;
                 }
-                for (co, (v, b)) in yd.iter().zip(self.bias).enumerate() {
-                    self.out[(co * ho + oy) * wo + ox] = (v + b).max(0.0);
+                match self.layout {
+                    Layout::Planar => {
+                        for (co, (v, b)) in yd.iter().zip(self.bias).enumerate() {
+                            self.out[(co * ho + oy) * wo + ox] = (v + b).max(0.0);
+                        }
+                    }
+                    Layout::ChannelsLast => {
+                        let dst = &mut self.out[(oy * wo + ox) * cout..][..cout];
+                        for ((o, v), b) in dst.iter_mut().zip(yd).zip(self.bias) {
+                            *o = (v + b).max(0.0);
+                        }
+                    }
                 }
             }
         }
