@@ -78,30 +78,62 @@ impl Heads {
             (rows, Strides::rows_of(self.cin)),
             (&self.w, Strides::rows_of(LANES)),
         );
+        pulp::Arch::new().dispatch(Combine {
+            p,
+            b: self.b,
+            width,
+            rows: usize::from(y0 == 0)..if last { n + 1 } else { n },
+            n,
+            y0,
+            out,
+        });
+    }
+}
+
+/// Each output adds the four taps of its window from the band's contributions; a `pulp`
+/// kernel, compiled for the CPU's widest vectors.
+struct Combine<'a, 'o> {
+    p: &'a [f32],
+    b: [f32; HEADS],
+    width: usize,
+    /// Band rows r whose output row `y0 + r − 1` is complete; row `n` has no row below it.
+    rows: std::ops::Range<usize>,
+    n: usize,
+    y0: usize,
+    out: &'a mut [&'o mut Vec<f32>; HEADS],
+}
+
+impl pulp::WithSimd for Combine<'_, '_> {
+    type Output = ();
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _: S) {
+        let (w, stride) = (self.width, self.width * LANES);
+        // Tap t of every head at pixel x of `row`.
         let tap = |row: &[f32], x: usize, t: usize| -> [f32; HEADS] {
-            std::array::from_fn(|h| row[x * LANES + t * HEADS + h])
+            let v = &row[x * LANES + t * HEADS..][..HEADS];
+            [v[0], v[1], v[2], v[3]]
         };
-        let first = usize::from(y0 == 0);
-        for r in first..if last { n + 1 } else { n } {
-            let y = y0 + r - 1;
-            let top = &p[r * stride..][..stride];
-            let below = (r < n).then(|| &p[(r + 1) * stride..][..stride]);
-            for x in 0..width {
-                let mut acc = self.b;
-                let mut add = |v: [f32; HEADS]| acc.iter_mut().zip(v).for_each(|(a, v)| *a += v);
-                add(tap(top, x, 0));
-                if x + 1 < width {
-                    add(tap(top, x + 1, 1));
+        let add =
+            |a: [f32; HEADS], b: [f32; HEADS]| [a[0] + b[0], a[1] + b[1], a[2] + b[2], a[3] + b[3]];
+        for r in self.rows {
+            let y = self.y0 + r - 1;
+            let top = &self.p[r * stride..][..stride];
+            let below = (r < self.n).then(|| &self.p[(r + 1) * stride..][..stride]);
+            let [o0, o1, o2, o3] = &mut *self.out;
+            let (o0, o1) = (&mut o0[y * w..][..w], &mut o1[y * w..][..w]);
+            let (o2, o3) = (&mut o2[y * w..][..w], &mut o3[y * w..][..w]);
+            for x in 0..w {
+                let mut acc = add(self.b, tap(top, x, 0));
+                if x + 1 < w {
+                    acc = add(acc, tap(top, x + 1, 1));
                 }
                 if let Some(below) = below {
-                    add(tap(below, x, 2));
-                    if x + 1 < width {
-                        add(tap(below, x + 1, 3));
+                    acc = add(acc, tap(below, x, 2));
+                    if x + 1 < w {
+                        acc = add(acc, tap(below, x + 1, 3));
                     }
                 }
-                for (o, v) in out.iter_mut().zip(acc) {
-                    o[y * width + x] = v;
-                }
+                (o0[x], o1[x], o2[x], o3[x]) = (acc[0], acc[1], acc[2], acc[3]);
             }
         }
     }
