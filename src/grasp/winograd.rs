@@ -46,7 +46,7 @@ pub(super) struct WinogradScratch {
     x: Vec<f32>,
     /// One tile row of transformed input `[e][tile][in]`.
     v: Vec<f32>,
-    /// One tile row of products `[e][tile][(phase, out)]`.
+    /// One tile row of products `[tile][e][(phase, out)]`.
     m: Vec<f32>,
     /// One tile's 4×4 outputs `[dy·4 + dx][(phase, out)]`.
     y: Vec<f32>,
@@ -214,7 +214,7 @@ impl WinogradConvT {
 }
 
 /// The 36 element-wise products of one tile row's `tiles` tiles as GEMMs,
-/// `mm[e][tile][m] = Σ_in v[e][tile][in] · u[e][in][m]`, the output channels (contiguous in u
+/// `mm[tile][e][m] = Σ_in v[e][tile][in] · u[e][in][m]`, the output channels (contiguous in u
 /// and mm) as the GEMM's long side.
 pub(super) fn products(
     u: &[f32],
@@ -225,7 +225,7 @@ pub(super) fn products(
     for e in 0..ELEMS {
         sgemm(
             (m, tiles, cin),
-            (&mut mm[e * tiles * m..][..tiles * m], Strides::cols_of(m)),
+            (&mut mm[e * m..], Strides::cols_of(ELEMS * m)),
             false,
             (&u[e * cin * m..][..cin * m], Strides::cols_of(m)),
             (&v[e * tiles * cin..][..tiles * cin], Strides::cols_of(cin)),
@@ -258,7 +258,7 @@ impl pulp::WithSimd for InputTiles<'_> {
     }
 }
 
-/// A tile row's output transforms from `mm[e][tile][(phase, out)]`, each tile's outputs
+/// A tile row's output transforms from `mm[tile][e][(phase, out)]`, each tile's outputs
 /// (bias, ReLU) scattered to their pixels in the channels-last band; a `pulp` kernel like
 /// [`InputTiles`].
 struct OutputTiles<'a> {
@@ -280,7 +280,7 @@ impl pulp::WithSimd for OutputTiles<'_> {
         let (s, cout) = (self.s, self.bias.len());
         let m = s * s * cout;
         for tx in 0..self.tx_n {
-            output_transform(self.mm, self.tx_n, tx, m, self.y);
+            output_transform(self.mm, tx, m, self.y);
             for (d, yd) in self.y.chunks_exact(m).enumerate() {
                 let qx = self.qx0 + OUT * tx + d % OUT;
                 for (p, yp) in yd.chunks_exact(cout).enumerate() {
@@ -419,15 +419,15 @@ fn input_block<const L: usize>(
     L
 }
 
-/// `Y = Aᵀ M A` for tile `tile` of `tiles`, from `mm[e][tile][m]` into `y[dy·4 + dx][m]`.
+/// `Y = Aᵀ M A` for tile `tile`, from `mm[tile][e][m]` into `y[dy·4 + dx][m]`.
 #[inline(always)]
-pub(super) fn output_transform(mm: &[f32], tiles: usize, tile: usize, m: usize, y: &mut [f32]) {
+pub(super) fn output_transform(mm: &[f32], tile: usize, m: usize, y: &mut [f32]) {
     let mut i = 0;
     while i < m {
         i += match m - i {
-            r if r >= BLOCK => output_block::<BLOCK>(mm, (tiles, tile, m), i, y),
-            r if r >= BLOCK / 2 => output_block::<{ BLOCK / 2 }>(mm, (tiles, tile, m), i, y),
-            _ => output_block::<1>(mm, (tiles, tile, m), i, y),
+            r if r >= BLOCK => output_block::<BLOCK>(mm, (tile, m), i, y),
+            r if r >= BLOCK / 2 => output_block::<{ BLOCK / 2 }>(mm, (tile, m), i, y),
+            _ => output_block::<1>(mm, (tile, m), i, y),
         };
     }
 }
@@ -436,11 +436,11 @@ pub(super) fn output_transform(mm: &[f32], tiles: usize, tile: usize, m: usize, 
 #[inline(always)]
 fn output_block<const L: usize>(
     mm: &[f32],
-    (tx_n, tx, m): (usize, usize, usize),
+    (tile, m): (usize, usize),
     i: usize,
     y: &mut [f32],
 ) -> usize {
-    let ld = |e: usize| Lanes::<L>::load(&mm[(e * tx_n + tx) * m + i..]);
+    let ld = |e: usize| Lanes::<L>::load(&mm[(tile * ELEMS + e) * m + i..]);
     // Down each column, then along each of the 4 rows.
     let mut t = [[Lanes([0.0; L]); OUT]; TILE_IN];
     for (c, tc) in t.iter_mut().enumerate() {

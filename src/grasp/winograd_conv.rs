@@ -44,7 +44,7 @@ pub(super) struct WinogradConvScratch {
     x: Vec<f32>,
     /// A group of tile rows' transformed input `[e][tile][(py, px, in)]`.
     v: Vec<f32>,
-    /// Their products `[e][tile][out]`.
+    /// Their products `[tile][e][out]`.
     m: Vec<f32>,
     /// One tile's 4×4 outputs `[dy·4 + dx][out]`.
     y: Vec<f32>,
@@ -197,13 +197,12 @@ impl pulp::WithSimd for OutputPlanes<'_> {
     #[inline(always)]
     fn with_simd<S: pulp::Simd>(self, _: S) {
         let (cout, (ho, wo)) = (self.bias.len(), self.size);
-        let tiles = self.rows.len() * self.tx_n;
         for (tile, (ty, tx)) in self
             .rows
             .flat_map(|ty| (0..self.tx_n).map(move |tx| (ty, tx)))
             .enumerate()
         {
-            output_transform(self.mm, tiles, tile, cout, self.y);
+            output_transform(self.mm, tile, cout, self.y);
             for (d, yd) in self.y.chunks_exact(cout).enumerate() {
                 let (oy, ox) = (OUT * ty + d / OUT, OUT * tx + d % OUT);
                 if oy >= ho || ox >= wo {
