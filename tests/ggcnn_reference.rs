@@ -38,10 +38,16 @@ fn tensor(st: &SafeTensors, name: &str) -> Vec<f32> {
         .collect()
 }
 
+/// Largest |a − b|; infinite where either is NaN (`f32::max` alone would skip it) or where
+/// the lengths differ.
 fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
+    if a.len() != b.len() {
+        return f32::INFINITY;
+    }
     a.iter()
         .zip(b)
         .map(|(x, y)| (x - y).abs())
+        .map(|d| if d.is_nan() { f32::INFINITY } else { d })
         .fold(0.0, f32::max)
 }
 

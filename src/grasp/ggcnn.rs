@@ -743,11 +743,14 @@ mod tests {
             .collect()
     }
 
+    /// Largest |a − b|; infinite where either is NaN (an output never written), which
+    /// `f32::max` would skip.
     fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
         assert_eq!(a.len(), b.len());
         a.iter()
             .zip(b)
             .map(|(x, y)| (x - y).abs())
+            .map(|d| if d.is_nan() { f32::INFINITY } else { d })
             .fold(0.0, f32::max)
     }
 

@@ -4,10 +4,9 @@
 //! past the bottom and right edges.
 //!
 //! Each pixel's channels go through one `[in × 16]` product to its 16 contributions (4 taps ×
-//! 4 heads; one GEMM per band, reading the band as the Winograd output left it), then every
-//! output adds the four taps of its 2×2 window: the 32-channel map is never made planar.
-
-use super::ggcnn::{sgemm, Strides};
+//! 4 heads; a small FMA kernel reading the band in place, as the Winograd output left it —
+//! faster here than a GEMM, which first packs the band), then every output adds the four taps
+//! of its 2×2 window: the 32-channel map is never made planar.
 
 /// pos, cos, sin, width.
 pub(super) const HEADS: usize = 4;
@@ -71,14 +70,14 @@ impl Heads {
         }
         scratch.rows = n + 1;
         p.resize(scratch.rows * stride, 0.0);
-        sgemm(
-            (n * width, LANES, self.cin),
-            (&mut p[stride..], Strides::rows_of(LANES)),
-            false,
-            (rows, Strides::rows_of(self.cin)),
-            (&self.w, Strides::rows_of(LANES)),
-        );
-        pulp::Arch::new().dispatch(Combine {
+        let arch = pulp::Arch::new();
+        arch.dispatch(Products {
+            rows,
+            w: &self.w,
+            cin: self.cin,
+            p: &mut p[stride..],
+        });
+        arch.dispatch(Combine {
             p,
             b: self.b,
             width,
@@ -87,6 +86,68 @@ impl Heads {
             y0,
             out,
         });
+    }
+}
+
+/// Every pixel's 16 contributions, `p[x][lane] = Σ_in rows[x][in] · w[in][lane]`, with the
+/// weight rows broadcast against blocks of pixels read in place (no packing); a `pulp` kernel,
+/// fused multiply-adds where the CPU has them.
+struct Products<'a> {
+    rows: &'a [f32],
+    w: &'a [f32],
+    cin: usize,
+    p: &'a mut [f32],
+}
+
+impl pulp::WithSimd for Products<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(mut self, simd: S) {
+        // Pixels per block: as many accumulators as the vector registers hold beside the
+        // weight row (32 with AVX-512, 16 with AVX2), to keep both FMA units busy.
+        match S::F32_LANES {
+            16.. => products_blocks::<S, 12>(simd, &mut self),
+            8 => products_blocks::<S, 6>(simd, &mut self),
+            _ => products_blocks::<S, 1>(simd, &mut self),
+        }
+    }
+}
+
+/// [`Products`] in blocks of `N` pixels, the remainder one by one.
+#[inline(always)]
+fn products_blocks<S: pulp::Simd, const N: usize>(simd: S, k: &mut Products<'_>) {
+    let pixels = k.rows.len() / k.cin;
+    let full = pixels / N * N;
+    for p0 in (0..full).step_by(N) {
+        products_block::<S, N>(simd, k, p0);
+    }
+    for p0 in full..pixels {
+        products_block::<S, 1>(simd, k, p0);
+    }
+}
+
+/// [`Products`] for pixels `p0 .. p0 + N`.
+#[inline(always)]
+fn products_block<S: pulp::Simd, const N: usize>(simd: S, k: &mut Products<'_>, p0: usize) {
+    // Vectors per pixel's 16 lanes (1 with AVX-512, 2 with AVX2, 16 scalars otherwise).
+    let nv = LANES / S::F32_LANES;
+    let zero = simd.splat_f32s(0.0);
+    let mut acc = [[zero; LANES]; N];
+    let cin = k.cin;
+    let x: [&[f32]; N] = std::array::from_fn(|j| &k.rows[(p0 + j) * cin..][..cin]);
+    let w = &k.w[..cin * LANES];
+    for c in 0..cin {
+        let w = S::as_simd_f32s(&w[c * LANES..][..LANES]).0;
+        for (acc, x) in acc.iter_mut().zip(&x) {
+            let xv = simd.splat_f32s(x[c]);
+            for (a, w) in acc[..nv].iter_mut().zip(w) {
+                *a = simd.mul_add_e_f32s(xv, *w, *a);
+            }
+        }
+    }
+    let p = &mut k.p[p0 * LANES..][..N * LANES];
+    for (dst, acc) in p.chunks_exact_mut(LANES).zip(&acc) {
+        S::as_mut_simd_f32s(dst).0.copy_from_slice(&acc[..nv]);
     }
 }
 
@@ -135,6 +196,56 @@ impl pulp::WithSimd for Combine<'_, '_> {
                 }
                 (o0[x], o1[x], o2[x], o3[x]) = (acc[0], acc[1], acc[2], acc[3]);
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pulp::Simd;
+
+    /// The product kernel on every instruction set this CPU has (their block sizes and vector
+    /// counts differ) against a plain f64 sum, on a pixel count no block size divides.
+    #[test]
+    fn products_agree_on_every_instruction_set() {
+        let (cin, pixels) = (32, 37);
+        let value = |i: usize| ((i * 7919 % 1000) as f32 / 500.0) - 1.0;
+        let rows: Vec<f32> = (0..pixels * cin).map(value).collect();
+        let w: Vec<f32> = (0..cin * LANES).map(|i| value(i + 13)).collect();
+        let want: Vec<f64> = (0..pixels * LANES)
+            .map(|i| {
+                let (p, l) = (i / LANES, i % LANES);
+                (0..cin)
+                    .map(|c| rows[p * cin + c] as f64 * w[c * LANES + l] as f64)
+                    .sum()
+            })
+            .collect();
+        let check = |name: &str, run: &dyn Fn(Products)| {
+            let mut p = vec![f32::NAN; pixels * LANES];
+            run(Products {
+                rows: &rows,
+                w: &w,
+                cin,
+                p: &mut p,
+            });
+            assert!(
+                p.iter().all(|v| v.is_finite()),
+                "{name}: pixels left unwritten"
+            );
+            let err = p
+                .iter()
+                .zip(&want)
+                .map(|(a, b)| (*a as f64 - b).abs())
+                .fold(0.0, f64::max);
+            assert!(err < 1e-5, "{name}: max error {err}");
+        };
+        check("scalar", &|k| Simd::vectorize(pulp::Scalar::new(), k));
+        if let Some(simd) = pulp::x86::V3::try_new() {
+            check("AVX2", &|k| Simd::vectorize(simd, k));
+        }
+        if let Some(simd) = pulp::x86::V4::try_new() {
+            check("AVX-512", &|k| Simd::vectorize(simd, k));
         }
     }
 }
