@@ -3,10 +3,11 @@
 //! Φ and W, `skimage.filters.gaussian` semantics), Q clipped to [0, 1 − 10⁻³].
 
 use super::ggcnn::RawOutputs;
-use super::preprocess::{mat_from_f32, mat_to_vec, Preprocessed};
+use super::preprocess::Preprocessed;
 use super::{GraspError, GraspMaps};
 use opencv::core::{Mat, Size, BORDER_REPLICATE};
 use opencv::imgproc;
+use opencv::prelude::{MatTraitConst, MatTraitConstManual};
 use wide::f32x8;
 
 /// Post-processing parameters; the defaults are the authors'.
@@ -73,18 +74,33 @@ pub fn gaussian_smooth(map: &[f32], size: usize, sigma_px: f64) -> Result<Vec<f3
         return Ok(map.to_vec());
     }
     let radius = (4.0 * sigma_px + 0.5) as i32;
-    let src = mat_from_f32(size, size, map)?;
-    let mut out = Mat::default();
+    let n = size as i32;
+    // Read and written in place: no copies into and out of OpenCV.
+    let src =
+        Mat::new_rows_cols_with_data(n, n, map).map_err(GraspError::opencv("wrapping a map"))?;
+    let mut out = vec![0.0f32; map.len()];
+    let out_ptr = out.as_ptr();
+    let mut dst = Mat::new_rows_cols_with_data_mut(n, n, &mut out)
+        .map_err(GraspError::opencv("wrapping a map"))?;
     imgproc::gaussian_blur(
         &src,
-        &mut out,
+        &mut dst,
         Size::new(2 * radius + 1, 2 * radius + 1),
         sigma_px,
         sigma_px,
         BORDER_REPLICATE,
     )
     .map_err(GraspError::opencv("GaussianBlur"))?;
-    mat_to_vec(&out)
+    // OpenCV keeps a destination of the right size and type; if it ever reallocated, the
+    // result is in its own buffer.
+    if dst.data().cast::<f32>() != out_ptr {
+        return Ok(dst
+            .data_typed::<f32>()
+            .map_err(GraspError::opencv("reading a map"))?
+            .to_vec());
+    }
+    drop(dst);
+    Ok(out)
 }
 
 /// Q clipped to [0, max].

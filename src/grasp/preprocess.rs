@@ -129,7 +129,8 @@ pub fn crop_with_border(depth: &DepthImage, crop: &CropWindow) -> Result<Mat, Gr
         let row0 = (crop.y0_px as usize + r) * depth.width as usize + crop.x0_px as usize;
         buf.extend_from_slice(&depth.data_m[row0..row0 + n]);
     }
-    let m = mat_from_f32(n, n, &buf)?;
+    let m = Mat::new_rows_cols_with_data(n as i32, n as i32, &buf)
+        .map_err(GraspError::opencv("wrapping a buffer"))?;
     let mut out = Mat::default();
     core::copy_make_border(
         &m,
@@ -177,13 +178,15 @@ pub fn dilate_3x3(mask: &Mat) -> Result<Mat, GraspError> {
 /// scale, as the authors ran it), then scaled back to metres.
 pub fn inpaint_ns(depth: &Mat, mask: &Mat, radius_px: f64) -> Result<Mat, GraspError> {
     let mut d: Vec<f32> = mat_to_vec(depth)?;
-    let m: Vec<u8> = mat_to_vec(mask)?;
+    let m: &[u8] = mask
+        .data_typed()
+        .map_err(GraspError::opencv("reading the mask"))?;
     if d.len() != m.len() {
         return Err(GraspError::InvalidInput(
             "inpaint mask and depth differ in size".into(),
         ));
     }
-    for (v, &k) in d.iter_mut().zip(&m) {
+    for (v, &k) in d.iter_mut().zip(m) {
         if k != 0 || !v.is_finite() {
             *v = 0.0;
         }
@@ -194,7 +197,8 @@ pub fn inpaint_ns(depth: &Mat, mask: &Mat, radius_px: f64) -> Result<Mat, GraspE
     }
     d.iter_mut().for_each(|v| *v /= scale);
     let (rows, cols) = (depth.rows() as usize, depth.cols() as usize);
-    let src = mat_from_f32(rows, cols, &d)?;
+    let src = Mat::new_rows_cols_with_data(rows as i32, cols as i32, &d)
+        .map_err(GraspError::opencv("wrapping a buffer"))?;
     let mut out = Mat::default();
     photo::inpaint(&src, mask, &mut out, radius_px, photo::INPAINT_NS)
         .map_err(GraspError::opencv("inpaint"))?;
@@ -202,18 +206,6 @@ pub fn inpaint_ns(depth: &Mat, mask: &Mat, radius_px: f64) -> Result<Mat, GraspE
     out.convert_to(&mut back, core::CV_32F, scale as f64, 0.0)
         .map_err(GraspError::opencv("rescaling inpainted depth"))?;
     Ok(back)
-}
-
-/// Step 5: resize to the network size by pixel-area averaging (a no-op for a 300 px crop).
-pub fn resize_area(m: &Mat, out_size_px: u32) -> Result<Mat, GraspError> {
-    if m.rows() == out_size_px as i32 && m.cols() == out_size_px as i32 {
-        return m.try_clone().map_err(GraspError::opencv("copy"));
-    }
-    let mut out = Mat::default();
-    let size = Size::new(out_size_px as i32, out_size_px as i32);
-    imgproc::resize(m, &mut out, size, 0.0, 0.0, imgproc::INTER_AREA)
-        .map_err(GraspError::opencv("resize"))?;
-    Ok(out)
 }
 
 /// Step 6: the network input, `clip(depth − mean(depth), −1, 1)` (the network sees depth
@@ -226,11 +218,30 @@ pub fn normalise_input(depth_m: &[f32]) -> Vec<f32> {
         .collect()
 }
 
-/// Removes the one-pixel border added by [`crop_with_border`].
-fn strip_border(m: &Mat) -> Result<Mat, GraspError> {
+/// Step 5: the inside of `m` without the one-pixel border added by [`crop_with_border`],
+/// resized to the network's `size × size` by `interpolation` when it is not that size already
+/// (a plain copy for a 300 px crop).
+fn strip_border_resized<T: opencv::core::DataType + Copy>(
+    m: &Mat,
+    size: u32,
+    interpolation: i32,
+) -> Result<Vec<T>, GraspError> {
+    let (rows, cols) = (m.rows() as usize, m.cols() as usize);
+    if rows - 2 == size as usize && cols - 2 == size as usize {
+        let data: &[T] = m.data_typed().map_err(GraspError::opencv("strip border"))?;
+        let mut out = Vec::with_capacity((rows - 2) * (cols - 2));
+        for row in data.chunks_exact(cols).skip(1).take(rows - 2) {
+            out.extend_from_slice(&row[1..cols - 1]);
+        }
+        return Ok(out);
+    }
     let roi = core::Rect::new(1, 1, m.cols() - 2, m.rows() - 2);
     let view = Mat::roi(m, roi).map_err(GraspError::opencv("strip border"))?;
-    view.try_clone().map_err(GraspError::opencv("strip border"))
+    let mut out = Mat::default();
+    let dsize = Size::new(size as i32, size as i32);
+    imgproc::resize(&view, &mut out, dsize, 0.0, 0.0, interpolation)
+        .map_err(GraspError::opencv("resize"))?;
+    mat_to_vec(&out)
 }
 
 /// All of pre-processing: depth frame → network input (see the module doc).
@@ -252,20 +263,16 @@ pub fn preprocess(depth: &DepthImage, cfg: &PreprocessConfig) -> Result<Preproce
     let crop = crop_window(depth.width, depth.height, cfg);
     let bordered = crop_with_border(depth, &crop)?;
     let n = bordered.rows() as usize;
-    let mask = mat_from_u8(n, n, &invalid_mask(&mat_to_vec::<f32>(&bordered)?))?;
-    let mask = dilate_3x3(&mask)?;
-    let filled = strip_border(&inpaint_ns(&bordered, &mask, cfg.inpaint_radius_px)?)?;
-    let mask = strip_border(&mask)?;
-    let depth_m: Vec<f32> = mat_to_vec(&resize_area(&filled, cfg.out_size_px)?)?;
-    let invalid_mask: Vec<u8> = if mask.rows() == cfg.out_size_px as i32 {
-        mat_to_vec(&mask)?
-    } else {
-        let mut out = Mat::default();
-        let size = Size::new(cfg.out_size_px as i32, cfg.out_size_px as i32);
-        imgproc::resize(&mask, &mut out, size, 0.0, 0.0, imgproc::INTER_NEAREST)
-            .map_err(GraspError::opencv("resize mask"))?;
-        mat_to_vec(&out)?
-    };
+    let bordered_m: &[f32] = bordered
+        .data_typed()
+        .map_err(GraspError::opencv("reading the crop"))?;
+    let mask = dilate_3x3(&mat_from_u8(n, n, &invalid_mask(bordered_m))?)?;
+    let filled = inpaint_ns(&bordered, &mask, cfg.inpaint_radius_px)?;
+    // Resized by pixel-area averaging (the mask by nearest neighbour) when the crop is not
+    // the network's size.
+    let depth_m: Vec<f32> = strip_border_resized(&filled, cfg.out_size_px, imgproc::INTER_AREA)?;
+    let invalid_mask: Vec<u8> =
+        strip_border_resized(&mask, cfg.out_size_px, imgproc::INTER_NEAREST)?;
     Ok(Preprocessed {
         crop,
         input: normalise_input(&depth_m),
@@ -347,11 +354,24 @@ mod tests {
     }
 
     #[test]
-    fn resize_area_averages_blocks() {
-        let m = mat_from_f32(4, 4, &(0..16).map(|i| i as f32).collect::<Vec<_>>()).unwrap();
-        let r: Vec<f32> = mat_to_vec(&resize_area(&m, 2).unwrap()).unwrap();
+    fn border_is_stripped_and_area_resize_averages_blocks() {
+        // A 4×4 ramp inside a border of −1s.
+        let bordered: Vec<f32> = (0..36)
+            .map(|i| {
+                let (r, c) = (i / 6, i % 6);
+                if (1..5).contains(&r) && (1..5).contains(&c) {
+                    ((r - 1) * 4 + c - 1) as f32
+                } else {
+                    -1.0
+                }
+            })
+            .collect();
+        let m = mat_from_f32(6, 6, &bordered).unwrap();
+        let same: Vec<f32> = strip_border_resized(&m, 4, imgproc::INTER_AREA).unwrap();
+        assert_eq!(same, (0..16).map(|i| i as f32).collect::<Vec<_>>());
         // Mean of each 2x2 block.
-        assert_eq!(r, vec![2.5, 4.5, 10.5, 12.5]);
+        let half: Vec<f32> = strip_border_resized(&m, 2, imgproc::INTER_AREA).unwrap();
+        assert_eq!(half, vec![2.5, 4.5, 10.5, 12.5]);
     }
 
     #[test]
