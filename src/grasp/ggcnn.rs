@@ -207,13 +207,11 @@ impl Strides {
     }
 }
 
-/// `C[m×n] = A[m×k] · B[k×n]`, or `C += A · B` with `accumulate`, each matrix a slice with its
-/// strides; one thread (`gemm` crate, runtime-dispatched to AVX-512/AVX2/SSE kernels, fastest
+/// `C[m×n] = A[m×k] · B[k×n]`, each matrix a slice with its strides; one thread (`gemm` crate, runtime-dispatched to AVX-512/AVX2/SSE kernels, fastest
 /// when A and C are contiguous down their columns). Panics if a matrix reaches past its slice.
 pub(super) fn sgemm(
     (m, n, k): (usize, usize, usize),
     (c, cs): (&mut [f32], Strides),
-    accumulate: bool,
     (a, as_): (&[f32], Strides),
     (b, bs): (&[f32], Strides),
 ) {
@@ -222,7 +220,6 @@ pub(super) fn sgemm(
     }
     assert!(k > 0, "empty inner dimension");
     assert!(cs.reach(m, n) <= c.len() && as_.reach(m, k) <= a.len() && bs.reach(k, n) <= b.len());
-    let alpha = if accumulate { 1.0 } else { 0.0 };
     // SAFETY: the assertion above keeps every index the kernel touches inside the slices.
     // gemm takes each stride pair as (column, row).
     unsafe {
@@ -233,14 +230,14 @@ pub(super) fn sgemm(
             c.as_mut_ptr(),
             cs.col as isize,
             cs.row as isize,
-            accumulate,
+            false,
             a.as_ptr(),
             as_.col as isize,
             as_.row as isize,
             b.as_ptr(),
             bs.col as isize,
             bs.row as isize,
-            alpha,
+            0.0,
             1.0,
             false,
             false,
@@ -337,7 +334,6 @@ fn conv2d_same(
         sgemm(
             (n, conv.cout, kdim),
             (&mut out.data[oy0 * wo..], Strides::cols_of(ho * wo)),
-            false,
             (&cols[..kdim * n], Strides::cols_of(n)),
             (&conv.w, Strides::cols_of(kdim)),
         );
@@ -411,7 +407,6 @@ fn conv2d_transpose_same(
         sgemm(
             (m, n, kdim),
             (stacked, Strides::rows_of(n)),
-            false,
             (&layer.w, Strides::rows_of(kdim)),
             (&cols[..kdim * n], Strides::rows_of(n)),
         );

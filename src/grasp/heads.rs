@@ -130,6 +130,7 @@ fn products_blocks<S: pulp::Simd, const N: usize>(simd: S, k: &mut Products<'_>)
 #[inline(always)]
 fn products_block<S: pulp::Simd, const N: usize>(simd: S, k: &mut Products<'_>, p0: usize) {
     // Vectors per pixel's 16 lanes (1 with AVX-512, 2 with AVX2, 16 scalars otherwise).
+    assert!(S::F32_LANES <= LANES && LANES.is_multiple_of(S::F32_LANES));
     let nv = LANES / S::F32_LANES;
     let zero = simd.splat_f32s(0.0);
     let mut acc = [[zero; LANES]; N];

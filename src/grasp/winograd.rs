@@ -8,8 +8,8 @@
 //! 36 element-wise products per channel pair instead of 144: `Y = Aᵀ [(G g Gᵀ) ⊙ (Bᵀ d B)] A`.
 //! The 36 products over all channel pairs are 36 GEMMs `[tiles × cin] · [cin × s²·cout]`, so
 //! the multiply count drops 4× and the transforms are a few additions per value. (F(2×2, 3×3),
-//! 2.25× fewer, had smaller rounding; F(4×4) stays within 2×10⁻⁶ of TensorFlow on the
-//! reference cases.) The transforms run as `pulp` kernels, compiled for the CPU's widest
+//! 2.25× fewer, had smaller rounding; with F(4×4) here and in conv1/conv2 the network stays
+//! within 3×10⁻⁶ of TensorFlow on the reference cases.) The transforms run as `pulp` kernels, compiled for the CPU's widest
 //! vectors (AVX-512 here) and picked at run time.
 //!
 //! Each tile's 4×4 outputs of every phase go (bias, ReLU) to their sub-pixel positions in a
@@ -34,7 +34,7 @@ pub(super) struct WinogradConvT {
     cout: usize,
     k: usize,
     s: usize,
-    /// `G g Gᵀ` for every (phase, out, in) as 36 GEMM right-hand sides `[e][in][(phase, out)]`.
+    /// `G g Gᵀ` for every (phase, out, in) as 36 GEMM left-hand sides `[e][in][(phase, out)]`.
     u: Vec<f32>,
     b: Vec<f32>,
 }
@@ -226,7 +226,6 @@ pub(super) fn products(
         sgemm(
             (m, tiles, cin),
             (&mut mm[e * m..], Strides::cols_of(ELEMS * m)),
-            false,
             (&u[e * cin * m..][..cin * m], Strides::cols_of(m)),
             (&v[e * tiles * cin..][..tiles * cin], Strides::cols_of(cin)),
         );
