@@ -207,8 +207,9 @@ impl Strides {
     }
 }
 
-/// `C[m×n] = A[m×k] · B[k×n]`, each matrix a slice with its strides; one thread (`gemm` crate, runtime-dispatched to AVX-512/AVX2/SSE kernels, fastest
-/// when A and C are contiguous down their columns). Panics if a matrix reaches past its slice.
+/// `C[m×n] = A[m×k] · B[k×n]`, each matrix a slice with its strides; one thread (`gemm`
+/// crate, runtime-dispatched to AVX-512/AVX2/SSE kernels, fastest when A and C are contiguous
+/// down their columns). Panics if a matrix reaches past its slice.
 pub(super) fn sgemm(
     (m, n, k): (usize, usize, usize),
     (c, cs): (&mut [f32], Strides),

@@ -9,8 +9,8 @@
 //! The 36 products over all channel pairs are 36 GEMMs `[tiles × cin] · [cin × s²·cout]`, so
 //! the multiply count drops 4× and the transforms are a few additions per value. (F(2×2, 3×3),
 //! 2.25× fewer, had smaller rounding; with F(4×4) here and in conv1/conv2 the network stays
-//! within 3×10⁻⁶ of TensorFlow on the reference cases.) The transforms run as `pulp` kernels, compiled for the CPU's widest
-//! vectors (AVX-512 here) and picked at run time.
+//! within 3×10⁻⁶ of TensorFlow on the reference cases.) The transforms run as `pulp` kernels,
+//! compiled for the CPU's widest vectors (AVX-512 here) and picked at run time.
 //!
 //! Each tile's 4×4 outputs of every phase go (bias, ReLU) to their sub-pixel positions in a
 //! channels-last band of one tile row (contiguous per phase), handed to the caller while it is

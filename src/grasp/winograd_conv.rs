@@ -5,8 +5,8 @@
 //! (oy·s + kh, ox·s + kw): polyphase plane (kh mod s, kw mod s) at (oy + kh / s, ox + kw / s).
 //! When `ceil(k / s) = 3` every plane contributes a stride-1 3×3 correlation (taps past the
 //! kernel are zero), so the layer is one 3×3 correlation over `cin·s²` channels: 36 GEMMs per
-//! group of tile rows instead of `k²·cin` multiplies per output (conv1 26 → 6.5 M, conv2 32 → 11.5 M
-//! with the zero taps).
+//! group of tile rows instead of `k²·cin` multiplies per output (conv1 26 → 6.5 M, conv2
+//! 32 → 11.5 M with the zero taps).
 
 use super::ggcnn::{tf_same_padding, Tensor};
 use super::winograd::{kernel_transform, output_transform, products, InputTiles, ELEMS, OUT, TAPS};
