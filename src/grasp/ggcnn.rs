@@ -750,6 +750,23 @@ mod tests {
             .fold(0.0, f32::max)
     }
 
+    /// A random input, Keras kernel `[kh][kw][in][out]` and bias (seeds `seed`, `seed + 1`,
+    /// `seed + 2`).
+    fn random_conv(
+        (cin, cout, k): (usize, usize, usize),
+        (h, w): (usize, usize),
+        seed: u32,
+    ) -> (Tensor, Vec<f32>, Vec<f32>) {
+        let x = Tensor {
+            c: cin,
+            h,
+            w,
+            data: pseudo_random(cin * h * w, seed),
+        };
+        let hwio = pseudo_random(k * k * cin * cout, seed + 1);
+        (x, hwio, pseudo_random(cout, seed + 2))
+    }
+
     #[test]
     fn winograd_strided_conv_matches_direct_convolution() {
         // GG-CNN's conv1 and conv2 (conv1's 25 tile rows go 3 to a GEMM, the last group
@@ -760,14 +777,7 @@ mod tests {
             (3, 5, 5, 2, 11, 12),
             (2, 3, 9, 3, 7, 20),
         ] {
-            let x = Tensor {
-                c: cin,
-                h,
-                w,
-                data: pseudo_random(cin * h * w, 11),
-            };
-            let hwio = pseudo_random(k * k * cin * cout, 12);
-            let bias = pseudo_random(cout, 13);
+            let (x, hwio, bias) = random_conv((cin, cout, k), (h, w), 11);
             let layer = WinogradConv::new(
                 &conv_from_hwio(&hwio, cin, cout, k),
                 cin,
@@ -805,14 +815,7 @@ mod tests {
             (3, 5, 5, 2, 11, 12),
             (2, 3, 2, 1, 6, 7),
         ] {
-            let x = Tensor {
-                c: cin,
-                h,
-                w,
-                data: pseudo_random(cin * h * w, 1),
-            };
-            let hwio = pseudo_random(k * k * cin * cout, 2);
-            let bias = pseudo_random(cout, 3);
+            let (x, hwio, bias) = random_conv((cin, cout, k), (h, w), 1);
             let conv = Conv {
                 cin,
                 cout,

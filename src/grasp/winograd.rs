@@ -56,7 +56,7 @@ pub(super) struct WinogradScratch {
 
 /// `G g Gᵀ` with Lavin & Gray's F(4, 3) `G` (interpolation points 0, ±1, ±2, ∞; in f64,
 /// rounded once).
-pub(super) fn kernel_transform(g: &[[f64; TAPS]; TAPS]) -> [[f64; TILE_IN]; TILE_IN] {
+fn kernel_transform(g: &[[f64; TAPS]; TAPS]) -> [[f64; TILE_IN]; TILE_IN] {
     let gm = [
         [1.0 / 4.0, 0.0, 0.0],
         [-1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0],
@@ -76,6 +76,19 @@ pub(super) fn kernel_transform(g: &[[f64; TAPS]; TAPS]) -> [[f64; TILE_IN]; TILE
         }
     }
     u
+}
+
+/// Puts `G g Gᵀ` of one 3×3 kernel into 36 GEMM operands laid out `[e][r][c]` (`rows × cols`
+/// each) at row `r`, column `c`.
+pub(super) fn store_kernel(
+    u: &mut [f32],
+    g: &[[f64; TAPS]; TAPS],
+    (r, rows): (usize, usize),
+    (c, cols): (usize, usize),
+) {
+    for (e, v) in kernel_transform(g).iter().flatten().enumerate() {
+        u[(e * rows + r) * cols + c] = *v as f32;
+    }
 }
 
 impl WinogradConvT {
@@ -109,10 +122,7 @@ impl WinogradConvT {
                             as f64;
                     }
                 }
-                let t = kernel_transform(&g);
-                for (e, v) in t.iter().flatten().enumerate() {
-                    u[(e * cin + ci) * m + row] = *v as f32;
-                }
+                store_kernel(&mut u, &g, (ci, cin), (row, m));
             }
         }
         Self {

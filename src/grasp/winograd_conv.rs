@@ -9,7 +9,7 @@
 //! 32 → 11.5 M with the zero taps).
 
 use super::ggcnn::{tf_same_padding, Tensor};
-use super::winograd::{kernel_transform, output_transform, products, InputTiles, ELEMS, OUT, TAPS};
+use super::winograd::{output_transform, products, store_kernel, InputTiles, ELEMS, OUT, TAPS};
 
 /// How a layer's output lies in its tensor's data.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -82,9 +82,7 @@ impl WinogradConv {
                             }
                         }
                         let c = (py * s + px) * cin + ci;
-                        for (e, v) in kernel_transform(&g).iter().flatten().enumerate() {
-                            u[(e * c2 + c) * cout + co] = *v as f32;
-                        }
+                        store_kernel(&mut u, &g, (c, c2), (co, cout));
                     }
                 }
             }
