@@ -25,12 +25,13 @@ pub enum TextureStyle {
     Wood,
 }
 
-/// One mip level, RGB8 row-major.
+/// One mip level. The texels are stored as little-endian RGBX words in rows of `w + 1` with
+/// one more row: the extra column and row repeat the last ones, so the bilinear footprint of
+/// any coordinate in range is two 64-bit loads of adjacent texels, without edge tests.
 #[derive(Debug, Clone)]
 struct Level {
     w: usize,
-    h: usize,
-    rgb: Vec<[u8; 3]>,
+    texels: Vec<u32>,
     /// Texels of this level per metre of surface.
     texels_per_m: f64,
     /// The last column and row, `w − 1` and `h − 1`.
@@ -39,15 +40,39 @@ struct Level {
 }
 
 impl Level {
-    fn new(w: usize, h: usize, rgb: Vec<[u8; 3]>, texels_per_m: f64) -> Self {
+    fn new(w: usize, h: usize, rgb: &[[u8; 3]], texels_per_m: f64) -> Self {
+        let stride = w + 1;
+        let mut texels = Vec::with_capacity(stride * (h + 1));
+        for row in rgb.chunks_exact(w).chain(rgb.chunks_exact(w).last()) {
+            texels.extend(row.iter().map(|&[r, g, b]| u32::from_le_bytes([r, g, b, 0])));
+            texels.push(texels[texels.len() - 1]);
+        }
         Self {
             w,
-            h,
-            rgb,
+            texels,
             texels_per_m,
             max_x: (w - 1) as f64,
             max_y: (h - 1) as f64,
         }
+    }
+
+    /// Row stride of `texels`.
+    fn stride(&self) -> usize {
+        self.w + 1
+    }
+
+    /// The level's texels row by row, without the padding.
+    #[cfg(test)]
+    fn rgb(&self) -> impl Iterator<Item = [u8; 3]> + '_ {
+        self.texels
+            .chunks_exact(self.stride())
+            .take(self.texels.len() / self.stride() - 1)
+            .flat_map(|row| {
+                row[..self.w].iter().map(|t| {
+                    let [r, g, b, _] = t.to_le_bytes();
+                    [r, g, b]
+                })
+            })
     }
 }
 
@@ -62,20 +87,18 @@ impl Texture {
     /// Build from a base level; the chain is made by 2×2 box filtering.
     pub fn from_rgb(w: usize, h: usize, rgb: Vec<[u8; 3]>, texels_per_m: f64) -> Self {
         assert_eq!(rgb.len(), w * h, "texture buffer does not match its size");
-        let mut levels = vec![Level::new(w, h, rgb, texels_per_m)];
-        while let Some(last) = levels.last() {
-            if last.w <= 1 && last.h <= 1 {
-                break;
-            }
-            let (nw, nh) = ((last.w / 2).max(1), (last.h / 2).max(1));
+        let mut levels = vec![Level::new(w, h, &rgb, texels_per_m)];
+        let (mut w, mut h, mut rgb) = (w, h, rgb);
+        while w > 1 || h > 1 {
+            let (nw, nh) = ((w / 2).max(1), (h / 2).max(1));
             let mut out = Vec::with_capacity(nw * nh);
             for y in 0..nh {
                 for x in 0..nw {
                     let mut acc = [0u32; 3];
                     for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
-                        let sx = (2 * x + dx).min(last.w - 1);
-                        let sy = (2 * y + dy).min(last.h - 1);
-                        let p = last.rgb[sy * last.w + sx];
+                        let sx = (2 * x + dx).min(w - 1);
+                        let sy = (2 * y + dy).min(h - 1);
+                        let p = rgb[sy * w + sx];
                         for c in 0..3 {
                             acc[c] += p[c] as u32;
                         }
@@ -88,7 +111,8 @@ impl Texture {
                 }
             }
             let texels_per_m = texels_per_m / (1u64 << levels.len()) as f64;
-            levels.push(Level::new(nw, nh, out, texels_per_m));
+            levels.push(Level::new(nw, nh, &out, texels_per_m));
+            (w, h, rgb) = (nw, nh, out);
         }
         Self { levels }
     }
@@ -109,19 +133,17 @@ impl Texture {
         let frac = lod - l0 as f32;
         let a = self.bilinear(l0, s_m, t_m);
         if frac <= 1e-3 || l0 + 1 >= self.levels.len() {
-            return a;
+            return [a[0], a[1], a[2]];
         }
         let b = self.bilinear(l0 + 1, s_m, t_m);
-        [
-            a[0] + (b[0] - a[0]) * frac,
-            a[1] + (b[1] - a[1]) * frac,
-            a[2] + (b[2] - a[2]) * frac,
-        ]
+        let c: [f32; 4] = std::array::from_fn(|k| a[k] + (b[k] - a[k]) * frac);
+        [c[0], c[1], c[2]]
     }
 
     /// What [`Texture::sample`] returns for a footprint of at most one texel.
     pub fn sample_base_level(&self, s_m: f64, t_m: f64) -> [f32; 3] {
-        self.bilinear(0, s_m, t_m)
+        let c = self.bilinear(0, s_m, t_m);
+        [c[0], c[1], c[2]]
     }
 
     /// Texels per metre of the base level.
@@ -129,7 +151,7 @@ impl Texture {
         self.levels[0].texels_per_m
     }
 
-    fn bilinear(&self, level: usize, s_m: f64, t_m: f64) -> [f32; 3] {
+    fn bilinear(&self, level: usize, s_m: f64, t_m: f64) -> [f32; 4] {
         let lv = &self.levels[level];
         let scale = lv.texels_per_m;
         let x = (s_m * scale - 0.5).clamp(0.0, lv.max_x);
@@ -137,25 +159,63 @@ impl Texture {
         // In [0, size − 1] after the clamp, so truncation to i32 is the floor.
         let (x0, y0) = (x as i32, y as i32);
         let (fx, fy) = ((x - x0 as f64) as f32, (y - y0 as f64) as f32);
-        let (x0, y0) = (x0 as usize, y0 as usize);
-        // Offsets to the right and lower neighbours (0 on the last column / row).
-        let dx = usize::from(x0 + 1 < lv.w);
-        let dy = if y0 + 1 < lv.h { lv.w } else { 0 };
-        let i = y0 * lv.w + x0;
-        let (p00, p10, p01, p11) = (
-            lv.rgb[i],
-            lv.rgb[i + dx],
-            lv.rgb[i + dy],
-            lv.rgb[i + dy + dx],
-        );
-        let mut out = [0f32; 3];
-        for c in 0..3 {
-            let top = p00[c] as f32 + (p10[c] as f32 - p00[c] as f32) * fx;
-            let bot = p01[c] as f32 + (p11[c] as f32 - p01[c] as f32) * fx;
-            out[c] = (top + (bot - top) * fy) / 255.0;
-        }
-        out
+        // Texels (x0, y0), (x0 + 1, y0) and the pair below; on the last column / row the
+        // padding repeats it, which its zero weight ignores either way.
+        let i = y0 as usize * lv.stride() + x0 as usize;
+        let pair = |i: usize| {
+            let [a, b]: [u32; 2] = lv.texels[i..i + 2].try_into().unwrap();
+            u64::from(a) | u64::from(b) << 32
+        };
+        lerp_texels(pair(i), pair(i + lv.stride()), fx, fy)
     }
+}
+
+/// Bilinear blend of the RGBX texel pairs `top` = (p00, p10) and `bottom` = (p01, p11), each
+/// packed as two little-endian words, at fractions (fx, fy); in [0, 1]. Per channel
+/// `(top + (bottom − top) · fy) / 255` with `top = p00 + (p10 − p00) · fx`: the SSE2 form does
+/// the same IEEE operations four channels at a time, so both give the same bits.
+#[cfg(target_arch = "x86_64")]
+fn lerp_texels(top: u64, bottom: u64, fx: f32, fy: f32) -> [f32; 4] {
+    use std::arch::x86_64::*;
+    let mut out = [0f32; 4];
+    // SAFETY: SSE2 is part of the x86_64 baseline, so the intrinsics are always available;
+    // `out` is 16 bytes and `storeu` needs no alignment.
+    unsafe {
+        let zero = _mm_setzero_si128();
+        let widen = |pair: u64| {
+            let words = _mm_unpacklo_epi8(_mm_cvtsi64_si128(pair as i64), zero);
+            (
+                _mm_cvtepi32_ps(_mm_unpacklo_epi16(words, zero)),
+                _mm_cvtepi32_ps(_mm_unpackhi_epi16(words, zero)),
+            )
+        };
+        let ((p00, p10), (p01, p11)) = (widen(top), widen(bottom));
+        let (fx, fy) = (_mm_set1_ps(fx), _mm_set1_ps(fy));
+        let top = _mm_add_ps(p00, _mm_mul_ps(_mm_sub_ps(p10, p00), fx));
+        let bot = _mm_add_ps(p01, _mm_mul_ps(_mm_sub_ps(p11, p01), fx));
+        let v = _mm_div_ps(
+            _mm_add_ps(top, _mm_mul_ps(_mm_sub_ps(bot, top), fy)),
+            _mm_set1_ps(255.0),
+        );
+        _mm_storeu_ps(out.as_mut_ptr(), v);
+    }
+    out
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn lerp_texels(top: u64, bottom: u64, fx: f32, fy: f32) -> [f32; 4] {
+    lerp_texels_scalar(top, bottom, fx, fy)
+}
+
+/// [`lerp_texels`] one channel at a time.
+#[cfg_attr(target_arch = "x86_64", allow(dead_code))]
+fn lerp_texels_scalar(top: u64, bottom: u64, fx: f32, fy: f32) -> [f32; 4] {
+    let texel = |pair: u64, k: usize| f32::from((pair >> (8 * k)) as u8);
+    std::array::from_fn(|c| {
+        let t = texel(top, c) + (texel(top, c + 4) - texel(top, c)) * fx;
+        let b = texel(bottom, c) + (texel(bottom, c + 4) - texel(bottom, c)) * fx;
+        (t + (b - t) * fy) / 255.0
+    })
 }
 
 /// A canvas the generators draw into, in texel units.
@@ -568,17 +628,50 @@ mod tests {
         let a = generate(TextureStyle::Print, 0.05, 0.04, 4000.0, 7);
         let b = generate(TextureStyle::Print, 0.05, 0.04, 4000.0, 7);
         let c = generate(TextureStyle::Print, 0.05, 0.04, 4000.0, 8);
-        assert_eq!(a.levels[0].rgb, b.levels[0].rgb);
-        assert_ne!(a.levels[0].rgb, c.levels[0].rgb);
+        assert_eq!(a.levels[0].texels, b.levels[0].texels);
+        assert_ne!(a.levels[0].texels, c.levels[0].texels);
     }
 
     #[test]
     fn mip_chain_preserves_mean() {
         let t = generate(TextureStyle::Photo, 0.032, 0.032, 4000.0, 3);
-        let mean = |l: &Level| l.rgb.iter().map(|p| p[1] as f64).sum::<f64>() / l.rgb.len() as f64;
+        let mean = |l: &Level| {
+            let (sum, n) = l.rgb().fold((0.0, 0), |(s, n), p| (s + p[1] as f64, n + 1));
+            sum / n as f64
+        };
         let m0 = mean(&t.levels[0]);
         for l in &t.levels[1..] {
             assert!((mean(l) - m0).abs() < 2.0, "{} vs {m0}", mean(l));
+        }
+    }
+
+    #[test]
+    fn padded_levels_hold_the_texels_and_repeat_the_edges() {
+        let rgb: Vec<[u8; 3]> = (0..6u8).map(|k| [k, 10 + k, 20 + k]).collect();
+        let t = Texture::from_rgb(3, 2, rgb.clone(), 1000.0);
+        assert_eq!(t.levels[0].rgb().collect::<Vec<_>>(), rgb);
+        let l = &t.levels[0];
+        for y in 0..3 {
+            // The padding column repeats the last texel of its row; the padding row the last row.
+            assert_eq!(l.texels[y * 4 + 3], l.texels[y * 4 + 2]);
+        }
+        assert_eq!(l.texels[8..12], l.texels[4..8]);
+        // Sampling the last texel exactly reads it (the padding has zero weight).
+        let last = t.sample_base_level(0.0025, 0.0015);
+        assert_eq!(last, [5.0 / 255.0, 15.0 / 255.0, 25.0 / 255.0]);
+    }
+
+    #[test]
+    fn vector_and_scalar_texel_blends_agree_bit_for_bit() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for _ in 0..10_000 {
+            let (top, bottom) = (rng.gen::<u64>(), rng.gen::<u64>());
+            let (fx, fy) = (rng.gen::<f32>(), rng.gen::<f32>());
+            let (a, b) = (
+                lerp_texels(top, bottom, fx, fy),
+                lerp_texels_scalar(top, bottom, fx, fy),
+            );
+            assert_eq!(a.map(f32::to_bits), b.map(f32::to_bits), "{top:x} {bottom:x} {fx} {fy}");
         }
     }
 
