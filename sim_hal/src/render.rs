@@ -64,7 +64,7 @@ pub struct RenderBuffers {
     pub color: RgbImage,
     pub depth: DepthImage,
     pub surface: Vec<SurfaceId>,
-    /// Linear RGB before quantisation (kept to avoid a 3.7 MB allocation per frame).
+    /// Linear RGB of two rows before quantisation (kept between frames).
     linear: Vec<[f32; 3]>,
 }
 
@@ -75,7 +75,7 @@ impl RenderBuffers {
             color: RgbImage::new(w, h),
             depth: DepthImage::new(w, h),
             surface: vec![0; (w * h) as usize],
-            linear: vec![[0.0; 3]; (w * h) as usize],
+            linear: vec![[0.0; 3]; 2 * w as usize],
         }
     }
 }
@@ -281,19 +281,111 @@ fn cast(
     best
 }
 
-/// `footprint_m` is `None` for a pixel known to cover at most one texel.
-fn shade(scene: &Scene, hit: &Hit, footprint_m: Option<f64>, gain: f32) -> [f32; 3] {
-    let texture = match hit.texture {
-        Some((obj, face)) => &scene.objects[obj].object.faces[face],
-        None => &scene.table.texture,
-    };
-    let albedo = match footprint_m {
-        Some(f) => texture.sample(hit.s_m, hit.t_m, f),
-        None => texture.sample_base_level(hit.s_m, hit.t_m),
-    };
-    let lambert = hit.world_normal.dot(&scene.light_dir).max(0.0) as f32;
-    let k = (scene.ambient + scene.diffuse * lambert) * gain;
-    [albedo[0] * k, albedo[1] * k, albedo[2] * k]
+/// What shading a hit needs: the texture, where on it, the pixel's footprint (`None` for a
+/// pixel known to cover at most one texel) and the light gain.
+struct Shading<'a> {
+    texture: &'a Texture,
+    s_m: f64,
+    t_m: f64,
+    footprint_m: Option<f64>,
+    k: f32,
+}
+
+impl<'a> Shading<'a> {
+    fn new(scene: &'a Scene, hit: &Hit, footprint_m: Option<f64>, gain: f32) -> Self {
+        let texture = match hit.texture {
+            Some((obj, face)) => &scene.objects[obj].object.faces[face],
+            None => &scene.table.texture,
+        };
+        let lambert = hit.world_normal.dot(&scene.light_dir).max(0.0) as f32;
+        Self {
+            texture,
+            s_m: hit.s_m,
+            t_m: hit.t_m,
+            footprint_m,
+            k: (scene.ambient + scene.diffuse * lambert) * gain,
+        }
+    }
+
+    fn shade(&self) -> [f32; 3] {
+        let albedo = match self.footprint_m {
+            Some(f) => self.texture.sample(self.s_m, self.t_m, f),
+            None => self.texture.sample_base_level(self.s_m, self.t_m),
+        };
+        [albedo[0] * self.k, albedo[1] * self.k, albedo[2] * self.k]
+    }
+}
+
+/// The camera's view of the scene for one frame: casts pixel rays and finds their shading.
+struct Tracer<'a> {
+    scene: &'a Scene,
+    prepared: Vec<Prepared<'a>>,
+    world_R_cam: Matrix3<f64>,
+    world_origin: Vector3<f64>,
+    inv_f: f64,
+    table_texels_per_t2: f64,
+    gain: f32,
+}
+
+impl<'a> Tracer<'a> {
+    fn new(scene: &'a Scene, world_T_cam: &Isometry3<f64>, intr: &Intrinsics, gain: f32) -> Self {
+        let world_origin = world_T_cam.translation.vector;
+        let prepared = scene
+            .objects
+            .iter()
+            .map(|p| {
+                let obj_T_cam = p.world_T_obj.inverse() * world_T_cam;
+                Prepared {
+                    placed: p,
+                    obj_R_cam: obj_T_cam.rotation.to_rotation_matrix().into_inner(),
+                    obj_origin: obj_T_cam.translation.vector,
+                    world_R_obj: p.world_T_obj.rotation.to_rotation_matrix().into_inner(),
+                    screen_bounds: screen_bounds(&p.object.shape, &obj_T_cam.inverse(), intr),
+                }
+            })
+            .collect();
+        let inv_f = 1.0 / intr.fx_px.min(intr.fy_px);
+        // On the table plane the footprint below is t·|d|·f⁻¹ / cos = t²·|d|²·f⁻¹ / |h − z_cam|
+        // (cos = |d_z| / |d|, t = (h − z_cam) / d_z), or less where cos is clamped. A table
+        // pixel whose t²·|d|² times this factor is clearly below one texel reads the base level
+        // without the exact footprint's square root and two divisions; the result is the same.
+        // (A camera on the plane makes the factor infinite or NaN: no shortcut.)
+        let table_gap_m = (scene.table.height_m - world_origin.z).abs();
+        Self {
+            scene,
+            prepared,
+            world_R_cam: world_T_cam.rotation.to_rotation_matrix().into_inner(),
+            world_origin,
+            inv_f,
+            table_texels_per_t2: inv_f * scene.table.texture.texels_per_m() / table_gap_m,
+            gain,
+        }
+    }
+
+    /// The hit of the ray through pixel `uv` and its shading; `ray` is (x, y) of the pixel
+    /// ray, `intr.pixel_ray(u, v)`.
+    fn trace(&self, uv: (f64, f64), ray: (f64, f64)) -> Option<(Hit, Shading<'a>)> {
+        let dir = Vector3::new(ray.0, ray.1, 1.0);
+        let world_dir = self.world_R_cam * dir;
+        let hit = cast(
+            self.scene,
+            &self.prepared,
+            &self.world_origin,
+            &dir,
+            &world_dir,
+            uv,
+        )?;
+        let within_a_texel = hit.texture.is_none()
+            && hit.t * hit.t * world_dir.norm_squared() * self.table_texels_per_t2 <= 1.0 - 1e-9;
+        let footprint = (!within_a_texel).then(|| {
+            let len = world_dir.norm();
+            let cos_inc = (hit.world_normal.dot(&world_dir).abs() / len).max(0.15);
+            // Pixel footprint on the surface: ray length per pixel over the incidence.
+            hit.t * len * self.inv_f / cos_inc
+        });
+        let shading = Shading::new(self.scene, &hit, footprint, self.gain);
+        Some((hit, shading))
+    }
 }
 
 /// Render `scene` seen from `world_T_cam` into `out`.
@@ -305,88 +397,60 @@ pub fn render(
     out: &mut RenderBuffers,
 ) {
     let (w, h) = (intr.width_px as usize, intr.height_px as usize);
-    let world_R_cam = world_T_cam.rotation.to_rotation_matrix().into_inner();
-    let world_origin = world_T_cam.translation.vector;
-    let prepared: Vec<Prepared> = scene
-        .objects
-        .iter()
-        .map(|p| {
-            let obj_T_cam = p.world_T_obj.inverse() * world_T_cam;
-            Prepared {
-                placed: p,
-                obj_R_cam: obj_T_cam.rotation.to_rotation_matrix().into_inner(),
-                obj_origin: obj_T_cam.translation.vector,
-                world_R_obj: p.world_T_obj.rotation.to_rotation_matrix().into_inner(),
-                screen_bounds: screen_bounds(&p.object.shape, &obj_T_cam.inverse(), intr),
-            }
-        })
-        .collect();
-    let inv_f = 1.0 / intr.fx_px.min(intr.fy_px);
-    // On the table plane the footprint below is t·|d|·f⁻¹ / cos = t²·|d|²·f⁻¹ / |h − z_cam|
-    // (cos = |d_z| / |d|, t = (h − z_cam) / d_z), or less where cos is clamped. A table pixel
-    // whose t²·|d|² times this factor is clearly below one texel reads the base level without
-    // the exact footprint's square root and two divisions; the result is the same. (A camera
-    // on the plane makes the factor infinite or NaN: no shortcut.)
-    let table_gap_m = (scene.table.height_m - world_origin.z).abs();
-    let table_texels_per_t2 = inv_f * scene.table.texture.texels_per_m() / table_gap_m;
-    // `ray` is (x, y) of the pixel ray of (u, v), `intr.pixel_ray(u, v)`.
-    let sample = |u: f64, v: f64, ray: (f64, f64)| -> (Option<Hit>, [f32; 3]) {
-        let dir = Vector3::new(ray.0, ray.1, 1.0);
-        let world_dir = world_R_cam * dir;
-        match cast(scene, &prepared, &world_origin, &dir, &world_dir, (u, v)) {
-            Some(hit) => {
-                let within_a_texel = hit.texture.is_none()
-                    && hit.t * hit.t * world_dir.norm_squared() * table_texels_per_t2 <= 1.0 - 1e-9;
-                let footprint = (!within_a_texel).then(|| {
-                    let len = world_dir.norm();
-                    let cos_inc = (hit.world_normal.dot(&world_dir).abs() / len).max(0.15);
-                    // Pixel footprint on the surface: ray length per pixel over the incidence.
-                    hit.t * len * inv_f / cos_inc
-                });
-                let c = shade(scene, &hit, footprint, opts.brightness_gain);
-                (Some(hit), c)
-            }
-            None => (None, BACKGROUND_RGB),
-        }
-    };
+    let tracer = Tracer::new(scene, world_T_cam, intr, opts.brightness_gain);
+    let color = |shading: Option<&Shading>| shading.map_or(BACKGROUND_RGB, Shading::shade);
+    // Linear RGB of the last two rows: a row is anti-aliased and quantised once the row below
+    // it has been traced (its edge test needs the surfaces on both sides).
     let mut linear = std::mem::take(&mut out.linear);
-    linear.resize(w * h, [0.0; 3]);
+    linear.resize(2 * w, [0.0; 3]);
     // Pixel-centre rays: x depends on the column only, y on the row (the values `pixel_ray`
     // gives, without its two divisions per pixel).
     let ray_x: Vec<f64> = (0..w).map(|u| intr.pixel_ray(u as f64, 0.0).x).collect();
-    for v in 0..h {
-        let ray_y = intr.pixel_ray(0.0, v as f64).y;
-        for (u, &ray_x) in ray_x.iter().enumerate() {
-            let i = v * w + u;
-            let (hit, c) = sample(u as f64, v as f64, (ray_x, ray_y));
-            linear[i] = c;
-            match hit {
-                Some(hit) => {
-                    out.surface[i] = hit.surface;
-                    let z = hit.t;
-                    out.depth.data_m[i] = if z >= opts.min_range_m && z <= opts.max_range_m {
-                        z as f32
-                    } else {
-                        f32::NAN
-                    };
-                }
-                None => {
-                    out.surface[i] = SURFACE_BACKGROUND;
-                    out.depth.data_m[i] = f32::NAN;
+    // A row is traced first, then shaded: two short dependency chains per pixel instead of
+    // one long one, so more pixels overlap in the CPU.
+    let mut row: Vec<Option<Shading>> = Vec::with_capacity(w);
+    for v in 0..=h {
+        if v < h {
+            let ray_y = intr.pixel_ray(0.0, v as f64).y;
+            row.clear();
+            for (u, &ray_x) in ray_x.iter().enumerate() {
+                let i = v * w + u;
+                match tracer.trace((u as f64, v as f64), (ray_x, ray_y)) {
+                    Some((hit, shading)) => {
+                        out.surface[i] = hit.surface;
+                        let z = hit.t;
+                        out.depth.data_m[i] = if z >= opts.min_range_m && z <= opts.max_range_m {
+                            z as f32
+                        } else {
+                            f32::NAN
+                        };
+                        row.push(Some(shading));
+                    }
+                    None => {
+                        out.surface[i] = SURFACE_BACKGROUND;
+                        out.depth.data_m[i] = f32::NAN;
+                        row.push(None);
+                    }
                 }
             }
+            let lin = &mut linear[(v % 2) * w..][..w];
+            for (c, shading) in lin.iter_mut().zip(&row) {
+                *c = color(shading.as_ref());
+            }
         }
-    }
-    if opts.antialias {
-        // Rotated-grid 4× supersampling on pixels whose surface differs from a neighbour's.
-        const OFFS: [(f64, f64); 4] = [
-            (-0.375, -0.125),
-            (0.125, -0.375),
-            (0.375, 0.125),
-            (-0.125, 0.375),
-        ];
-        for v in 0..h {
-            for u in 0..w {
+        let Some(v) = v.checked_sub(1) else {
+            continue;
+        };
+        let lin = &mut linear[(v % 2) * w..][..w];
+        if opts.antialias {
+            // Rotated-grid 4× supersampling on pixels whose surface differs from a neighbour's.
+            const OFFS: [(f64, f64); 4] = [
+                (-0.375, -0.125),
+                (0.125, -0.375),
+                (0.375, 0.125),
+                (-0.125, 0.375),
+            ];
+            for (u, lin) in lin.iter_mut().enumerate() {
                 let i = v * w + u;
                 let s = out.surface[i];
                 let edge = (u + 1 < w && out.surface[i + 1] != s)
@@ -396,22 +460,21 @@ pub fn render(
                 if !edge {
                     continue;
                 }
-                let mut acc = linear[i];
+                let mut acc = *lin;
                 for (du, dv) in OFFS {
                     let (u, v) = (u as f64 + du, v as f64 + dv);
                     let ray = intr.pixel_ray(u, v);
-                    let (_, c) = sample(u, v, (ray.x, ray.y));
+                    let c = color(tracer.trace((u, v), (ray.x, ray.y)).map(|(_, s)| s).as_ref());
                     for k in 0..3 {
                         acc[k] += c[k];
                     }
                 }
-                linear[i] = [acc[0] / 5.0, acc[1] / 5.0, acc[2] / 5.0];
+                *lin = [acc[0] / 5.0, acc[1] / 5.0, acc[2] / 5.0];
             }
         }
-    }
-    for (px, c) in out.color.data.chunks_exact_mut(3).zip(linear.iter()) {
-        for k in 0..3 {
-            px[k] = (c[k] * 255.0 + 0.5).clamp(0.0, 255.0) as u8;
+        let rgb = &mut out.color.data[v * w * 3..][..w * 3];
+        for (px, c) in rgb.iter_mut().zip(lin.as_flattened()) {
+            *px = (c * 255.0 + 0.5).clamp(0.0, 255.0) as u8;
         }
     }
     out.linear = linear;
