@@ -362,19 +362,29 @@ impl<'a> Tracer<'a> {
         }
     }
 
-    /// The hit of the ray through pixel `uv` and its shading; `ray` is (x, y) of the pixel
-    /// ray, `intr.pixel_ray(u, v)`.
-    fn trace(&self, uv: (f64, f64), ray: (f64, f64)) -> Option<(Hit, Shading<'a>)> {
+    /// The surface and depth the ray through pixel `uv` hits, with its shading written to
+    /// `shading` (`None` where nothing is hit); `ray` is (x, y) of the pixel ray,
+    /// `intr.pixel_ray(u, v)`. The shading goes straight to its slot rather than through a
+    /// returned value the caller copies (the copy stalled on the stores that built it).
+    fn trace(
+        &self,
+        uv: (f64, f64),
+        ray: (f64, f64),
+        shading: &mut Option<Shading<'a>>,
+    ) -> Option<(SurfaceId, f64)> {
         let dir = Vector3::new(ray.0, ray.1, 1.0);
         let world_dir = self.world_R_cam * dir;
-        let hit = cast(
+        let Some(hit) = cast(
             self.scene,
             &self.prepared,
             &self.world_origin,
             &dir,
             &world_dir,
             uv,
-        )?;
+        ) else {
+            *shading = None;
+            return None;
+        };
         let within_a_texel = hit.texture.is_none()
             && hit.t * hit.t * world_dir.norm_squared() * self.table_texels_per_t2 <= 1.0 - 1e-9;
         let footprint = (!within_a_texel).then(|| {
@@ -383,8 +393,8 @@ impl<'a> Tracer<'a> {
             // Pixel footprint on the surface: ray length per pixel over the incidence.
             hit.t * len * self.inv_f / cos_inc
         });
-        let shading = Shading::new(self.scene, &hit, footprint, self.gain);
-        Some((hit, shading))
+        *shading = Some(Shading::new(self.scene, &hit, footprint, self.gain));
+        Some((hit.surface, hit.t))
     }
 }
 
@@ -408,28 +418,24 @@ pub fn render(
     let ray_x: Vec<f64> = (0..w).map(|u| intr.pixel_ray(u as f64, 0.0).x).collect();
     // A row is traced first, then shaded: two short dependency chains per pixel instead of
     // one long one, so more pixels overlap in the CPU.
-    let mut row: Vec<Option<Shading>> = Vec::with_capacity(w);
+    let mut row: Vec<Option<Shading>> = (0..w).map(|_| None).collect();
     for v in 0..=h {
         if v < h {
             let ray_y = intr.pixel_ray(0.0, v as f64).y;
-            row.clear();
-            for (u, &ray_x) in ray_x.iter().enumerate() {
+            for ((u, &ray_x), shading) in ray_x.iter().enumerate().zip(&mut row) {
                 let i = v * w + u;
-                match tracer.trace((u as f64, v as f64), (ray_x, ray_y)) {
-                    Some((hit, shading)) => {
-                        out.surface[i] = hit.surface;
-                        let z = hit.t;
+                match tracer.trace((u as f64, v as f64), (ray_x, ray_y), shading) {
+                    Some((surface, z)) => {
+                        out.surface[i] = surface;
                         out.depth.data_m[i] = if z >= opts.min_range_m && z <= opts.max_range_m {
                             z as f32
                         } else {
                             f32::NAN
                         };
-                        row.push(Some(shading));
                     }
                     None => {
                         out.surface[i] = SURFACE_BACKGROUND;
                         out.depth.data_m[i] = f32::NAN;
-                        row.push(None);
                     }
                 }
             }
@@ -464,7 +470,9 @@ pub fn render(
                 for (du, dv) in OFFS {
                     let (u, v) = (u as f64 + du, v as f64 + dv);
                     let ray = intr.pixel_ray(u, v);
-                    let c = color(tracer.trace((u, v), (ray.x, ray.y)).map(|(_, s)| s).as_ref());
+                    let mut shading = None;
+                    tracer.trace((u, v), (ray.x, ray.y), &mut shading);
+                    let c = color(shading.as_ref());
                     for k in 0..3 {
                         acc[k] += c[k];
                     }
