@@ -5,7 +5,7 @@
 //! so the hit parameter `t` *is* the depth Z that an RGB-D camera reports.
 
 use crate::objects::{Placed, Shape};
-use crate::texture::Texture;
+use crate::texture::{MipLevel, Texture};
 use hal::{DepthImage, Intrinsics, RgbImage};
 use nalgebra::{Isometry3, Matrix3, Point3, Vector3};
 
@@ -307,11 +307,15 @@ impl<'a> Shading<'a> {
         }
     }
 
-    fn shade(&self) -> [f32; 3] {
-        let albedo = match self.footprint_m {
-            Some(f) => self.texture.sample(self.s_m, self.t_m, f),
-            None => self.texture.sample_base_level(self.s_m, self.t_m),
-        };
+    /// The mip level the texture is read at.
+    fn mip(&self) -> MipLevel {
+        self.footprint_m
+            .map_or(MipLevel::BASE, |f| self.texture.mip_level(f))
+    }
+
+    /// The shaded colour, `mip` being [`Shading::mip`].
+    fn shade(&self, mip: MipLevel) -> [f32; 3] {
+        let albedo = self.texture.sample_at(self.s_m, self.t_m, mip);
         [albedo[0] * self.k, albedo[1] * self.k, albedo[2] * self.k]
     }
 }
@@ -408,7 +412,6 @@ pub fn render(
 ) {
     let (w, h) = (intr.width_px as usize, intr.height_px as usize);
     let tracer = Tracer::new(scene, world_T_cam, intr, opts.brightness_gain);
-    let color = |shading: Option<&Shading>| shading.map_or(BACKGROUND_RGB, Shading::shade);
     // Linear RGB of the last two rows: a row is anti-aliased and quantised once the row below
     // it has been traced (its edge test needs the surfaces on both sides).
     let mut linear = std::mem::take(&mut out.linear);
@@ -419,6 +422,7 @@ pub fn render(
     // A row is traced first, then shaded: two short dependency chains per pixel instead of
     // one long one, so more pixels overlap in the CPU.
     let mut row: Vec<Option<Shading>> = (0..w).map(|_| None).collect();
+    let mut mips = vec![MipLevel::BASE; w];
     for v in 0..=h {
         if v < h {
             let ray_y = intr.pixel_ray(0.0, v as f64).y;
@@ -440,8 +444,12 @@ pub fn render(
                 }
             }
             let lin = &mut linear[(v % 2) * w..][..w];
-            for (c, shading) in lin.iter_mut().zip(&row) {
-                *c = color(shading.as_ref());
+            // Mip levels first, then the texture reads: again two shorter chains.
+            for (mip, shading) in mips.iter_mut().zip(&row) {
+                *mip = shading.as_ref().map_or(MipLevel::BASE, Shading::mip);
+            }
+            for ((c, shading), &mip) in lin.iter_mut().zip(&row).zip(&mips) {
+                *c = shading.as_ref().map_or(BACKGROUND_RGB, |s| s.shade(mip));
             }
         }
         let Some(v) = v.checked_sub(1) else {
@@ -472,7 +480,7 @@ pub fn render(
                     let ray = intr.pixel_ray(u, v);
                     let mut shading = None;
                     tracer.trace((u, v), (ray.x, ray.y), &mut shading);
-                    let c = color(shading.as_ref());
+                    let c = shading.map_or(BACKGROUND_RGB, |s| s.shade(s.mip()));
                     for k in 0..3 {
                         acc[k] += c[k];
                     }

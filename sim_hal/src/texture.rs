@@ -44,7 +44,10 @@ impl Level {
         let stride = w + 1;
         let mut texels = Vec::with_capacity(stride * (h + 1));
         for row in rgb.chunks_exact(w).chain(rgb.chunks_exact(w).last()) {
-            texels.extend(row.iter().map(|&[r, g, b]| u32::from_le_bytes([r, g, b, 0])));
+            texels.extend(
+                row.iter()
+                    .map(|&[r, g, b]| u32::from_le_bytes([r, g, b, 0])),
+            );
             texels.push(texels[texels.len() - 1]);
         }
         Self {
@@ -74,6 +77,21 @@ impl Level {
                 })
             })
     }
+}
+
+/// Where a trilinear sample reads: `level` blended towards the next by `frac`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MipLevel {
+    level: usize,
+    frac: f32,
+}
+
+impl MipLevel {
+    /// The base level alone: what a footprint of at most one texel reads.
+    pub const BASE: MipLevel = MipLevel {
+        level: 0,
+        frac: 0.0,
+    };
 }
 
 /// A texture over a rectangle of the surface, `width_m` × `height_m`, with its mip chain.
@@ -121,6 +139,11 @@ impl Texture {
     /// for a pixel whose footprint on the surface is `footprint_m` wide. Returns linear RGB in
     /// [0, 1].
     pub fn sample(&self, s_m: f64, t_m: f64, footprint_m: f64) -> [f32; 3] {
+        self.sample_at(s_m, t_m, self.mip_level(footprint_m))
+    }
+
+    /// The mip level [`Texture::sample`] reads for a footprint `footprint_m` wide.
+    pub fn mip_level(&self, footprint_m: f64) -> MipLevel {
         let texels = (footprint_m * self.texels_per_m()).max(1.0);
         // A footprint of at most one texel reads the base level: log2(1) = 0 without libm.
         let lod = if texels == 1.0 {
@@ -129,20 +152,22 @@ impl Texture {
             (texels.log2() as f32).min((self.levels.len() - 1) as f32)
         };
         // lod ≥ 0, so truncation is the floor (and needs no libm call).
-        let l0 = lod as usize;
-        let frac = lod - l0 as f32;
-        let a = self.bilinear(l0, s_m, t_m);
-        if frac <= 1e-3 || l0 + 1 >= self.levels.len() {
-            return [a[0], a[1], a[2]];
+        let level = lod as usize;
+        MipLevel {
+            level,
+            frac: lod - level as f32,
         }
-        let b = self.bilinear(l0 + 1, s_m, t_m);
-        let c: [f32; 4] = std::array::from_fn(|k| a[k] + (b[k] - a[k]) * frac);
-        [c[0], c[1], c[2]]
     }
 
-    /// What [`Texture::sample`] returns for a footprint of at most one texel.
-    pub fn sample_base_level(&self, s_m: f64, t_m: f64) -> [f32; 3] {
-        let c = self.bilinear(0, s_m, t_m);
+    /// [`Texture::sample`] with its mip level found beforehand.
+    pub fn sample_at(&self, s_m: f64, t_m: f64, mip: MipLevel) -> [f32; 3] {
+        let MipLevel { level, frac } = mip;
+        let a = self.bilinear(level, s_m, t_m);
+        if frac <= 1e-3 || level + 1 >= self.levels.len() {
+            return [a[0], a[1], a[2]];
+        }
+        let b = self.bilinear(level + 1, s_m, t_m);
+        let c: [f32; 4] = std::array::from_fn(|k| a[k] + (b[k] - a[k]) * frac);
         [c[0], c[1], c[2]]
     }
 
@@ -657,7 +682,7 @@ mod tests {
         }
         assert_eq!(l.texels[8..12], l.texels[4..8]);
         // Sampling the last texel exactly reads it (the padding has zero weight).
-        let last = t.sample_base_level(0.0025, 0.0015);
+        let last = t.sample_at(0.0025, 0.0015, MipLevel::BASE);
         assert_eq!(last, [5.0 / 255.0, 15.0 / 255.0, 25.0 / 255.0]);
     }
 
@@ -671,7 +696,11 @@ mod tests {
                 lerp_texels(top, bottom, fx, fy),
                 lerp_texels_scalar(top, bottom, fx, fy),
             );
-            assert_eq!(a.map(f32::to_bits), b.map(f32::to_bits), "{top:x} {bottom:x} {fx} {fy}");
+            assert_eq!(
+                a.map(f32::to_bits),
+                b.map(f32::to_bits),
+                "{top:x} {bottom:x} {fx} {fy}"
+            );
         }
     }
 
