@@ -51,14 +51,21 @@ pub fn mask_quality(pos: &[f32], invalid_mask: &[u8]) -> Vec<f32> {
 /// within 3 ulp of it (4.8·10⁻⁷ rad before the halving on 2·10⁶ random pairs; the test
 /// checks 3·10⁻⁷ rad after it against f64).
 pub fn angle_from_cos_sin(cos: &[f32], sin: &[f32]) -> Vec<f32> {
-    let mut out = vec![0.0; cos.len().min(sin.len())];
-    for ((o, c), s) in out.chunks_mut(8).zip(cos.chunks(8)).zip(sin.chunks(8)) {
-        let (mut c8, mut s8) = ([0f32; 8], [0f32; 8]);
-        c8[..c.len()].copy_from_slice(c);
-        s8[..s.len()].copy_from_slice(s);
-        let phi = f32x8::from(s8).atan2(f32x8::from(c8)) * f32x8::splat(0.5);
-        o.copy_from_slice(&phi.to_array()[..o.len()]);
+    let n = cos.len().min(sin.len());
+    let halved_atan2 = |s8: [f32; 8], c8: [f32; 8]| {
+        (f32x8::from(s8).atan2(f32x8::from(c8)) * f32x8::splat(0.5)).to_array()
+    };
+    let (cos, sin) = (&cos[..n], &sin[..n]);
+    let mut out = Vec::with_capacity(n);
+    let (c8s, s8s) = (cos.chunks_exact(8), sin.chunks_exact(8));
+    let tail = (c8s.remainder(), s8s.remainder());
+    for (c, s) in c8s.zip(s8s) {
+        out.extend(halved_atan2(s.try_into().unwrap(), c.try_into().unwrap()));
     }
+    let (mut c8, mut s8) = ([0f32; 8], [0f32; 8]);
+    c8[..tail.0.len()].copy_from_slice(tail.0);
+    s8[..tail.1.len()].copy_from_slice(tail.1);
+    out.extend_from_slice(&halved_atan2(s8, c8)[..tail.0.len()]);
     out
 }
 
@@ -182,7 +189,9 @@ mod tests {
             (3.0, 1e-30),
         ]);
         let (c, s): (Vec<f32>, Vec<f32>) = cs.iter().copied().unzip();
-        for ((&c, &s), got) in c.iter().zip(&s).zip(angle_from_cos_sin(&c, &s)) {
+        let phi = angle_from_cos_sin(&c, &s);
+        assert_eq!(phi.len(), c.len());
+        for ((&c, &s), got) in c.iter().zip(&s).zip(phi) {
             let want = (s as f64).atan2(c as f64) / 2.0;
             assert!(
                 (got as f64 - want).abs() < 3e-7,
