@@ -102,7 +102,8 @@ pub struct GgCnn {
     stacked: Vec<f32>,
     acts: [Tensor; 6],
     winograd: WinogradScratch,
-    winograd_conv: WinogradConvScratch,
+    /// One per layer, so that each keeps its zero padding between frames.
+    winograd_conv: [WinogradConvScratch; 2],
     heads_scratch: HeadsScratch,
 }
 
@@ -514,7 +515,7 @@ impl GgCnn {
             stacked: Vec::new(),
             acts: Default::default(),
             winograd: WinogradScratch::default(),
-            winograd_conv: WinogradConvScratch::default(),
+            winograd_conv: Default::default(),
             heads_scratch: HeadsScratch::default(),
         })
     }
@@ -552,18 +553,21 @@ impl GgCnn {
         let (cols, ph) = (&mut self.cols, &mut self.stacked);
         let phases = &mut self.phases;
         // conv1's output stays channels-last, what conv2 reads.
-        self.conv1
-            .run(a0, &mut self.winograd_conv, a1, Layout::ChannelsLast);
-        self.conv2
-            .run(a1, &mut self.winograd_conv, a2, Layout::Planar);
+        let [conv1_scratch, conv2_scratch] = &mut self.winograd_conv;
+        self.conv1.run(a0, conv1_scratch, a1, Layout::ChannelsLast);
+        self.conv2.run(a1, conv2_scratch, a2, Layout::Planar);
         conv2d_same(a2, &self.conv3, true, phases, cols, a3);
         conv2d_transpose_same(a3, &self.convt1, cols, ph, a4);
         conv2d_transpose_same(a4, &self.convt2, cols, ph, a5);
         // The heads run on each band of convt3's output while it is in cache.
         let mut raw = [&mut raw.pos, &mut raw.cos, &mut raw.sin, &mut raw.width];
         for dst in raw.iter_mut() {
-            dst.clear();
-            dst.resize(INPUT_SIZE * INPUT_SIZE, 0.0);
+            // The heads rewrite every value each frame; a new buffer starts as NaN, so that a
+            // value left unwritten would show in the tests.
+            if dst.len() != INPUT_SIZE * INPUT_SIZE {
+                dst.clear();
+                dst.resize(INPUT_SIZE * INPUT_SIZE, f32::NAN);
+            }
         }
         let (heads, hs) = (&self.heads, &mut self.heads_scratch);
         self.convt3.run(a5, &mut self.winograd, |rows, y0, last| {
@@ -785,19 +789,7 @@ mod tests {
                 (k, s),
                 &bias,
             );
-            // The layer reads channels-last.
-            let mut x_hwc = x.clone();
-            for (i, v) in x_hwc.data.iter_mut().enumerate() {
-                let (p, ci) = (i / cin, i % cin);
-                *v = x.data[ci * h * w + p];
-            }
-            let mut out = Tensor::default();
-            layer.run(
-                &x_hwc,
-                &mut WinogradConvScratch::default(),
-                &mut out,
-                Layout::Planar,
-            );
+            let out = run_strided(&layer, &x, &mut WinogradConvScratch::default());
             let mut want = direct_conv(&x, &hwio, &bias, cout, k, s);
             want.data.iter_mut().for_each(|v| *v = v.max(0.0));
             assert_eq!((out.c, out.h, out.w), (want.c, want.h, want.w));
@@ -805,6 +797,59 @@ mod tests {
             let scale = want.data.iter().fold(1.0f32, |a, v| a.max(v.abs()));
             let err = max_abs_diff(&out.data, &want.data);
             assert!(err < 1e-5 * scale, "k{k} s{s} {h}x{w}: {err} of {scale}");
+        }
+    }
+
+    /// `layer` on planar `x` (converted to the channels-last input it reads), planar out.
+    fn run_strided(layer: &WinogradConv, x: &Tensor, scratch: &mut WinogradConvScratch) -> Tensor {
+        let mut x_hwc = x.clone();
+        for (i, v) in x_hwc.data.iter_mut().enumerate() {
+            let (p, ci) = (i / x.c, i % x.c);
+            *v = x.data[ci * x.h * x.w + p];
+        }
+        let mut out = Tensor::default();
+        layer.run(&x_hwc, scratch, &mut out, Layout::Planar);
+        out
+    }
+
+    /// The Winograd layers keep their zero padding between frames of one size and lay it out
+    /// again when the size changes: one scratch through frames of changing sizes and data.
+    #[test]
+    fn winograd_scratch_reuse_keeps_the_padding_zero() {
+        let (cin, cout, k, s) = (3, 5, 5, 2);
+        let (_, hwio, bias) = random_conv((cin, cout, k), (1, 1), 31);
+        let layer = WinogradConv::new(
+            &conv_from_hwio(&hwio, cin, cout, k),
+            cin,
+            cout,
+            (k, s),
+            &bias,
+        );
+        let mut scratch = WinogradConvScratch::default();
+        for (frame, hw) in [(11, 12), (11, 12), (9, 13), (11, 12)]
+            .into_iter()
+            .enumerate()
+        {
+            let (x, _, _) = random_conv((cin, cout, k), hw, 40 + frame as u32);
+            let out = run_strided(&layer, &x, &mut scratch);
+            let mut want = direct_conv(&x, &hwio, &bias, cout, k, s);
+            want.data.iter_mut().for_each(|v| *v = v.max(0.0));
+            assert!(
+                max_abs_diff(&out.data, &want.data) < 1e-4,
+                "frame {frame} {hw:?}"
+            );
+        }
+        let (_, hwoi, t) = random_convt(cin, cout, k, s, (1, 1), 50);
+        let layer = WinogradConvT::from_stacked(&t.w, cin, cout, k, s, &t.b);
+        let mut scratch = WinogradScratch::default();
+        for (frame, hw) in [(5, 4), (5, 4), (3, 6), (5, 4)].into_iter().enumerate() {
+            let (x, _, _) = random_convt(cin, cout, k, s, hw, 60 + frame as u32);
+            let want = scatter_convt(&x, &hwoi, &t.b, cout, k, s);
+            let got = run_transposed(&layer, &x, &mut scratch, cout, (want.h, want.w));
+            assert!(
+                max_abs_diff(&got, &want.data) < 1e-4,
+                "frame {frame} {hw:?}"
+            );
         }
     }
 
@@ -933,30 +978,42 @@ mod tests {
             let (x, hwoi, t) = random_convt(cin, cout, k, s, (h, w), 9);
             let layer = WinogradConvT::from_stacked(&t.w, cin, cout, k, s, &t.b);
             let want = scatter_convt(&x, &hwoi, &t.b, cout, k, s);
-            let (ho, wo) = (want.h, want.w);
-            let mut got = vec![f32::NAN; cout * ho * wo];
-            let (mut next, mut finished) = (0, false);
             let mut scratch = WinogradScratch::default();
-            layer.run(&x, &mut scratch, |rows, y0, last| {
-                assert!(!finished && y0 == next, "bands in order, each once");
-                let n = rows.len() / (wo * cout);
-                for (i, v) in rows.iter().enumerate() {
-                    let (p, co) = (i / cout, i % cout);
-                    got[(co * ho + y0 + p / wo) * wo + p % wo] = *v;
-                }
-                next = y0 + n;
-                finished = last;
-            });
-            assert!(
-                finished && next == ho,
-                "every row handed over, the last band marked"
-            );
+            let got = run_transposed(&layer, &x, &mut scratch, cout, (want.h, want.w));
             // F(4, 3)'s transforms scale values by up to 10 each way: f32 rounding relative to
             // the outputs' size (here up to ~14; 2.6e-6 of it measured on the first case).
             let scale = want.data.iter().fold(1.0f32, |a, v| a.max(v.abs()));
             let err = max_abs_diff(&got, &want.data);
             assert!(err < 1e-5 * scale, "k{k} s{s} {h}x{w}: {err} of {scale}");
         }
+    }
+
+    /// `layer` on `x`, its channels-last bands gathered into a planar `[cout][ho][wo]` output;
+    /// checks that the bands come in order, each once, and the last is marked.
+    fn run_transposed(
+        layer: &WinogradConvT,
+        x: &Tensor,
+        scratch: &mut WinogradScratch,
+        cout: usize,
+        (ho, wo): (usize, usize),
+    ) -> Vec<f32> {
+        let mut got = vec![f32::NAN; cout * ho * wo];
+        let (mut next, mut finished) = (0, false);
+        layer.run(x, scratch, |rows, y0, last| {
+            assert!(!finished && y0 == next, "bands in order, each once");
+            let n = rows.len() / (wo * cout);
+            for (i, v) in rows.iter().enumerate() {
+                let (p, co) = (i / cout, i % cout);
+                got[(co * ho + y0 + p / wo) * wo + p % wo] = *v;
+            }
+            next = y0 + n;
+            finished = last;
+        });
+        assert!(
+            finished && next == ho,
+            "every row handed over, the last band marked"
+        );
+        got
     }
 
     /// Every tensor the loader needs, zero-filled, with `edit` applied to the (name, shape) list.

@@ -44,6 +44,8 @@ pub(super) struct WinogradConvT {
 pub(super) struct WinogradScratch {
     /// The input, channels-last, zero-padded to whole tiles.
     x: Vec<f32>,
+    /// The input size `x`'s zero padding was laid out for (see [`zero_padded`]).
+    padded_for: Option<(usize, usize)>,
     /// One tile row of transformed input `[e][tile][in]`.
     v: Vec<f32>,
     /// One tile row of products `[tile][e][(phase, out)]`.
@@ -52,6 +54,23 @@ pub(super) struct WinogradScratch {
     y: Vec<f32>,
     /// One tile row's outputs, channels-last `[row][x][out]`.
     band: Vec<f32>,
+}
+
+/// A layer's padded-input buffer of `len` values, all zero unless it was last laid out for the
+/// same input size `hw`: the layer then rewrites every value that came from the input, and the
+/// padding it never writes is still zero — no clearing of the whole buffer per frame.
+pub(super) fn zero_padded<'a>(
+    buf: &'a mut Vec<f32>,
+    padded_for: &mut Option<(usize, usize)>,
+    hw: (usize, usize),
+    len: usize,
+) -> &'a mut [f32] {
+    if *padded_for != Some(hw) || buf.len() != len {
+        buf.clear();
+        buf.resize(len, 0.0);
+        *padded_for = Some(hw);
+    }
+    buf
 }
 
 /// `G g Gᵀ` with Lavin & Gray's F(4, 3) `G` (interpolation points 0, ±1, ±2, ∞; in f64,
@@ -163,9 +182,12 @@ impl WinogradConvT {
         let (ty_n, tx_n) = ((qy1 - qy0).div_ceil(OUT), (qx1 - qx0).div_ceil(OUT));
         // Correlation input X'[y'][x'] = x[y' + q0 − 2][x' + q0 − 2], zero outside.
         let (xh, xw) = (OUT * ty_n + TAPS - 1, OUT * tx_n + TAPS - 1);
-        let xs = &mut scratch.x;
-        xs.clear();
-        xs.resize(xh * xw * cin, 0.0);
+        let xs = zero_padded(
+            &mut scratch.x,
+            &mut scratch.padded_for,
+            (h, w),
+            xh * xw * cin,
+        );
         for yp in 0..xh {
             let Some(iy) = (yp + qy0).checked_sub(TAPS - 1).filter(|&iy| iy < h) else {
                 continue;

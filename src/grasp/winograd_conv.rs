@@ -9,7 +9,9 @@
 //! 32 → 11.5 M with the zero taps).
 
 use super::ggcnn::{tf_same_padding, Tensor};
-use super::winograd::{output_transform, products, store_kernel, InputTiles, ELEMS, OUT, TAPS};
+use super::winograd::{
+    output_transform, products, store_kernel, zero_padded, InputTiles, ELEMS, OUT, TAPS,
+};
 
 /// How a layer's output lies in its tensor's data.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -42,6 +44,8 @@ pub(super) struct WinogradConv {
 pub(super) struct WinogradConvScratch {
     /// The polyphase planes of the padded input, channels-last `[t][u][(py, px, in)]`.
     x: Vec<f32>,
+    /// The input size `x`'s zero padding was laid out for (see [`zero_padded`]).
+    padded_for: Option<(usize, usize)>,
     /// A group of tile rows' transformed input `[e][tile][(py, px, in)]`.
     v: Vec<f32>,
     /// Their products `[tile][e][out]`.
@@ -116,9 +120,12 @@ impl WinogradConv {
         let c2 = cin * s * s;
         // Plane (py, px) at (t, u) is x_pad[t·s + py][u·s + px]: all channels of one input
         // pixel, contiguous in both.
-        let xs = &mut scratch.x;
-        xs.clear();
-        xs.resize(xh * xw * c2, 0.0);
+        let xs = zero_padded(
+            &mut scratch.x,
+            &mut scratch.padded_for,
+            (x.h, x.w),
+            xh * xw * c2,
+        );
         for (iy, row) in x.data.chunks_exact(x.w * cin).enumerate() {
             let (t, py) = ((iy + pad_y) / s, (iy + pad_y) % s);
             if t >= xh {
@@ -129,7 +136,12 @@ impl WinogradConv {
                 if u >= xw {
                     break;
                 }
-                xs[(t * xw + u) * c2 + (py * s + px) * cin..][..cin].copy_from_slice(pixel);
+                let dst = (t * xw + u) * c2 + (py * s + px) * cin;
+                match pixel {
+                    // One channel (conv1): a store, not a call to copy one value.
+                    &[v] => xs[dst] = v,
+                    _ => xs[dst..][..cin].copy_from_slice(pixel),
+                }
                 px += 1;
                 if px == s {
                     (u, px) = (u + 1, 0);
