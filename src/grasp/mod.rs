@@ -86,14 +86,32 @@ pub struct GraspMaps {
 
 impl GraspMaps {
     /// Map pixel (column, row) with the highest quality; ties go to the first in row-major order.
+    /// Non-finite values are skipped; `None` if there are only those.
     pub fn argmax_quality(&self) -> Option<(usize, usize)> {
-        let mut best: Option<(usize, f32)> = None;
-        for (i, &q) in self.quality.iter().enumerate() {
-            if q.is_finite() && best.is_none_or(|(_, b)| q > b) {
-                best = Some((i, q));
+        // The maximum by lanes, then its first position: two passes that vectorise, where one
+        // compare-and-keep per pixel is a serial chain.
+        const LANES: usize = 16;
+        let mut lanes = [f32::NEG_INFINITY; LANES];
+        let chunks = self.quality.chunks_exact(LANES);
+        let rest = chunks.remainder();
+        for chunk in chunks {
+            for (l, &q) in lanes.iter_mut().zip(chunk) {
+                if q.is_finite() && q > *l {
+                    *l = q;
+                }
             }
         }
-        best.map(|(i, _)| (i % self.size, i / self.size))
+        for &q in rest {
+            if q.is_finite() && q > lanes[0] {
+                lanes[0] = q;
+            }
+        }
+        let max = lanes.into_iter().fold(f32::NEG_INFINITY, f32::max);
+        let i = self
+            .quality
+            .iter()
+            .position(|&q| q.is_finite() && q == max)?;
+        Some((i % self.size, i / self.size))
     }
 
     /// The grasp at map pixel (column `c`, row `r`): the pixel lifted to 3D with its depth, the
@@ -265,6 +283,43 @@ mod tests {
             cx_px: 320.0,
             cy_px: 240.0,
         }
+    }
+
+    #[test]
+    fn argmax_takes_the_first_finite_maximum() {
+        let maps = |quality: Vec<f32>| GraspMaps {
+            size: 7,
+            crop: CropWindow {
+                x0_px: 0,
+                y0_px: 0,
+                size_px: 7,
+                out_size_px: 7,
+            },
+            depth_m: vec![0.5; quality.len()],
+            angle_rad: vec![0.0; quality.len()],
+            width_px: vec![0.0; quality.len()],
+            quality,
+        };
+        // 49 values: three chunks of 16 and one left over.
+        let mut q: Vec<f32> = (0..49).map(|i| -1.0 - i as f32).collect();
+        assert_eq!(maps(q.clone()).argmax_quality(), Some((0, 0)));
+        q[3] = f32::INFINITY;
+        q[5] = f32::NAN;
+        q[20] = 0.7;
+        q[35] = 0.7;
+        assert_eq!(
+            maps(q.clone()).argmax_quality(),
+            Some((6, 2)),
+            "first of the tie"
+        );
+        q[48] = 0.9;
+        assert_eq!(
+            maps(q.clone()).argmax_quality(),
+            Some((6, 6)),
+            "the left-over value"
+        );
+        let none = vec![f32::NAN, f32::INFINITY, f32::NEG_INFINITY];
+        assert_eq!(maps(none).argmax_quality(), None);
     }
 
     #[test]
