@@ -191,7 +191,7 @@ pub fn inpaint_ns(depth: &Mat, mask: &Mat, radius_px: f64) -> Result<Mat, GraspE
             *v = 0.0;
         }
     }
-    let scale = d.iter().fold(0.0f32, |a, v| a.max(v.abs()));
+    let scale = max_abs(&d);
     if scale == 0.0 {
         return Err(GraspError::NoValidDepth);
     }
@@ -208,10 +208,43 @@ pub fn inpaint_ns(depth: &Mat, mask: &Mat, radius_px: f64) -> Result<Mat, GraspE
     Ok(back)
 }
 
+/// The largest |v| of finite values (0 for none), kept by lanes: one running maximum is a
+/// serial chain of 90 000 dependent steps.
+fn max_abs(values: &[f32]) -> f32 {
+    let mut lanes = [0.0f32; LANES];
+    let chunks = values.chunks_exact(LANES);
+    for &v in chunks.remainder() {
+        lanes[0] = lanes[0].max(v.abs());
+    }
+    for chunk in chunks {
+        for (l, v) in lanes.iter_mut().zip(chunk) {
+            *l = l.max(v.abs());
+        }
+    }
+    lanes.into_iter().fold(0.0, f32::max)
+}
+
+/// The mean in f64, summed in `LANES` interleaved partial sums (so the additions overlap;
+/// as accurate as one running sum or better).
+fn mean_f64(values: &[f32]) -> f64 {
+    let mut lanes = [0.0f64; LANES];
+    let chunks = values.chunks_exact(LANES);
+    let rest: f64 = chunks.remainder().iter().map(|&v| v as f64).sum();
+    for chunk in chunks {
+        for (l, &v) in lanes.iter_mut().zip(chunk) {
+            *l += v as f64;
+        }
+    }
+    (lanes.iter().sum::<f64>() + rest) / values.len() as f64
+}
+
+/// Partial results kept side by side in the reductions above.
+const LANES: usize = 8;
+
 /// Step 6: the network input, `clip(depth − mean(depth), −1, 1)` (the network sees depth
 /// relative to the scene's mean, so the camera height drops out).
 pub fn normalise_input(depth_m: &[f32]) -> Vec<f32> {
-    let mean = (depth_m.iter().map(|&v| v as f64).sum::<f64>() / depth_m.len() as f64) as f32;
+    let mean = mean_f64(depth_m) as f32;
     depth_m
         .iter()
         .map(|&v| (v - mean).clamp(-1.0, 1.0))
@@ -305,6 +338,22 @@ mod tests {
         let c = crop_window(200, 250, &cfg);
         assert_eq!((c.x0_px, c.y0_px, c.size_px), (0, 0, 200));
         assert!((c.image_px_per_map_px() - 200.0 / 300.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn lane_reductions_match_plain_ones() {
+        // 8 lanes and a remainder; the largest magnitude negative and in the remainder.
+        let v: Vec<f32> = (0..91)
+            .map(|i| ((i * 37) % 19) as f32 * 0.1 - 0.9)
+            .collect();
+        let mut w = v.clone();
+        w[90] = -4.5;
+        for x in [&v, &w] {
+            assert_eq!(max_abs(x), x.iter().fold(0.0f32, |a, v| a.max(v.abs())));
+            let plain = x.iter().map(|&v| v as f64).sum::<f64>() / x.len() as f64;
+            assert!((mean_f64(x) - plain).abs() < 1e-15);
+        }
+        assert_eq!(max_abs(&[]), 0.0);
     }
 
     #[test]
