@@ -400,6 +400,48 @@ impl<'a> Tracer<'a> {
         *shading = Some(Shading::new(self.scene, &hit, footprint, self.gain));
         Some((hit.surface, hit.t))
     }
+
+    /// Rotated-grid 4× supersampling of row `v`'s linear colours `lin` on the pixels whose
+    /// surface (in `surface`, the frame's, with the rows above and below traced) differs from a
+    /// neighbour's.
+    fn antialias_row(
+        &self,
+        intr: &Intrinsics,
+        surface: &[SurfaceId],
+        v: usize,
+        lin: &mut [[f32; 3]],
+    ) {
+        const OFFS: [(f64, f64); 4] = [
+            (-0.375, -0.125),
+            (0.125, -0.375),
+            (0.375, 0.125),
+            (-0.125, 0.375),
+        ];
+        let (w, h) = (lin.len(), surface.len() / lin.len());
+        for (u, lin) in lin.iter_mut().enumerate() {
+            let i = v * w + u;
+            let s = surface[i];
+            let edge = (u + 1 < w && surface[i + 1] != s)
+                || (u > 0 && surface[i - 1] != s)
+                || (v + 1 < h && surface[i + w] != s)
+                || (v > 0 && surface[i - w] != s);
+            if !edge {
+                continue;
+            }
+            let mut acc = *lin;
+            for (du, dv) in OFFS {
+                let (u, v) = (u as f64 + du, v as f64 + dv);
+                let ray = intr.pixel_ray(u, v);
+                let mut shading = None;
+                self.trace((u, v), (ray.x, ray.y), &mut shading);
+                let c = shading.map_or(BACKGROUND_RGB, |s| s.shade(s.mip()));
+                for k in 0..3 {
+                    acc[k] += c[k];
+                }
+            }
+            *lin = [acc[0] / 5.0, acc[1] / 5.0, acc[2] / 5.0];
+        }
+    }
 }
 
 /// Render `scene` seen from `world_T_cam` into `out`.
@@ -426,22 +468,22 @@ pub fn render(
     for v in 0..=h {
         if v < h {
             let ray_y = intr.pixel_ray(0.0, v as f64).y;
-            for ((u, &ray_x), shading) in ray_x.iter().enumerate().zip(&mut row) {
-                let i = v * w + u;
-                match tracer.trace((u as f64, v as f64), (ray_x, ray_y), shading) {
-                    Some((surface, z)) => {
-                        out.surface[i] = surface;
-                        out.depth.data_m[i] = if z >= opts.min_range_m && z <= opts.max_range_m {
-                            z as f32
-                        } else {
-                            f32::NAN
-                        };
+            let (surface, depth) = (
+                &mut out.surface[v * w..][..w],
+                &mut out.depth.data_m[v * w..][..w],
+            );
+            for (u, (shading, (s, d))) in row
+                .iter_mut()
+                .zip(surface.iter_mut().zip(depth))
+                .enumerate()
+            {
+                (*s, *d) = match tracer.trace((u as f64, v as f64), (ray_x[u], ray_y), shading) {
+                    Some((surface, z)) if z >= opts.min_range_m && z <= opts.max_range_m => {
+                        (surface, z as f32)
                     }
-                    None => {
-                        out.surface[i] = SURFACE_BACKGROUND;
-                        out.depth.data_m[i] = f32::NAN;
-                    }
-                }
+                    Some((surface, _)) => (surface, f32::NAN),
+                    None => (SURFACE_BACKGROUND, f32::NAN),
+                };
             }
             let lin = &mut linear[(v % 2) * w..][..w];
             // Mip levels first, then the texture reads: again two shorter chains.
@@ -457,36 +499,7 @@ pub fn render(
         };
         let lin = &mut linear[(v % 2) * w..][..w];
         if opts.antialias {
-            // Rotated-grid 4× supersampling on pixels whose surface differs from a neighbour's.
-            const OFFS: [(f64, f64); 4] = [
-                (-0.375, -0.125),
-                (0.125, -0.375),
-                (0.375, 0.125),
-                (-0.125, 0.375),
-            ];
-            for (u, lin) in lin.iter_mut().enumerate() {
-                let i = v * w + u;
-                let s = out.surface[i];
-                let edge = (u + 1 < w && out.surface[i + 1] != s)
-                    || (u > 0 && out.surface[i - 1] != s)
-                    || (v + 1 < h && out.surface[i + w] != s)
-                    || (v > 0 && out.surface[i - w] != s);
-                if !edge {
-                    continue;
-                }
-                let mut acc = *lin;
-                for (du, dv) in OFFS {
-                    let (u, v) = (u as f64 + du, v as f64 + dv);
-                    let ray = intr.pixel_ray(u, v);
-                    let mut shading = None;
-                    tracer.trace((u, v), (ray.x, ray.y), &mut shading);
-                    let c = shading.map_or(BACKGROUND_RGB, |s| s.shade(s.mip()));
-                    for k in 0..3 {
-                        acc[k] += c[k];
-                    }
-                }
-                *lin = [acc[0] / 5.0, acc[1] / 5.0, acc[2] / 5.0];
-            }
+            tracer.antialias_row(intr, &out.surface, v, lin);
         }
         let rgb = &mut out.color.data[v * w * 3..][..w * 3];
         for (px, c) in rgb.iter_mut().zip(lin.as_flattened()) {
