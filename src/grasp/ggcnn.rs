@@ -9,9 +9,10 @@
 //! same input windows, so all phases run as one GEMM with the phases stacked as rows (no
 //! multiply by inserted zeros, one im2col per layer). The layers whose phases or polyphase
 //! planes have 3×3 taps run as Winograd F(4×4, 3×3) correlations instead: conv1 and conv2
-//! (`winograd_conv.rs`) and the last transposed convolution, 0.83 of the network's 1.05 GFLOP
-//! (`winograd.rs`), which hands its output over band by band, channels-last; the 2×2 heads
-//! (`heads.rs`) take each band while it is in cache.
+//! (`winograd_conv.rs`) and the last two transposed convolutions (`winograd.rs`; the last is
+//! 0.83 of the network's 1.05 GFLOP), which hand their output over band by band,
+//! channels-last: convt2's bands make convt3's channels-last input, and the 2×2 heads
+//! (`heads.rs`) take each of convt3's bands while it is in cache.
 //!
 //! Weights come from a safetensors file in the layout of the Keras HDF5 file (names
 //! `<layer>/<layer>/kernel` and `.../bias`, kernels H,W,in,out for convolutions and H,W,out,in
@@ -93,7 +94,7 @@ pub struct GgCnn {
     conv2: WinogradConv,
     conv3: Conv,
     convt1: ConvT,
-    convt2: ConvT,
+    convt2: WinogradConvT,
     convt3: WinogradConvT,
     heads: Heads,
     /// Polyphase planes of a strided convolution's padded input.
@@ -101,8 +102,9 @@ pub struct GgCnn {
     cols: Vec<f32>,
     stacked: Vec<f32>,
     acts: [Tensor; 6],
-    winograd: WinogradScratch,
-    /// One per layer, so that each keeps its zero padding between frames.
+    /// One per Winograd layer (convt2, convt3; conv1, conv2), so that each keeps its zero
+    /// padding between frames.
+    winograd: [WinogradScratch; 2],
     winograd_conv: [WinogradConvScratch; 2],
     heads_scratch: HeadsScratch,
 }
@@ -492,6 +494,12 @@ impl GgCnn {
                 b: read_tensor(&st, &bias(name), &[cout])?,
             })
         };
+        let winograd_convt = |layer| {
+            let t: ConvT = convt(layer)?;
+            Ok::<_, GraspError>(WinogradConvT::from_stacked(
+                &t.w, t.cin, t.cout, t.k, t.s, &t.b,
+            ))
+        };
         let mut head_w = Vec::with_capacity(4 * HEAD_CIN * HEAD_K * HEAD_K);
         let mut head_b = [0.0; HEADS.len()];
         for (name, b) in HEADS.into_iter().zip(&mut head_b) {
@@ -504,17 +512,14 @@ impl GgCnn {
             conv2: winograd_conv(CONV_LAYERS[1])?,
             conv3: conv(CONV_LAYERS[2])?,
             convt1: convt(CONVT_LAYERS[0])?,
-            convt2: convt(CONVT_LAYERS[1])?,
-            convt3: {
-                let t = convt(CONVT_LAYERS[2])?;
-                WinogradConvT::from_stacked(&t.w, t.cin, t.cout, t.k, t.s, &t.b)
-            },
+            convt2: winograd_convt(CONVT_LAYERS[1])?,
+            convt3: winograd_convt(CONVT_LAYERS[2])?,
             heads: Heads::new(&head_w, HEAD_CIN, head_b),
             phases: Vec::new(),
             cols: Vec::new(),
             stacked: Vec::new(),
             acts: Default::default(),
-            winograd: WinogradScratch::default(),
+            winograd: Default::default(),
             winograd_conv: Default::default(),
             heads_scratch: HeadsScratch::default(),
         })
@@ -558,7 +563,19 @@ impl GgCnn {
         self.conv2.run(a1, conv2_scratch, a2, Layout::Planar);
         conv2d_same(a2, &self.conv3, true, phases, cols, a3);
         conv2d_transpose_same(a3, &self.convt1, cols, ph, a4);
-        conv2d_transpose_same(a4, &self.convt2, cols, ph, a5);
+        // convt2's bands go channels-last into a5, what convt3 reads.
+        let [convt2_scratch, convt3_scratch] = &mut self.winograd;
+        (a5.c, a5.h, a5.w) = (
+            self.convt2.cout(),
+            a4.h * self.convt2.s(),
+            a4.w * self.convt2.s(),
+        );
+        a5.data.resize(a5.c * a5.h * a5.w, 0.0);
+        let row_len = a5.w * a5.c;
+        self.convt2
+            .run(a4, Layout::Planar, convt2_scratch, |rows, y0, _| {
+                a5.data[y0 * row_len..][..rows.len()].copy_from_slice(rows);
+            });
         // The heads run on each band of convt3's output while it is in cache.
         let mut raw = [&mut raw.pos, &mut raw.cos, &mut raw.sin, &mut raw.width];
         for dst in raw.iter_mut() {
@@ -570,9 +587,14 @@ impl GgCnn {
             }
         }
         let (heads, hs) = (&self.heads, &mut self.heads_scratch);
-        self.convt3.run(a5, &mut self.winograd, |rows, y0, last| {
-            heads.band(rows, INPUT_SIZE, (y0, last), hs, &mut raw);
-        });
+        self.convt3.run(
+            a5,
+            Layout::ChannelsLast,
+            convt3_scratch,
+            |rows, y0, last| {
+                heads.band(rows, INPUT_SIZE, (y0, last), hs, &mut raw);
+            },
+        );
         Ok(())
     }
 }
@@ -802,13 +824,8 @@ mod tests {
 
     /// `layer` on planar `x` (converted to the channels-last input it reads), planar out.
     fn run_strided(layer: &WinogradConv, x: &Tensor, scratch: &mut WinogradConvScratch) -> Tensor {
-        let mut x_hwc = x.clone();
-        for (i, v) in x_hwc.data.iter_mut().enumerate() {
-            let (p, ci) = (i / x.c, i % x.c);
-            *v = x.data[ci * x.h * x.w + p];
-        }
         let mut out = Tensor::default();
-        layer.run(&x_hwc, scratch, &mut out, Layout::Planar);
+        layer.run(&channels_last(x), scratch, &mut out, Layout::Planar);
         out
     }
 
@@ -845,7 +862,9 @@ mod tests {
         for (frame, hw) in [(5, 4), (5, 4), (3, 6), (5, 4)].into_iter().enumerate() {
             let (x, _, _) = random_convt(cin, cout, k, s, hw, 60 + frame as u32);
             let want = scatter_convt(&x, &hwoi, &t.b, cout, k, s);
-            let got = run_transposed(&layer, &x, &mut scratch, cout, (want.h, want.w));
+            // Alternating input layouts: the padding is the same for both.
+            let layout = [Layout::Planar, Layout::ChannelsLast][frame % 2];
+            let got = run_transposed(&layer, (&x, layout), &mut scratch, cout, (want.h, want.w));
             assert!(
                 max_abs_diff(&got, &want.data) < 1e-4,
                 "frame {frame} {hw:?}"
@@ -971,35 +990,59 @@ mod tests {
 
     #[test]
     fn winograd_transposed_conv_matches_scatter_definition() {
-        // GG-CNN's convt3 shape on a small input, and another stride with 3×3 phase taps.
-        for &(cin, cout, k, s, h, w) in
-            &[(16, 32, 9, 3, 7, 6), (3, 2, 5, 2, 5, 4), (2, 4, 9, 3, 1, 2)]
-        {
+        // GG-CNN's convt3 and convt2 shapes on small inputs, and odd ones, each input layout.
+        for &(cin, cout, k, s, h, w) in &[
+            (16, 32, 9, 3, 7, 6),
+            (8, 16, 5, 2, 9, 7),
+            (3, 2, 5, 2, 5, 4),
+            (2, 4, 9, 3, 1, 2),
+        ] {
             let (x, hwoi, t) = random_convt(cin, cout, k, s, (h, w), 9);
             let layer = WinogradConvT::from_stacked(&t.w, cin, cout, k, s, &t.b);
             let want = scatter_convt(&x, &hwoi, &t.b, cout, k, s);
-            let mut scratch = WinogradScratch::default();
-            let got = run_transposed(&layer, &x, &mut scratch, cout, (want.h, want.w));
             // F(4, 3)'s transforms scale values by up to 10 each way: f32 rounding relative to
             // the outputs' size (here up to ~14; 2.6e-6 of it measured on the first case).
             let scale = want.data.iter().fold(1.0f32, |a, v| a.max(v.abs()));
-            let err = max_abs_diff(&got, &want.data);
-            assert!(err < 1e-5 * scale, "k{k} s{s} {h}x{w}: {err} of {scale}");
+            for layout in [Layout::Planar, Layout::ChannelsLast] {
+                let mut scratch = WinogradScratch::default();
+                let got =
+                    run_transposed(&layer, (&x, layout), &mut scratch, cout, (want.h, want.w));
+                let err = max_abs_diff(&got, &want.data);
+                assert!(
+                    err < 1e-5 * scale,
+                    "k{k} s{s} {h}x{w} {layout:?}: {err} of {scale}"
+                );
+            }
         }
     }
 
-    /// `layer` on `x`, its channels-last bands gathered into a planar `[cout][ho][wo]` output;
-    /// checks that the bands come in order, each once, and the last is marked.
+    /// `x` (planar) with its data channels-last.
+    fn channels_last(x: &Tensor) -> Tensor {
+        let mut x_hwc = x.clone();
+        for (i, v) in x_hwc.data.iter_mut().enumerate() {
+            let (p, ci) = (i / x.c, i % x.c);
+            *v = x.data[ci * x.h * x.w + p];
+        }
+        x_hwc
+    }
+
+    /// `layer` on planar `x`, given to it in `layout`, its channels-last bands gathered into a
+    /// planar `[cout][ho][wo]` output; checks that the bands come in order, each once, and the
+    /// last is marked.
     fn run_transposed(
         layer: &WinogradConvT,
-        x: &Tensor,
+        (x, layout): (&Tensor, Layout),
         scratch: &mut WinogradScratch,
         cout: usize,
         (ho, wo): (usize, usize),
     ) -> Vec<f32> {
+        let x = match layout {
+            Layout::Planar => x.clone(),
+            Layout::ChannelsLast => channels_last(x),
+        };
         let mut got = vec![f32::NAN; cout * ho * wo];
         let (mut next, mut finished) = (0, false);
-        layer.run(x, scratch, |rows, y0, last| {
+        layer.run(&x, layout, scratch, |rows, y0, last| {
             assert!(!finished && y0 == next, "bands in order, each once");
             let n = rows.len() / (wo * cout);
             for (i, v) in rows.iter().enumerate() {

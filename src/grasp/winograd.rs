@@ -1,6 +1,7 @@
-//! GG-CNN's last transposed convolution (16 → 32 channels, 9×9 kernel, stride 3, 300×300
-//! output: 0.83 of the network's 1.05 GFLOP) with Winograd's minimal filtering F(4×4, 3×3)
-//! (Lavin & Gray, "Fast Algorithms for Convolutional Neural Networks", CVPR 2016).
+//! GG-CNN's last two transposed convolutions (convt3: 16 → 32 channels, 9×9 kernel, stride 3,
+//! 300×300 output, 0.83 of the network's 1.05 GFLOP; convt2: 8 → 16, 5×5, stride 2) with
+//! Winograd's minimal filtering F(4×4, 3×3) (Lavin & Gray, "Fast Algorithms for Convolutional
+//! Neural Networks", CVPR 2016).
 //!
 //! Split into its s² sub-pixel phases (see `ggcnn::ConvT`), a stride-s transposed convolution
 //! whose phases have 3×3 taps is one stride-1 3×3 correlation of the input with s²·cout output
@@ -18,6 +19,7 @@
 //! band.
 
 use super::ggcnn::{sgemm, tf_same_padding, Strides, Tensor};
+use super::winograd_conv::Layout;
 
 /// Winograd F(4, 3) tile: 6 input samples per axis give 4 outputs of a 3-tap correlation.
 pub(super) const OUT: usize = 4;
@@ -154,14 +156,25 @@ impl WinogradConvT {
         }
     }
 
-    /// Runs the layer (bias and ReLU included) on `x`: output `h·s × w·s` with TensorFlow
-    /// 'same' padding, handed over band by band so that it never leaves the cache (the whole
-    /// 300×300×32 map is 11.5 MB). For each tile row, `emit(rows, y0, last)` gets the new
-    /// output rows `y0 .. y0 + n` channels-last (`rows[(r·w·s + x)·cout + out]`, output row
-    /// `y0 + r`), in order, `last` on the final band.
+    /// Output channels.
+    pub(super) fn cout(&self) -> usize {
+        self.cout
+    }
+
+    /// Stride (the output is `s` times the input's size).
+    pub(super) fn s(&self) -> usize {
+        self.s
+    }
+
+    /// Runs the layer (bias and ReLU included) on `x`, whose data lies as `layout` says:
+    /// output `h·s × w·s` with TensorFlow 'same' padding, handed over band by band so that it
+    /// never leaves the cache (the whole 300×300×32 map is 11.5 MB). For each tile row,
+    /// `emit(rows, y0, last)` gets the new output rows `y0 .. y0 + n` channels-last
+    /// (`rows[(r·w·s + x)·cout + out]`, output row `y0 + r`), in order, `last` on the final band.
     pub(super) fn run(
         &self,
         x: &Tensor,
+        layout: Layout,
         scratch: &mut WinogradScratch,
         mut emit: impl FnMut(&[f32], usize, bool),
     ) {
@@ -188,16 +201,28 @@ impl WinogradConvT {
             (h, w),
             xh * xw * cin,
         );
+        // Columns x' whose input column x' + q0 − 2 lies in [0, w): one run per row.
+        let xp0 = (TAPS - 1).saturating_sub(qx0);
+        let xp1 = (w + TAPS - 1).saturating_sub(qx0).min(xw);
+        let ix0 = xp0 + qx0 - (TAPS - 1);
         for yp in 0..xh {
             let Some(iy) = (yp + qy0).checked_sub(TAPS - 1).filter(|&iy| iy < h) else {
                 continue;
             };
-            for xp in 0..xw {
-                let Some(ix) = (xp + qx0).checked_sub(TAPS - 1).filter(|&ix| ix < w) else {
-                    continue;
-                };
-                for ci in 0..cin {
-                    xs[(yp * xw + xp) * cin + ci] = x[(ci * h + iy) * w + ix];
+            if xp1 <= xp0 {
+                continue;
+            }
+            let dst = &mut xs[(yp * xw + xp0) * cin..(yp * xw + xp1) * cin];
+            match layout {
+                Layout::ChannelsLast => {
+                    dst.copy_from_slice(&x[(iy * w + ix0) * cin..][..(xp1 - xp0) * cin]);
+                }
+                Layout::Planar => {
+                    for (j, px) in dst.chunks_exact_mut(cin).enumerate() {
+                        for (ci, v) in px.iter_mut().enumerate() {
+                            *v = x[(ci * h + iy) * w + ix0 + j];
+                        }
+                    }
                 }
             }
         }
