@@ -13,12 +13,12 @@ use super::winograd::{
     output_transform, products, store_kernel, zero_padded, InputTiles, ELEMS, OUT, TAPS,
 };
 
-/// How a layer's output lies in its tensor's data.
+/// How a tensor's values lie in its data: a layer's output, or a Winograd layer's input.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(super) enum Layout {
     /// `[c][y][x]`, as [`Tensor`] says.
     Planar,
-    /// `[y][x][c]`, what [`WinogradConv::run`] reads.
+    /// `[y][x][c]`, what [`WinogradConv::run`] reads (and `WinogradConvT::run` can).
     ChannelsLast,
 }
 
