@@ -804,22 +804,36 @@ mod tests {
             (2, 3, 9, 3, 7, 20),
         ] {
             let (x, hwio, bias) = random_conv((cin, cout, k), (h, w), 11);
-            let layer = WinogradConv::new(
-                &conv_from_hwio(&hwio, cin, cout, k),
-                cin,
-                cout,
-                (k, s),
-                &bias,
-            );
+            let layer = winograd_from_hwio(&hwio, (cin, cout, k, s), &bias);
             let out = run_strided(&layer, &x, &mut WinogradConvScratch::default());
-            let mut want = direct_conv(&x, &hwio, &bias, cout, k, s);
-            want.data.iter_mut().for_each(|v| *v = v.max(0.0));
+            let want = direct_conv_relu(&x, &hwio, &bias, (cout, k, s));
             assert_eq!((out.c, out.h, out.w), (want.c, want.h, want.w));
             // Relative to the outputs' size, as for convt3's F(4, 3).
             let scale = want.data.iter().fold(1.0f32, |a, v| a.max(v.abs()));
             let err = max_abs_diff(&out.data, &want.data);
             assert!(err < 1e-5 * scale, "k{k} s{s} {h}x{w}: {err} of {scale}");
         }
+    }
+
+    /// A Winograd strided layer from an HWIO kernel.
+    fn winograd_from_hwio(
+        hwio: &[f32],
+        (cin, cout, k, s): (usize, usize, usize, usize),
+        bias: &[f32],
+    ) -> WinogradConv {
+        WinogradConv::new(&conv_from_hwio(hwio, cin, cout, k), cin, cout, (k, s), bias)
+    }
+
+    /// [`direct_conv`] followed by ReLU, what the Winograd layers compute.
+    fn direct_conv_relu(
+        x: &Tensor,
+        hwio: &[f32],
+        bias: &[f32],
+        (cout, k, s): (usize, usize, usize),
+    ) -> Tensor {
+        let mut want = direct_conv(x, hwio, bias, cout, k, s);
+        want.data.iter_mut().for_each(|v| *v = v.max(0.0));
+        want
     }
 
     /// `layer` on planar `x` (converted to the channels-last input it reads), planar out.
@@ -835,13 +849,7 @@ mod tests {
     fn winograd_scratch_reuse_keeps_the_padding_zero() {
         let (cin, cout, k, s) = (3, 5, 5, 2);
         let (_, hwio, bias) = random_conv((cin, cout, k), (1, 1), 31);
-        let layer = WinogradConv::new(
-            &conv_from_hwio(&hwio, cin, cout, k),
-            cin,
-            cout,
-            (k, s),
-            &bias,
-        );
+        let layer = winograd_from_hwio(&hwio, (cin, cout, k, s), &bias);
         let mut scratch = WinogradConvScratch::default();
         for (frame, hw) in [(11, 12), (11, 12), (9, 13), (11, 12)]
             .into_iter()
@@ -849,8 +857,7 @@ mod tests {
         {
             let (x, _, _) = random_conv((cin, cout, k), hw, 40 + frame as u32);
             let out = run_strided(&layer, &x, &mut scratch);
-            let mut want = direct_conv(&x, &hwio, &bias, cout, k, s);
-            want.data.iter_mut().for_each(|v| *v = v.max(0.0));
+            let want = direct_conv_relu(&x, &hwio, &bias, (cout, k, s));
             assert!(
                 max_abs_diff(&out.data, &want.data) < 1e-4,
                 "frame {frame} {hw:?}"

@@ -3,7 +3,7 @@
 //! Φ and W, `skimage.filters.gaussian` semantics), Q clipped to [0, 1 − 10⁻³].
 
 use super::ggcnn::RawOutputs;
-use super::preprocess::Preprocessed;
+use super::preprocess::{mat_view, Preprocessed};
 use super::{GraspError, GraspMaps};
 use opencv::core::{Mat, Size, BORDER_REPLICATE};
 use opencv::imgproc;
@@ -81,13 +81,11 @@ pub fn gaussian_smooth(map: &[f32], size: usize, sigma_px: f64) -> Result<Vec<f3
         return Ok(map.to_vec());
     }
     let radius = (4.0 * sigma_px + 0.5) as i32;
-    let n = size as i32;
     // Read and written in place: no copies into and out of OpenCV.
-    let src =
-        Mat::new_rows_cols_with_data(n, n, map).map_err(GraspError::opencv("wrapping a map"))?;
+    let src = mat_view(size, size, map)?;
     let mut out = vec![0.0f32; map.len()];
     let out_ptr = out.as_ptr();
-    let mut dst = Mat::new_rows_cols_with_data_mut(n, n, &mut out)
+    let mut dst = Mat::new_rows_cols_with_data_mut(size as i32, size as i32, &mut out)
         .map_err(GraspError::opencv("wrapping a map"))?;
     imgproc::gaussian_blur(
         &src,

@@ -6,6 +6,7 @@
 use super::ggcnn::INPUT_SIZE;
 use super::GraspError;
 use hal::DepthImage;
+use opencv::boxed_ref::BoxedRef;
 use opencv::core::{self, Mat, Point, Scalar, Size, BORDER_CONSTANT, BORDER_REFLECT_101, CV_8U};
 use opencv::prelude::*;
 use opencv::{imgproc, photo};
@@ -97,19 +98,24 @@ pub fn is_valid_depth(d: f32) -> bool {
     d.is_finite() && d > 0.0
 }
 
-/// Copies a `rows × cols` row-major f32 buffer into an owned single-channel Mat.
-pub(crate) fn mat_from_f32(rows: usize, cols: usize, data: &[f32]) -> Result<Mat, GraspError> {
-    let m = Mat::new_rows_cols_with_data(rows as i32, cols as i32, data)
-        .map_err(GraspError::opencv("wrapping a buffer"))?;
-    m.try_clone()
-        .map_err(GraspError::opencv("copying a buffer"))
+/// A single-channel Mat over a `rows × cols` row-major buffer, without copying it.
+pub(crate) fn mat_view<T: opencv::core::DataType>(
+    rows: usize,
+    cols: usize,
+    data: &[T],
+) -> Result<BoxedRef<'_, Mat>, GraspError> {
+    Mat::new_rows_cols_with_data(rows as i32, cols as i32, data)
+        .map_err(GraspError::opencv("wrapping a buffer"))
 }
 
-/// Copies a `rows × cols` row-major u8 buffer into an owned single-channel Mat.
-pub(crate) fn mat_from_u8(rows: usize, cols: usize, data: &[u8]) -> Result<Mat, GraspError> {
-    let m = Mat::new_rows_cols_with_data(rows as i32, cols as i32, data)
-        .map_err(GraspError::opencv("wrapping a buffer"))?;
-    m.try_clone()
+/// An owned single-channel Mat copied from a `rows × cols` row-major buffer.
+pub(crate) fn mat_from<T: opencv::core::DataType>(
+    rows: usize,
+    cols: usize,
+    data: &[T],
+) -> Result<Mat, GraspError> {
+    mat_view(rows, cols, data)?
+        .try_clone()
         .map_err(GraspError::opencv("copying a buffer"))
 }
 
@@ -129,8 +135,7 @@ pub fn crop_with_border(depth: &DepthImage, crop: &CropWindow) -> Result<Mat, Gr
         let row0 = (crop.y0_px as usize + r) * depth.width as usize + crop.x0_px as usize;
         buf.extend_from_slice(&depth.data_m[row0..row0 + n]);
     }
-    let m = Mat::new_rows_cols_with_data(n as i32, n as i32, &buf)
-        .map_err(GraspError::opencv("wrapping a buffer"))?;
+    let m = mat_view(n, n, &buf)?;
     let mut out = Mat::default();
     core::copy_make_border(
         &m,
@@ -197,8 +202,7 @@ pub fn inpaint_ns(depth: &Mat, mask: &Mat, radius_px: f64) -> Result<Mat, GraspE
     }
     d.iter_mut().for_each(|v| *v /= scale);
     let (rows, cols) = (depth.rows() as usize, depth.cols() as usize);
-    let src = Mat::new_rows_cols_with_data(rows as i32, cols as i32, &d)
-        .map_err(GraspError::opencv("wrapping a buffer"))?;
+    let src = mat_view(rows, cols, &d)?;
     let mut out = Mat::default();
     photo::inpaint(&src, mask, &mut out, radius_px, photo::INPAINT_NS)
         .map_err(GraspError::opencv("inpaint"))?;
@@ -299,7 +303,7 @@ pub fn preprocess(depth: &DepthImage, cfg: &PreprocessConfig) -> Result<Preproce
     let bordered_m: &[f32] = bordered
         .data_typed()
         .map_err(GraspError::opencv("reading the crop"))?;
-    let mask = dilate_3x3(&mat_from_u8(n, n, &invalid_mask(bordered_m))?)?;
+    let mask = dilate_3x3(&mat_from(n, n, &invalid_mask(bordered_m))?)?;
     let filled = inpaint_ns(&bordered, &mask, cfg.inpaint_radius_px)?;
     // Resized by pixel-area averaging (the mask by nearest neighbour) when the crop is not
     // the network's size.
@@ -366,7 +370,7 @@ mod tests {
     fn dilation_grows_a_pixel_to_3x3() {
         let mut m = vec![0u8; 7 * 7];
         m[3 * 7 + 3] = 1;
-        let d: Vec<u8> = mat_to_vec(&dilate_3x3(&mat_from_u8(7, 7, &m).unwrap()).unwrap()).unwrap();
+        let d: Vec<u8> = mat_to_vec(&dilate_3x3(&mat_from(7, 7, &m).unwrap()).unwrap()).unwrap();
         for r in 0..7 {
             for c in 0..7 {
                 let want = u8::from((2..=4).contains(&r) && (2..=4).contains(&c));
@@ -385,8 +389,8 @@ mod tests {
                 0.5 + 0.002 * u as f32
             }
         });
-        let depth = mat_from_f32(40, 40, &d.data_m).unwrap();
-        let mask = dilate_3x3(&mat_from_u8(40, 40, &invalid_mask(&d.data_m)).unwrap()).unwrap();
+        let depth = mat_from(40, 40, &d.data_m).unwrap();
+        let mask = dilate_3x3(&mat_from(40, 40, &invalid_mask(&d.data_m)).unwrap()).unwrap();
         let filled: Vec<f32> = mat_to_vec(&inpaint_ns(&depth, &mask, 1.0).unwrap()).unwrap();
         for v in 14..22 {
             for u in 14..22 {
@@ -415,7 +419,7 @@ mod tests {
                 }
             })
             .collect();
-        let m = mat_from_f32(6, 6, &bordered).unwrap();
+        let m = mat_from(6, 6, &bordered).unwrap();
         let same: Vec<f32> = strip_border_resized(&m, 4, imgproc::INTER_AREA).unwrap();
         assert_eq!(same, (0..16).map(|i| i as f32).collect::<Vec<_>>());
         // Mean of each 2x2 block.

@@ -4,7 +4,7 @@
 //! 10 px apart, above 0.1, the 3 best) and keep the one nearest the previous grasp point, the
 //! previous point itself smoothed as 0.25 new + 0.75 old.
 
-use super::preprocess::mat_from_f32;
+use super::preprocess::mat_from;
 use super::{Grasp, GraspError, GraspMaps};
 use hal::Intrinsics;
 use nalgebra::Point2;
@@ -64,7 +64,7 @@ pub fn local_maxima(
     let side = 2 * d as i32 + 1;
     let kernel = Mat::new_rows_cols_with_default(side, side, CV_8U, Scalar::all(1.0))
         .map_err(GraspError::opencv("peak kernel"))?;
-    let src = mat_from_f32(size, size, q)?;
+    let src = mat_from(size, size, q)?;
     let mut maxed = Mat::default();
     imgproc::dilate(
         &src,
