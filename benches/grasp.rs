@@ -4,8 +4,7 @@
 //! The matrix products are single-threaded (`gemm` with `Parallelism::None`)
 //! and OpenCV is told to use one thread. Run pinned to one core:
 //! `RAYON_NUM_THREADS=1 taskset -c 0 cargo bench -p vsgrasp --bench grasp`.
-//! GG-CNN needs the weights (`$VSGRASP_GGCNN_DIR` or `<root>/../shared/models/ggcnn/`);
-//! without them only the antipodal synthesiser is measured.
+//! GG-CNN runs with the weights shipped in `models/ggcnn/`.
 //!
 //! Each benchmark runs twice: in wall time (`wall/…`) and in the thread's CPU time
 //! (`cpu/…`, `CLOCK_THREAD_CPUTIME_ID`), which leaves out the time the thread waits for a core
@@ -14,7 +13,6 @@
 use criterion::measurement::{Measurement, ValueFormatter, WallTime};
 use criterion::{black_box, criterion_group, criterion_main, Criterion, Throughput};
 use hal::{DepthImage, Intrinsics};
-use std::path::PathBuf;
 use vsgrasp::grasp::ggcnn::{GgCnn, RawOutputs};
 use vsgrasp::grasp::postprocess::{postprocess, PostprocessConfig};
 use vsgrasp::grasp::preprocess::{preprocess, PreprocessConfig};
@@ -109,21 +107,6 @@ impl ValueFormatter for CpuMs {
     }
 }
 
-fn weights() -> Option<PathBuf> {
-    let dir = std::env::var_os("VSGRASP_GGCNN_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/models/ggcnn")
-        });
-    let p = dir.join("ggcnn_epoch_29_weights.safetensors");
-    if p.is_file() {
-        Some(p)
-    } else {
-        println!("SKIPPED GG-CNN benchmarks: no weights at {}", p.display());
-        None
-    }
-}
-
 fn bench<M: Measurement>(c: &mut Criterion<M>, clock: &str) {
     opencv::core::set_num_threads(1).expect("OpenCV thread count");
     // As the `vsgrasp` binary does at start-up.
@@ -131,11 +114,11 @@ fn bench<M: Measurement>(c: &mut Criterion<M>, clock: &str) {
     let k = Intrinsics::d415_640x480();
     let depth = scene(&k);
 
-    if let Some(path) = weights() {
+    {
         let pre_cfg = PreprocessConfig::default();
         let post_cfg = PostprocessConfig::default();
         let pre = preprocess(&depth, &pre_cfg).unwrap();
-        let mut net = GgCnn::load(&path).unwrap();
+        let mut net = GgCnn::shipped().unwrap();
         let mut raw = RawOutputs::default();
         net.forward_into(&pre.input, &mut raw).unwrap();
         let mut g = c.benchmark_group(format!("{clock}/ggcnn"));
@@ -148,7 +131,7 @@ fn bench<M: Measurement>(c: &mut Criterion<M>, clock: &str) {
         g.bench_function("postprocess", |b| {
             b.iter(|| postprocess(black_box(&raw), &pre, &post_cfg).unwrap())
         });
-        let mut syn = GgCnnSynthesizer::load(&path).unwrap();
+        let mut syn = GgCnnSynthesizer::new(GgCnn::shipped().unwrap());
         g.bench_function("synthesize", |b| {
             b.iter(|| syn.synthesize(black_box(&depth), &k).unwrap())
         });

@@ -5,13 +5,16 @@
 #   3. the Panda backend, the real-time runner and `vsgrasp run`'s failures against franka-sim in
 #      a private network namespace (tests/panda_sim.rs, run_realtime.rs, run_cli.rs).
 # One feature set (`hardware`) for all, so everything is built once. Idempotent set-up: Debian
-# packages when missing, the Python peers from PyPI into .cache/peers (git-ignored).
+# packages that dpkg-query does not report installed (scripts/system_packages.sh), the Python peers from PyPI into .cache/peers (git-ignored).
 #   scripts/peer_tests.sh          set up and run everything
 #   scripts/peer_tests.sh setup    set up only (what .ci/run does before the README's command)
+#   scripts/peer_tests.sh missing  print the Debian packages setup would install, one a line
 # Needs root (apt-get, and `unshare -n` for the namespace).
 set -euo pipefail
 ROOT="$(cd "$(dirname "$0")/.." && pwd)"
 cd "$ROOT"
+# shellcheck source=scripts/system_packages.sh
+source scripts/system_packages.sh
 
 need_root() {
     if [ "$(id -u)" -ne 0 ] && ! unshare -n true 2>/dev/null; then
@@ -23,26 +26,16 @@ need_root() {
 
 setup() {
     need_root
-    # No `grep -q` after a pipe: under pipefail its early exit fails the producer (SIGPIPE).
-    local need=()
-    python3 -c 'import ensurepip, venv' 2>/dev/null || need+=(python3-venv)
-    /sbin/ldconfig -p | grep "libusb-1.0.so.0" >/dev/null || need+=(libusb-1.0-0)
-    /sbin/ldconfig -p | grep "libpython3.11.so.1.0" >/dev/null || need+=(libpython3.11)
-    command -v ip >/dev/null 2>&1 || need+=(iproute2)
-    command -v unshare >/dev/null 2>&1 || need+=(util-linux)
-    if [ ${#need[@]} -gt 0 ]; then
-        echo "peer_tests: installing ${need[*]}" >&2
-        local sudo_cmd=()
-        [ "$(id -u)" -eq 0 ] || sudo_cmd=(sudo)
-        "${sudo_cmd[@]}" apt-get update -qq
-        DEBIAN_FRONTEND=noninteractive "${sudo_cmd[@]}" apt-get install -y -qq "${need[@]}" >/dev/null
-    fi
+    local need
+    mapfile -t need < <(missing_packages "${PEER_PACKAGES[@]}")
+    apt_install "${need[@]}"
     scripts/franka_sim_peer.sh setup
     scripts/realsense_peer.sh setup
 }
 
 case "${1:-all}" in
     setup) setup ;;
+    missing) missing_packages "${PEER_PACKAGES[@]}" ;;
     all)
         setup
         eval "$(scripts/realsense_peer.sh env 2>/dev/null)"
@@ -51,5 +44,5 @@ case "${1:-all}" in
         VSGRASP_FEATURES=hardware scripts/franka_sim_peer.sh test
         echo "peer_tests: all passed"
         ;;
-    *) echo "usage: $0 [setup]" >&2; exit 2 ;;
+    *) echo "usage: $0 [setup|missing]" >&2; exit 2 ;;
 esac

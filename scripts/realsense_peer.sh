@@ -11,6 +11,8 @@ CACHE="$ROOT/.cache/peers"
 VENV="$CACHE/rs-venv"
 LIB="$CACHE/realsense"
 PYRS_VERSION=2.56.5.9235
+# shellcheck source=scripts/system_packages.sh
+source "$ROOT/scripts/system_packages.sh"
 
 setup() {
     mkdir -p "$CACHE"
@@ -18,8 +20,8 @@ setup() {
         python3 -m venv "$VENV"
         "$VENV/bin/pip" install -q --disable-pip-version-check "pyrealsense2==$PYRS_VERSION" patchelf
     fi
-    if ! /sbin/ldconfig -p | grep "libusb-1.0.so.0" >/dev/null; then
-        echo "realsense_peer: libusb-1.0 missing; run: apt-get install -y libusb-1.0-0" >&2
+    if ! pkg_installed libusb-1.0-0; then
+        echo "realsense_peer: libusb-1.0-0 is not installed; run: scripts/peer_tests.sh setup" >&2
         exit 1
     fi
     local pylib

@@ -1,20 +1,15 @@
 #!/usr/bin/env bash
-# Installs the system packages vsgrasp builds against (Debian/Ubuntu), only what is missing.
-# Safe to run any number of times.
+# Installs the Debian/Ubuntu packages vsgrasp builds against (scripts/system_packages.sh lists
+# them and why), only those dpkg-query does not report installed. Safe to run any number of times.
+#   scripts/setup.sh            install what is missing
+#   scripts/setup.sh --dry-run  print the packages it would install, one a line, install nothing
 set -euo pipefail
+# shellcheck source=scripts/system_packages.sh
+source "$(dirname "$0")/system_packages.sh"
 
-need=()
-pkg-config --exists opencv4 2>/dev/null || need+=(libopencv-dev)
-command -v clang >/dev/null 2>&1 || need+=(clang)
-ls /usr/lib/llvm-*/lib/libclang*.so* >/dev/null 2>&1 || need+=(libclang-dev)
-command -v pkg-config >/dev/null 2>&1 || need+=(pkg-config)
-# The figure font (plotters draws text with it).
-[ -f /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf ] || need+=(fonts-dejavu-core)
-
-if [ ${#need[@]} -gt 0 ]; then
-  echo "setup: installing ${need[*]}" >&2
-  sudo_cmd=()
-  [ "$(id -u)" -eq 0 ] || sudo_cmd=(sudo)
-  "${sudo_cmd[@]}" apt-get update -qq
-  DEBIAN_FRONTEND=noninteractive "${sudo_cmd[@]}" apt-get install -y -qq "${need[@]}" >/dev/null
-fi
+mapfile -t need < <(missing_packages "${BUILD_PACKAGES[@]}")
+case "${1:-}" in
+    --dry-run) [ ${#need[@]} -eq 0 ] || printf '%s\n' "${need[@]}" ;;
+    "") apt_install "${need[@]}" ;;
+    *) echo "usage: $0 [--dry-run]" >&2; exit 2 ;;
+esac

@@ -4,12 +4,11 @@
 use crate::config::{ControllerConfig, ControllerKind};
 use crate::machine::FrameLog;
 use crate::profile::{profile, TrialProfile};
-use crate::sim_cli::{run_sim_trial, synthesizer, SimTrialReport};
+use crate::sim_cli::{run_sim_trial, SimTrialReport, SynthesizerArgs};
 use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::Isometry3;
 use rayon::prelude::*;
 use sim_hal::SimConfig;
-use std::path::PathBuf;
 
 /// One trial of a batch: the world, the controller and what the controller believes.
 #[derive(Debug, Clone)]
@@ -18,8 +17,7 @@ pub struct TrialSpec {
     pub controller: ControllerKind,
     pub cfg: ControllerConfig,
     pub latency_s: f64,
-    /// GG-CNN weights; `None` runs the weight-free antipodal synthesiser.
-    pub weights: Option<PathBuf>,
+    pub synthesizer: SynthesizerArgs,
     /// The hand-eye pose the controller uses instead of the true mount (e.g. a wrong
     /// calibration); `None` = the truth.
     pub controller_ee_T_cam: Option<Isometry3<f64>>,
@@ -36,7 +34,7 @@ pub struct TrialRecord {
 
 /// Run `spec` on the simulated world.
 pub fn run_spec(spec: &TrialSpec) -> Result<TrialRecord, String> {
-    let synth = synthesizer(spec.weights.as_ref())?;
+    let synth = spec.synthesizer.build()?;
     let (result, profile) = profile(|| {
         run_sim_trial(
             spec.sim.clone(),

@@ -19,7 +19,7 @@
 use crate::batch::{run_batch, TrialRecord, TrialSpec, PANICKED};
 use crate::config::{ControllerConfig, ControllerKind};
 use crate::machine::{AbortReason, Outcome};
-use crate::sim_cli::sim_config;
+use crate::sim_cli::{sim_config, SynthesizerArgs};
 use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -169,7 +169,7 @@ impl Scenario {
             controller,
             cfg: ControllerConfig::default(),
             latency_s: 1.0 / 30.0,
-            weights: None,
+            synthesizer: SynthesizerArgs::antipodal(),
             controller_ee_T_cam,
         }
     }

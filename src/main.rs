@@ -37,6 +37,8 @@ enum Command {
     /// Run the fault matrix (every fault scenario × seeds × controllers) on the simulated world,
     /// check the safety invariants in every trial, and print the table.
     Faults(faults::FaultsArgs),
+    /// Print the licence of the GG-CNN weights compiled into this binary.
+    Licenses,
 }
 
 fn main() -> ExitCode {
@@ -57,6 +59,14 @@ fn main() -> ExitCode {
         Command::Experiment2(args) => experiment2::run(args),
         Command::Sweep(args) => sweep::run(args),
         Command::Faults(args) => faults::run(args),
+        Command::Licenses => {
+            println!(
+                "vsgrasp carries the GG-CNN weights of models/ggcnn/ (Morrison, Corke, Leitner, \
+                 RSS 2018), under this licence:\n\n{}",
+                vsgrasp::grasp::ggcnn::SHIPPED_WEIGHTS_LICENSE
+            );
+            Ok(())
+        }
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -4,6 +4,7 @@
 //! nothing at all. Needs the `hardware` feature; other builds say how to get it.
 
 use crate::command::ShaperConfig;
+use crate::sim_cli::SynthesizerArgs;
 use nalgebra::Isometry3;
 use std::io::{BufRead, Write};
 use std::path::PathBuf;
@@ -28,9 +29,8 @@ pub struct RunArgs {
     /// Start moving without asking for the typed confirmation.
     #[arg(long)]
     pub yes: bool,
-    /// GG-CNN weights (safetensors); without them the weight-free antipodal synthesiser runs.
-    #[arg(long)]
-    pub weights: Option<PathBuf>,
+    #[command(flatten)]
+    pub synthesizer: SynthesizerArgs,
     /// Payload beyond the Franka Hand: the camera and its mount (kg).
     #[arg(long, default_value_t = 0.0)]
     pub load_mass_kg: f64,
@@ -165,7 +165,6 @@ mod hardware {
     use crate::perception::features::make_detector;
     use crate::realtime::runner::run_realtime;
     use crate::realtime::{preflight, RunMode, RunSettings};
-    use crate::sim_cli::synthesizer;
     use crate::trial::grasp_machine;
     use hal::d415_backend::D415Camera;
     use hal::panda_backend::{PandaArm, PandaConfig, PandaHand};
@@ -194,7 +193,7 @@ mod hardware {
         }
         let calibration = calibration::CalibrationFile::load(&args.calibration)
             .map_err(|e| format!("{e} (check --calibration)"))?;
-        let synthesizer = synthesizer(args.weights.as_ref())?;
+        let synthesizer = args.synthesizer.build()?;
         let detector = make_detector(&cfg.extraction.detector).map_err(|e| e.to_string())?;
 
         let mut arm_cfg = PandaConfig::new(&args.robot);

@@ -2,7 +2,9 @@
 //! controller saw, and the simulator's ground truth beside it).
 
 use crate::config::{ControllerConfig, ControllerKind};
-use crate::grasp::{AntipodalConfig, AntipodalSynthesizer, GgCnnSynthesizer, GraspSynthesizer};
+use crate::grasp::{
+    AntipodalConfig, AntipodalSynthesizer, GgCnn, GgCnnSynthesizer, GraspSynthesizer,
+};
 use crate::machine::Ctx;
 use crate::perception::features::make_detector;
 use crate::trial::{run_trial, TrialSummary, TrialTiming};
@@ -27,9 +29,8 @@ pub struct SimArgs {
     /// Perception latency from exposure to command (ms).
     #[arg(long, default_value_t = 33.3)]
     pub latency_ms: f64,
-    /// GG-CNN weights (safetensors); without them the weight-free antipodal synthesiser runs.
-    #[arg(long)]
-    pub weights: Option<PathBuf>,
+    #[command(flatten)]
+    pub synthesizer: SynthesizerArgs,
     /// Hand-eye calibration file (from `vsgrasp calibrate`): the controller uses its `ee_T_cam`
     /// instead of the simulator's true mount.
     #[arg(long)]
@@ -64,24 +65,88 @@ pub struct SimTrialReport {
     pub truth: sim_hal::world::TruthStats,
 }
 
-/// Build the synthesiser the user asked for.
-pub fn synthesizer(weights: Option<&PathBuf>) -> Result<Box<dyn GraspSynthesizer>, String> {
-    Ok(match weights {
-        Some(p) => Box::new(GgCnnSynthesizer::load(p).map_err(|e| {
-            format!(
-                "{e}: --weights must be the GG-CNN weights as safetensors \
-                     (ggcnn_epoch_29_weights.safetensors), or leave it out for the antipodal \
-                     synthesiser"
-            )
-        })?),
-        // The classical detector has no training-set scale to respect: let it see the whole
-        // image height so an object anywhere in the zone is found from the start pose.
-        None => Box::new(AntipodalSynthesizer::new(AntipodalConfig {
-            crop_size_px: 480,
-            crop_offset_px: (0, 0),
-            ..AntipodalConfig::default()
-        })),
-    })
+/// Which grasp synthesiser turns depth into grasps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum SynthesizerKind {
+    /// GG-CNN (the paper's), with the original weights shipped in `models/ggcnn/`.
+    Ggcnn,
+    /// The weight-free antipodal detector on the height above the table (a baseline).
+    Antipodal,
+}
+
+impl SynthesizerKind {
+    pub fn name(&self) -> &'static str {
+        match self {
+            SynthesizerKind::Ggcnn => "ggcnn",
+            SynthesizerKind::Antipodal => "antipodal",
+        }
+    }
+}
+
+/// The synthesiser options every command that grasps shares.
+#[derive(Debug, Clone, PartialEq, clap::Args)]
+pub struct SynthesizerArgs {
+    /// Grasp synthesiser.
+    #[arg(long, value_enum, default_value_t = SynthesizerKind::Antipodal)]
+    pub synthesizer: SynthesizerKind,
+    /// GG-CNN weights (safetensors, see docs/ggcnn.md) to use instead of the shipped ones.
+    #[arg(long, value_name = "FILE")]
+    pub weights: Option<PathBuf>,
+}
+
+impl SynthesizerArgs {
+    /// The weight-free antipodal detector.
+    pub fn antipodal() -> Self {
+        Self {
+            synthesizer: SynthesizerKind::Antipodal,
+            weights: None,
+        }
+    }
+
+    /// GG-CNN with the shipped weights.
+    pub fn ggcnn() -> Self {
+        Self {
+            synthesizer: SynthesizerKind::Ggcnn,
+            weights: None,
+        }
+    }
+
+    /// The GG-CNN synthesiser asked for (`None` when the antipodal one is).
+    pub fn load_ggcnn(&self) -> Result<Option<GgCnnSynthesizer>, String> {
+        match (self.synthesizer, &self.weights) {
+            (SynthesizerKind::Ggcnn, None) => Ok(Some(GgCnnSynthesizer::new(
+                GgCnn::shipped().map_err(|e| format!("the shipped GG-CNN weights: {e}"))?,
+            ))),
+            (SynthesizerKind::Ggcnn, Some(p)) => GgCnnSynthesizer::load(p).map(Some).map_err(|e| {
+                format!(
+                    "{e}: --weights must be GG-CNN weights as safetensors \
+                     (models/ggcnn/ggcnn_epoch_29_weights.safetensors is the shipped set), \
+                     or leave it out for the shipped weights"
+                )
+            }),
+            (SynthesizerKind::Antipodal, Some(_)) => Err(
+                "--weights are GG-CNN weights: give --synthesizer ggcnn with them, or leave \
+                 --weights out for the antipodal synthesiser"
+                    .into(),
+            ),
+            (SynthesizerKind::Antipodal, None) => Ok(None),
+        }
+    }
+
+    /// Build the synthesiser asked for.
+    pub fn build(&self) -> Result<Box<dyn GraspSynthesizer>, String> {
+        Ok(match self.load_ggcnn()? {
+            Some(g) => Box::new(g),
+            // The classical detector has no training-set scale to respect: let it see the whole
+            // image height so an object anywhere in the zone is found from the start pose.
+            None => Box::new(AntipodalSynthesizer::new(AntipodalConfig {
+                crop_size_px: 480,
+                crop_offset_px: (0, 0),
+                ..AntipodalConfig::default()
+            })),
+        })
+    }
 }
 
 /// The simulated world for a trial of `object` moving at `speed_m_s`.
@@ -160,7 +225,7 @@ pub fn run(args: &SimArgs) -> Result<(), String> {
         Some(p) => ControllerConfig::load(p)?,
         None => ControllerConfig::default(),
     };
-    let synth = synthesizer(args.weights.as_ref())?;
+    let synth = args.synthesizer.build()?;
     let sim = sim_config(&args.object, args.seed, args.speed);
     let ee_T_cam = match &args.calibration {
         Some(p) => {

@@ -17,7 +17,7 @@ use vsgrasp::config::ControllerConfig;
 use vsgrasp::control::ibvs::{ibvs_velocity, FeaturePair, IbvsError};
 use vsgrasp::machine::{AbortReason, Ctx, Outcome};
 use vsgrasp::perception::features::{extract_features, make_detector, ExtractionInput, MaskRule};
-use vsgrasp::sim_cli::{sim_config, synthesizer};
+use vsgrasp::sim_cli::{sim_config, SynthesizerArgs};
 use vsgrasp::trial::{run_trial, TrialTiming};
 
 /// What happens to every frame exposed from `from_s` on.
@@ -139,7 +139,7 @@ fn run_corrupted(
         ee_T_cam: world.ee_T_cam(),
         detector: make_detector(&cfg.extraction.detector).unwrap(),
         cfg,
-        synthesizer: synthesizer(None).unwrap(),
+        synthesizer: SynthesizerArgs::antipodal().build().unwrap(),
         log: Vec::new(),
     };
     let mut cam = CorruptCamera {
@@ -349,22 +349,12 @@ fn perception_finds_nothing_in_blank_or_invalid_frames() {
 
 #[test]
 fn grasp_synthesis_refuses_depth_without_a_surface() {
-    let mut synth = synthesizer(None).unwrap();
+    let mut synth = SynthesizerArgs::antipodal().build().unwrap();
     for z in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 0.0, -0.3] {
         let (_, depth) = frame_images(0, z);
         assert!(synth.synthesize(&depth, &intr()).is_err(), "depth {z}");
     }
-    // GG-CNN, when the weights are here (see tests/ggcnn_reference.rs).
-    let weights = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/models/ggcnn/ggcnn_epoch_29_weights.safetensors");
-    if !weights.is_file() {
-        eprintln!(
-            "no GG-CNN weights at {}: GG-CNN part skipped",
-            weights.display()
-        );
-        return;
-    }
-    let mut ggcnn = synthesizer(Some(&weights)).unwrap();
+    let mut ggcnn = SynthesizerArgs::ggcnn().build().unwrap();
     for z in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 0.0] {
         let (_, depth) = frame_images(0, z);
         match ggcnn.synthesize(&depth, &intr()) {

@@ -294,9 +294,18 @@ fn ggcnn_tensors() -> Vec<(String, Vec<usize>)> {
 #[test]
 fn missing_or_wrong_weights_are_refused_with_what_to_give() {
     let sim_with = |p: &Path, expect: &[&str]| {
-        let mut all = vec!["--weights must be the GG-CNN weights"];
+        let mut all = vec!["--weights must be GG-CNN weights"];
         all.extend_from_slice(expect);
-        refused(&["sim", "--weights", p.to_str().unwrap()], &all)
+        refused(
+            &[
+                "sim",
+                "--synthesizer",
+                "ggcnn",
+                "--weights",
+                p.to_str().unwrap(),
+            ],
+            &all,
+        )
     };
     sim_with(
         &scratch().join("no-such-weights.safetensors"),
@@ -323,6 +332,17 @@ fn missing_or_wrong_weights_are_refused_with_what_to_give() {
     sim_with(
         &write("missing_tensor.safetensors", safetensors(&tensors)),
         &["no tensor named `conv2d_1/conv2d_1/kernel`"],
+    );
+    // Weights are for GG-CNN only.
+    refused(
+        &[
+            "sim",
+            "--synthesizer",
+            "antipodal",
+            "--weights",
+            full.to_str().unwrap(),
+        ],
+        &["--weights are GG-CNN weights: give --synthesizer ggcnn"],
     );
 }
 

@@ -7,7 +7,7 @@
 use std::process::Command;
 use vsgrasp::config::{ControllerConfig, ControllerKind};
 use vsgrasp::machine::Outcome;
-use vsgrasp::sim_cli::{run_sim_trial, sim_config, synthesizer, SimTrialReport};
+use vsgrasp::sim_cli::{run_sim_trial, sim_config, SimTrialReport, SynthesizerArgs};
 
 fn trial(
     object: &str,
@@ -19,7 +19,7 @@ fn trial(
         ControllerConfig::default(),
         ControllerKind::Switching,
         1.0 / 30.0,
-        synthesizer(None).unwrap(),
+        SynthesizerArgs::antipodal().build().unwrap(),
         ee_T_cam,
         None,
     )

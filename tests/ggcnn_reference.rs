@@ -2,8 +2,9 @@
 //! weights: raw head outputs must agree to max |Δ| ≤ 1e-4; pre-processing must reproduce the
 //! reference inputs; and end to end, a thin bar must be grasped across (angle convention).
 //!
-//! The weights are not part of the repository: they are looked up in `$VSGRASP_GGCNN_DIR`, or
-//! `<project root>/../shared/models/ggcnn/`. Without them the tests print why and pass.
+//! The weights are the ones shipped in `models/ggcnn/` (compiled in); the TensorFlow outputs are
+//! read from `$VSGRASP_GGCNN_DIR`, or `<project root>/../shared/models/ggcnn/`. A missing
+//! reference file fails the tests: they check the network, and cannot pass without it.
 
 use hal::DepthImage;
 use safetensors::SafeTensors;
@@ -11,20 +12,20 @@ use std::path::PathBuf;
 use vsgrasp::grasp::ggcnn::{GgCnn, INPUT_SIZE};
 use vsgrasp::grasp::preprocess::{preprocess, PreprocessConfig};
 
-fn model_dir() -> Option<PathBuf> {
+/// The bytes of the TensorFlow reference file.
+fn reference_bytes() -> Vec<u8> {
     let dir = match std::env::var_os("VSGRASP_GGCNN_DIR") {
         Some(d) => PathBuf::from(d),
         None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/models/ggcnn"),
     };
-    let ok = dir.join("ggcnn_epoch_29_weights.safetensors").is_file()
-        && dir.join("ggcnn_reference_shared.safetensors").is_file();
-    if !ok {
-        println!(
-            "SKIPPED: GG-CNN weights/reference not found in {} (set VSGRASP_GGCNN_DIR)",
-            dir.display()
-        );
-    }
-    ok.then_some(dir)
+    let path = dir.join("ggcnn_reference_shared.safetensors");
+    std::fs::read(&path).unwrap_or_else(|e| {
+        panic!(
+            "the TensorFlow reference outputs {} are needed ({e}); set VSGRASP_GGCNN_DIR to the \
+             folder that holds ggcnn_reference_shared.safetensors",
+            path.display()
+        )
+    })
 }
 
 fn tensor(st: &SafeTensors, name: &str) -> Vec<f32> {
@@ -53,9 +54,8 @@ fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
 
 #[test]
 fn raw_outputs_match_tensorflow() {
-    let Some(dir) = model_dir() else { return };
-    let mut net = GgCnn::load(&dir.join("ggcnn_epoch_29_weights.safetensors")).unwrap();
-    let bytes = std::fs::read(dir.join("ggcnn_reference_shared.safetensors")).unwrap();
+    let mut net = GgCnn::shipped().unwrap();
+    let bytes = reference_bytes();
     let st = SafeTensors::deserialize(&bytes).unwrap();
     for case in 0..3 {
         let input = tensor(&st, &format!("case{case}_input"));
@@ -76,8 +76,7 @@ fn raw_outputs_match_tensorflow() {
 
 #[test]
 fn preprocessing_reproduces_the_reference_input() {
-    let Some(dir) = model_dir() else { return };
-    let bytes = std::fs::read(dir.join("ggcnn_reference_shared.safetensors")).unwrap();
+    let bytes = reference_bytes();
     let st = SafeTensors::deserialize(&bytes).unwrap();
     for case in 0..3 {
         let depth = DepthImage {
@@ -101,9 +100,8 @@ fn preprocessing_reproduces_the_reference_input() {
 fn thin_bar_is_grasped_across_at_every_orientation() {
     use hal::Intrinsics;
     use vsgrasp::grasp::{GgCnnSynthesizer, GraspSynthesizer};
-    let Some(dir) = model_dir() else { return };
     let k = Intrinsics::d415_640x480();
-    let mut syn = GgCnnSynthesizer::load(&dir.join("ggcnn_epoch_29_weights.safetensors")).unwrap();
+    let mut syn = GgCnnSynthesizer::new(GgCnn::shipped().unwrap());
     let (table_m, top_m, y0_m) = (0.5, 0.46, 0.06);
     for deg in [0.0f64, 30.0, 60.0, 90.0, 120.0, 150.0] {
         let b = deg.to_radians();

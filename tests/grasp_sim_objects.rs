@@ -8,8 +8,7 @@
 //!   published weights put several box grasps at a slant whose chord exceeds the hand
 //!   (wallet, soap box, sponge at 0.40 m), a property of the network, not of this port.
 //!
-//! GG-CNN needs the weights (`$VSGRASP_GGCNN_DIR` or `<root>/../shared/models/ggcnn/`); without
-//! them its half prints why and passes.
+//! GG-CNN runs with the weights shipped in `models/ggcnn/` (compiled in).
 
 #![allow(non_snake_case)] // `world_T_cam` style names are the project convention for poses.
 
@@ -19,23 +18,7 @@ use sim_hal::objects::OBJECT_NAMES;
 use sim_hal::render::surface_object;
 use sim_hal::world::SimWorld;
 use sim_hal::SimConfig;
-use std::path::PathBuf;
-use vsgrasp::grasp::{AntipodalSynthesizer, GgCnnSynthesizer, Grasp, GraspSynthesizer};
-
-fn weights() -> Option<PathBuf> {
-    let dir = std::env::var_os("VSGRASP_GGCNN_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/models/ggcnn")
-        });
-    let p = dir.join("ggcnn_epoch_29_weights.safetensors");
-    if p.is_file() {
-        Some(p)
-    } else {
-        println!("SKIPPED GG-CNN half: no weights at {}", p.display());
-        None
-    }
-}
+use vsgrasp::grasp::{AntipodalSynthesizer, GgCnn, GgCnnSynthesizer, Grasp, GraspSynthesizer};
 
 /// What the grasp means for the object: (on the object, chord length along the jaw axis).
 fn check(world: &SimWorld, grasp: &Grasp, surface_on_object: bool) -> (bool, f64) {
@@ -54,7 +37,7 @@ fn check(world: &SimWorld, grasp: &Grasp, surface_on_object: bool) -> (bool, f64
 
 #[test]
 fn best_grasps_land_on_each_simulated_object_and_fit_the_hand() {
-    let ggcnn = weights().map(|p| GgCnnSynthesizer::load(&p).unwrap());
+    let ggcnn = GgCnnSynthesizer::new(GgCnn::shipped().unwrap());
     let mut failures = Vec::new();
     for name in OBJECT_NAMES {
         let world = SimWorld::new(SimConfig {
@@ -65,11 +48,10 @@ fn best_grasps_land_on_each_simulated_object_and_fit_the_hand() {
         let k = world.config().intrinsics;
         let height_m = world.config().start_camera_height_m;
         let view = world.render_view(&world.camera_above_object(height_m));
-        let mut synths: Vec<(&str, Box<dyn GraspSynthesizer>)> =
-            vec![("antipodal", Box::new(AntipodalSynthesizer::default()))];
-        if let Some(g) = &ggcnn {
-            synths.push(("ggcnn", Box::new(g.clone())));
-        }
+        let mut synths: Vec<(&str, Box<dyn GraspSynthesizer>)> = vec![
+            ("antipodal", Box::new(AntipodalSynthesizer::default())),
+            ("ggcnn", Box::new(ggcnn.clone())),
+        ];
         for (syn_name, syn) in synths.iter_mut() {
             let (_, g) = syn.synthesize(&view.depth, &k).unwrap();
             let (u, v) = (

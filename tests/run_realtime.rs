@@ -17,7 +17,7 @@ use vsgrasp::machine::{AbortReason, Ctx, Outcome};
 use vsgrasp::perception::features::make_detector;
 use vsgrasp::realtime::runner::run_realtime;
 use vsgrasp::realtime::{RunMode, RunReport, RunSettings};
-use vsgrasp::sim_cli::synthesizer;
+use vsgrasp::sim_cli::SynthesizerArgs;
 use vsgrasp::trial::grasp_machine;
 
 fn host() -> String {
@@ -133,7 +133,7 @@ fn run(
     let mut ctx = Ctx {
         ee_T_cam: world.ee_T_cam(),
         detector: make_detector(&cfg.extraction.detector).unwrap(),
-        synthesizer: synthesizer(None).unwrap(),
+        synthesizer: SynthesizerArgs::antipodal().build().unwrap(),
         cfg,
         log: Vec::new(),
     };

@@ -133,11 +133,7 @@ pub fn run(args: &Experiment2Args) -> Result<(), String> {
         trials_per_object: args.trials_per_object,
         first_seed: c.seed,
         latency_ms: c.latency_ms,
-        synthesizer: if c.weights.is_some() {
-            "ggcnn"
-        } else {
-            "antipodal"
-        },
+        synthesizer: c.synthesizer.synthesizer.name(),
         objects: objects.clone(),
         rows,
         trials: recs.iter().map(|r| r.report.clone()).collect(),

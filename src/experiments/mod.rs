@@ -10,7 +10,7 @@ use crate::batch::{TrialRecord, TrialSpec};
 use crate::config::{ControllerConfig, ControllerKind};
 use crate::machine::{FrameLog, Outcome};
 use crate::plot::Series;
-use crate::sim_cli::{sim_config, SimTrialReport};
+use crate::sim_cli::{sim_config, SimTrialReport, SynthesizerArgs};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -28,9 +28,8 @@ pub struct CommonArgs {
     /// Perception latency from exposure to command (ms).
     #[arg(long, default_value_t = 33.3)]
     pub latency_ms: f64,
-    /// GG-CNN weights (safetensors); without them the weight-free antipodal synthesiser runs.
-    #[arg(long)]
-    pub weights: Option<PathBuf>,
+    #[command(flatten)]
+    pub synthesizer: SynthesizerArgs,
     /// Controller configuration (TOML); defaults otherwise.
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -48,10 +47,8 @@ impl CommonArgs {
         if self.jobs == 0 {
             return Err("--jobs must be at least 1".into());
         }
-        if let Some(w) = &self.weights {
-            // Fail before the batch starts, not once per trial.
-            crate::sim_cli::synthesizer(Some(w))?;
-        }
+        // Fail before the batch starts, not once per trial.
+        self.synthesizer.build()?;
         let cfg = match &self.config {
             Some(p) => ControllerConfig::load(p)?,
             None => ControllerConfig::default(),
@@ -74,7 +71,7 @@ impl CommonArgs {
             controller,
             cfg: cfg.clone(),
             latency_s,
-            weights: self.weights.clone(),
+            synthesizer: self.synthesizer.clone(),
             controller_ee_T_cam: None,
         }
     }

@@ -2,7 +2,7 @@
 //! false-colour PNGs with the best grasp drawn, print the best grasp as JSON, and optionally
 //! dump the raw GG-CNN head outputs for checking a converted model against its framework.
 
-use super::ggcnn::{GgCnn, GgCnnSynthesizer, RawOutputs, INPUT_SIZE};
+use super::ggcnn::{RawOutputs, INPUT_SIZE};
 use super::postprocess::{postprocess, PostprocessConfig};
 use super::preprocess::{CropWindow, Preprocessed};
 use super::{AntipodalSynthesizer, GraspMaps, GraspSynthesizer};
@@ -20,10 +20,8 @@ pub struct GraspMapsArgs {
     /// Tensor name inside a safetensors depth file (needed when it holds more than one).
     #[arg(long)]
     pub tensor: Option<String>,
-    /// GG-CNN weights (safetensors, see docs/ggcnn.md). Without it the weight-free antipodal
-    /// synthesiser runs.
-    #[arg(long)]
-    pub weights: Option<PathBuf>,
+    #[command(flatten)]
+    pub synthesizer: crate::sim_cli::SynthesizerArgs,
     /// Camera intrinsics as `fx,fy,cx,cy` in pixels. Default: the D415 colour stream at
     /// 640x480 (fx = fy = 615, centred principal point), centred on the image for other sizes.
     #[arg(long)]
@@ -34,7 +32,8 @@ pub struct GraspMapsArgs {
     /// Write the four raw network outputs (300x300 float32; keys pos, cos, sin, width) here.
     #[arg(long)]
     pub dump_raw: Option<PathBuf>,
-    /// The depth file already is the 300x300 network input (pre-processed); needs --weights.
+    /// The depth file already is the 300x300 network input (pre-processed); needs
+    /// --synthesizer ggcnn.
     #[arg(long)]
     pub preprocessed: bool,
 }
@@ -356,9 +355,8 @@ pub fn run(args: &GraspMapsArgs) -> Result<(), String> {
         return run_preprocessed(args, depth);
     }
     let k = parse_intrinsics(args.intrinsics.as_deref(), depth.width, depth.height)?;
-    let (name, maps) = match &args.weights {
-        Some(w) => {
-            let mut syn = GgCnnSynthesizer::load(w).map_err(|e| e.to_string())?;
+    let (name, maps) = match args.synthesizer.load_ggcnn()? {
+        Some(mut syn) => {
             let maps = syn.grasp_maps(&depth, &k).map_err(|e| e.to_string())?;
             if let Some(p) = &args.dump_raw {
                 write_raw(p, syn.last_raw())?;
@@ -368,7 +366,7 @@ pub fn run(args: &GraspMapsArgs) -> Result<(), String> {
         None => {
             if args.dump_raw.is_some() {
                 return Err(
-                    "--dump-raw needs --weights (the antipodal synthesiser has no network outputs)"
+                    "--dump-raw needs --synthesizer ggcnn (the antipodal synthesiser has no network outputs)"
                         .into(),
                 );
             }
@@ -393,18 +391,17 @@ pub fn run(args: &GraspMapsArgs) -> Result<(), String> {
 /// `--preprocessed`: the file is the network input itself; no depth in metres, so the grasp is
 /// reported in map pixels only.
 fn run_preprocessed(args: &GraspMapsArgs, input: DepthImage) -> Result<(), String> {
-    let w = args
-        .weights
-        .as_ref()
-        .ok_or("--preprocessed needs --weights")?;
+    let mut syn = args
+        .synthesizer
+        .load_ggcnn()?
+        .ok_or("--preprocessed needs --synthesizer ggcnn")?;
     if input.width as usize != INPUT_SIZE || input.height as usize != INPUT_SIZE {
         return Err(format!(
             "a pre-processed input must be {INPUT_SIZE}x{INPUT_SIZE}, got {}x{}",
             input.width, input.height
         ));
     }
-    let mut net = GgCnn::load(w).map_err(|e| e.to_string())?;
-    let raw = net.forward(&input.data_m).map_err(|e| e.to_string())?;
+    let raw = syn.net.forward(&input.data_m).map_err(|e| e.to_string())?;
     if let Some(p) = &args.dump_raw {
         write_raw(p, &raw)?;
     }
@@ -521,7 +518,7 @@ mod tests {
         GraspMapsArgs {
             depth,
             tensor: None,
-            weights: None,
+            synthesizer: crate::sim_cli::SynthesizerArgs::antipodal(),
             intrinsics: None,
             out,
             dump_raw: None,
@@ -557,13 +554,17 @@ mod tests {
         }
         let mut a = args(png.clone(), out.clone());
         a.dump_raw = Some(dir.join("raw.safetensors"));
-        assert!(run(&a).unwrap_err().contains("--dump-raw needs --weights"));
+        assert!(run(&a)
+            .unwrap_err()
+            .contains("--dump-raw needs --synthesizer ggcnn"));
         let mut a = args(png.clone(), out.clone());
-        a.weights = Some(dir.join("missing.safetensors"));
+        a.synthesizer.weights = Some(dir.join("missing.safetensors"));
+        assert!(run(&a).unwrap_err().contains("give --synthesizer ggcnn"));
+        a.synthesizer.synthesizer = crate::sim_cli::SynthesizerKind::Ggcnn;
         assert!(run(&a).unwrap_err().contains("missing.safetensors"));
         let mut a = args(png, out);
         a.preprocessed = true;
-        assert!(run(&a).unwrap_err().contains("needs --weights"));
+        assert!(run(&a).unwrap_err().contains("needs --synthesizer ggcnn"));
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -442,7 +442,22 @@ fn conv2d_transpose_same(
     }
 }
 
+/// The original GG-CNN weights shipped with the project (`models/ggcnn/`; Morrison, Corke,
+/// Leitner 2018, the epoch-29 network the authors' lab ran on a Panda with a wrist RealSense;
+/// Copyright (c) 2018 Douglas Morrison, ACRV, QUT, BSD-3-Clause: `models/ggcnn/LICENSE`).
+/// Compiled in, so the CLI finds them wherever it runs.
+pub const SHIPPED_WEIGHTS: &[u8] =
+    include_bytes!("../../models/ggcnn/ggcnn_epoch_29_weights.safetensors");
+
+/// The licence of [`SHIPPED_WEIGHTS`], reproduced with every binary that carries them.
+pub const SHIPPED_WEIGHTS_LICENSE: &str = include_str!("../../models/ggcnn/LICENSE");
+
 impl GgCnn {
+    /// The network with the weights shipped in `models/ggcnn/` ([`SHIPPED_WEIGHTS`]).
+    pub fn shipped() -> Result<Self, GraspError> {
+        Self::from_safetensors(SHIPPED_WEIGHTS)
+    }
+
     /// Loads the weights from a safetensors file (see the module doc for the layout).
     pub fn load(path: &Path) -> Result<Self, GraspError> {
         let bytes = std::fs::read(path).map_err(|e| GraspError::WeightsFile {
