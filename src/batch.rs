@@ -34,7 +34,7 @@ pub struct TrialRecord {
 
 /// Run `spec` on the simulated world.
 pub fn run_spec(spec: &TrialSpec) -> Result<TrialRecord, String> {
-    let synth = spec.synthesizer.build()?;
+    let synth = spec.synthesizer.build(&spec.cfg)?;
     let (result, profile) = profile(|| {
         run_sim_trial(
             spec.sim.clone(),

@@ -3,7 +3,7 @@
 
 use crate::command::ShaperConfig;
 use crate::control::pbvs::PbvsGains;
-use crate::grasp::TrackerConfig as GraspTrackerConfig;
+use crate::grasp::{GgCnnCrop, TrackerConfig as GraspTrackerConfig};
 use crate::perception::features::ExtractionConfig;
 use crate::perception::tracker::TrackerConfig;
 use serde::{Deserialize, Serialize};
@@ -30,6 +30,19 @@ impl ControllerKind {
             ControllerKind::SwitchingFf => "switching-ff",
         }
     }
+}
+
+/// How Close commands the hand, and what counts as a hold.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CloseRule {
+    /// As the GG-CNN authors' controllers do: close until the fingers stop on the object with
+    /// `gripper_force_n`; any hold of at least `min_held_width_m` counts. GG-CNN's widths run
+    /// 1.5–2× the object (its Cornell labels), so they cannot be the width to check against.
+    UntilContact,
+    /// Command the synthesiser's width; the hold counts when the fingers stop within
+    /// `gripper_epsilon_m` of it.
+    PredictedWidth,
 }
 
 /// Depth used in the interaction matrix.
@@ -116,7 +129,9 @@ pub struct ControllerConfig {
     pub trial_timeout_s: f64,
     pub gripper_force_n: f64,
     pub gripper_speed_m_s: f64,
-    /// Accepted deviation of the final finger width from the commanded one (m).
+    pub close_rule: CloseRule,
+    /// With `predicted-width`: accepted deviation of the final finger width from the commanded
+    /// one (m).
     pub gripper_epsilon_m: f64,
     /// Verify: lift by this much (m) at this speed (m/s), then check the grasp again.
     pub lift_m: f64,
@@ -127,6 +142,8 @@ pub struct ControllerConfig {
     pub ff_smoothing: f64,
     /// Grasp tracking across frames (GG-CNN authors' rule).
     pub grasp_tracker: GraspTrackerConfig,
+    /// GG-CNN's window: the metric scale it was trained at (default) or the authors' fixed crop.
+    pub ggcnn_crop: GgCnnCrop,
     pub extraction: ExtractionConfig,
     pub tracker: TrackerConfig,
     pub shaper: ShaperConfig,
@@ -168,12 +185,14 @@ impl Default for ControllerConfig {
             trial_timeout_s: 20.0,
             gripper_force_n: 20.0,
             gripper_speed_m_s: 0.1,
+            close_rule: CloseRule::UntilContact,
             gripper_epsilon_m: 0.03,
             lift_m: 0.05,
             lift_speed_m_s: 0.05,
             min_held_width_m: 0.003,
             ff_smoothing: 0.3,
             grasp_tracker: GraspTrackerConfig::default(),
+            ggcnn_crop: GgCnnCrop::default(),
             extraction: ExtractionConfig::default(),
             tracker: TrackerConfig::default(),
             shaper: ShaperConfig::default(),
@@ -274,6 +293,14 @@ impl ControllerConfig {
                 "gripper_force_n = {} exceeds the Franka Hand's 70 N",
                 self.gripper_force_n
             ));
+        }
+        if let GgCnnCrop::Metric { px_per_m } = self.ggcnn_crop {
+            if !(px_per_m.is_finite() && (100.0..=5000.0).contains(&px_per_m)) {
+                return Err(format!(
+                    "ggcnn_crop metric px_per_m = {px_per_m} must be in [100, 5000] map pixels \
+                     per metre (GG-CNN was deployed at 670–1280)"
+                ));
+            }
         }
         if let IbvsDepth::Fixed { depth_m } = self.ibvs_depth {
             if !(depth_m.is_finite() && depth_m > 0.0) {

@@ -193,7 +193,7 @@ mod hardware {
         }
         let calibration = calibration::CalibrationFile::load(&args.calibration)
             .map_err(|e| format!("{e} (check --calibration)"))?;
-        let synthesizer = args.synthesizer.build()?;
+        let synthesizer = args.synthesizer.build(&cfg)?;
         let detector = make_detector(&cfg.extraction.detector).map_err(|e| e.to_string())?;
 
         let mut arm_cfg = PandaConfig::new(&args.robot);

@@ -134,10 +134,13 @@ impl SynthesizerArgs {
         }
     }
 
-    /// Build the synthesiser asked for.
-    pub fn build(&self) -> Result<Box<dyn GraspSynthesizer>, String> {
+    /// Build the synthesiser asked for, GG-CNN with the window of `cfg.ggcnn_crop`.
+    pub fn build(&self, cfg: &ControllerConfig) -> Result<Box<dyn GraspSynthesizer>, String> {
         Ok(match self.load_ggcnn()? {
-            Some(g) => Box::new(g),
+            Some(mut g) => {
+                g.crop = cfg.ggcnn_crop;
+                Box::new(g)
+            }
             // The classical detector has no training-set scale to respect: let it see the whole
             // image height so an object anywhere in the zone is found from the start pose.
             None => Box::new(AntipodalSynthesizer::new(AntipodalConfig {
@@ -225,7 +228,7 @@ pub fn run(args: &SimArgs) -> Result<(), String> {
         Some(p) => ControllerConfig::load(p)?,
         None => ControllerConfig::default(),
     };
-    let synth = args.synthesizer.build()?;
+    let synth = args.synthesizer.build(&cfg)?;
     let sim = sim_config(&args.object, args.seed, args.speed);
     let ee_T_cam = match &args.calibration {
         Some(p) => {

@@ -139,7 +139,9 @@ fn run_corrupted(
         ee_T_cam: world.ee_T_cam(),
         detector: make_detector(&cfg.extraction.detector).unwrap(),
         cfg,
-        synthesizer: SynthesizerArgs::antipodal().build().unwrap(),
+        synthesizer: SynthesizerArgs::antipodal()
+            .build(&ControllerConfig::default())
+            .unwrap(),
         log: Vec::new(),
     };
     let mut cam = CorruptCamera {
@@ -349,12 +351,16 @@ fn perception_finds_nothing_in_blank_or_invalid_frames() {
 
 #[test]
 fn grasp_synthesis_refuses_depth_without_a_surface() {
-    let mut synth = SynthesizerArgs::antipodal().build().unwrap();
+    let mut synth = SynthesizerArgs::antipodal()
+        .build(&ControllerConfig::default())
+        .unwrap();
     for z in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 0.0, -0.3] {
         let (_, depth) = frame_images(0, z);
         assert!(synth.synthesize(&depth, &intr()).is_err(), "depth {z}");
     }
-    let mut ggcnn = SynthesizerArgs::ggcnn().build().unwrap();
+    let mut ggcnn = SynthesizerArgs::ggcnn()
+        .build(&ControllerConfig::default())
+        .unwrap();
     for z in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 0.0] {
         let (_, depth) = frame_images(0, z);
         match ggcnn.synthesize(&depth, &intr()) {

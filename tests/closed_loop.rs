@@ -19,7 +19,9 @@ fn trial(
         ControllerConfig::default(),
         ControllerKind::Switching,
         1.0 / 30.0,
-        SynthesizerArgs::antipodal().build().unwrap(),
+        SynthesizerArgs::antipodal()
+            .build(&ControllerConfig::default())
+            .unwrap(),
         ee_T_cam,
         None,
     )

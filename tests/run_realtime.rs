@@ -133,7 +133,9 @@ fn run(
     let mut ctx = Ctx {
         ee_T_cam: world.ee_T_cam(),
         detector: make_detector(&cfg.extraction.detector).unwrap(),
-        synthesizer: SynthesizerArgs::antipodal().build().unwrap(),
+        synthesizer: SynthesizerArgs::antipodal()
+            .build(&ControllerConfig::default())
+            .unwrap(),
         cfg,
         log: Vec::new(),
     };

@@ -47,12 +47,12 @@ impl CommonArgs {
         if self.jobs == 0 {
             return Err("--jobs must be at least 1".into());
         }
-        // Fail before the batch starts, not once per trial.
-        self.synthesizer.build()?;
         let cfg = match &self.config {
             Some(p) => ControllerConfig::load(p)?,
             None => ControllerConfig::default(),
         };
+        // Fail before the batch starts, not once per trial.
+        self.synthesizer.build(&cfg)?;
         Ok((cfg, self.latency_ms / 1000.0))
     }
 

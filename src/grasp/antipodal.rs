@@ -690,8 +690,9 @@ impl AntipodalSynthesizer {
 }
 
 impl GraspSynthesizer for AntipodalSynthesizer {
-    fn focus(&mut self, image_px: Option<nalgebra::Point2<f64>>) {
-        self.focus_px = image_px
+    fn focus(&mut self, focus: &super::Focus) {
+        self.focus_px = focus
+            .image_px
             .filter(|p| p.x.is_finite() && p.y.is_finite())
             .map(|p| (p.x.round() as i32, p.y.round() as i32)); // `as` saturates
     }
@@ -815,7 +816,7 @@ mod tests {
         let mut pts = Vec::new();
         for r in 0..300 {
             for c in 0..300 {
-                let (u, v) = (crop.x0_px + c, crop.y0_px + r);
+                let (u, v) = ((crop.x0_px + c) as u32, (crop.y0_px + r) as u32);
                 let z = depth.at(u, v) as f64;
                 pts.push(Some(Point3::from(k.pixel_ray(u as f64, v as f64) * z)));
             }
@@ -855,12 +856,15 @@ mod tests {
             centred.as_ref().map_or(true, |off| *off > 0.01),
             "{centred:?}"
         );
-        syn.focus(Some(nalgebra::Point2::new(47.0, 240.0)));
+        syn.focus(&crate::grasp::Focus {
+            image_px: Some(nalgebra::Point2::new(47.0, 240.0)),
+            range_m: None,
+        });
         let (maps, g) = syn.synthesize(&depth, &k).unwrap();
         assert_eq!(maps.crop.x0_px, 0);
         assert!(off_centre(&g) < 0.01, "{} m off centre", off_centre(&g));
         // Focus cleared: the configured window again.
-        syn.focus(None);
+        syn.focus(&crate::grasp::Focus::default());
         assert_eq!(syn.grasp_maps(&depth, &k).unwrap().crop.x0_px, 80);
     }
 

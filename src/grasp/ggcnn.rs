@@ -21,11 +21,14 @@
 
 use super::heads::{Heads, HeadsScratch};
 use super::postprocess::{postprocess, PostprocessConfig};
-use super::preprocess::{preprocess, PreprocessConfig, Preprocessed};
+use super::preprocess::{
+    background_depth_m, preprocess, preprocess_window, PreprocessConfig, Preprocessed, ViewWindow,
+};
 use super::winograd::{WinogradConvT, WinogradScratch};
 use super::winograd_conv::{Layout, WinogradConv, WinogradConvScratch};
-use super::{validate_frame, GraspError, GraspMaps, GraspSynthesizer};
+use super::{validate_frame, Focus, GraspError, GraspMaps, GraspSynthesizer};
 use hal::{DepthImage, Intrinsics};
+use nalgebra::Point2;
 use safetensors::{Dtype, SafeTensors};
 use std::path::Path;
 
@@ -614,12 +617,52 @@ impl GgCnn {
     }
 }
 
+/// How GG-CNN's window is cut from the depth image.
+///
+/// GG-CNN was trained on Cornell crops zoomed by 0.4–1.0 and deployed by its authors at about
+/// 670–1280 map pixels per metre (mvp_grasp: a 350 px crop resized to 300 on a ~373 px camera
+/// at 0.54 → 0.25 m; ggcnn_kinova_grasping: 400 → 300 on an SR300 from ~0.42 m). The D415 at
+/// 640×480 (fx ≈ 615 px) seen 1:1 through a 300 px crop gives ~1900 px/m at the start pose and
+/// ~2400 px/m at the handover, where the network's quality is a ring on the object's rim and
+/// ends rather than a ridge on its centre line.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
+pub enum GgCnnCrop {
+    /// The authors' fixed 300 px crop ([`PreprocessConfig`]), image pixels 1:1.
+    Fixed,
+    /// A square window whose side follows the range to the tracked grasp, so that the maps
+    /// hold `px_per_m` map pixels per metre there, centred on the grasp (the image centre
+    /// shifted by the crop offset before there is one); padded with the table's depth where it
+    /// reaches past the image.
+    Metric { px_per_m: f64 },
+}
+
+impl Default for GgCnnCrop {
+    fn default() -> Self {
+        GgCnnCrop::Metric { px_per_m: 800.0 }
+    }
+}
+
+impl GgCnnCrop {
+    /// Side of the window in image pixels for an object at `range_m` (`None`: the fixed crop).
+    pub fn side_px(&self, range_m: f64, intrinsics: &Intrinsics) -> Option<f64> {
+        match *self {
+            GgCnnCrop::Fixed => None,
+            GgCnnCrop::Metric { px_per_m } => {
+                Some(INPUT_SIZE as f64 * intrinsics.fx_px / (range_m * px_per_m))
+            }
+        }
+    }
+}
+
 /// GG-CNN with the authors' pre- and post-processing, as a [`GraspSynthesizer`].
 #[derive(Debug, Clone)]
 pub struct GgCnnSynthesizer {
     pub net: GgCnn,
     pub preprocess: PreprocessConfig,
     pub postprocess: PostprocessConfig,
+    pub crop: GgCnnCrop,
+    focus: Focus,
     raw: RawOutputs,
 }
 
@@ -629,6 +672,8 @@ impl GgCnnSynthesizer {
             net,
             preprocess: PreprocessConfig::default(),
             postprocess: PostprocessConfig::default(),
+            crop: GgCnnCrop::default(),
+            focus: Focus::default(),
             raw: RawOutputs::default(),
         }
     }
@@ -658,8 +703,53 @@ impl GraspSynthesizer for GgCnnSynthesizer {
         intrinsics: &Intrinsics,
     ) -> Result<GraspMaps, GraspError> {
         validate_frame(depth, intrinsics)?;
-        let pre = preprocess(depth, &self.preprocess)?;
+        let pre = match self.window(depth, intrinsics)? {
+            None => preprocess(depth, &self.preprocess)?,
+            Some(w) => preprocess_window(depth, &w, &self.preprocess)?,
+        };
         self.maps_from_preprocessed(&pre)
+    }
+
+    fn focus(&mut self, focus: &Focus) {
+        self.focus = *focus;
+    }
+}
+
+impl GgCnnSynthesizer {
+    /// This frame's window ([`GgCnnCrop`]); `None` for the fixed crop. Before a grasp is
+    /// tracked, the range is the table's distance (the object is nearer, so its scale comes out
+    /// a little above `px_per_m` on the first frame).
+    pub fn window(
+        &self,
+        depth: &DepthImage,
+        intrinsics: &Intrinsics,
+    ) -> Result<Option<ViewWindow>, GraspError> {
+        if self.crop == GgCnnCrop::Fixed {
+            return Ok(None);
+        }
+        let background_m = background_depth_m(depth).ok_or(GraspError::NoValidDepth)?;
+        let range_m = self
+            .focus
+            .range_m
+            .filter(|r| r.is_finite() && *r > 0.0)
+            .unwrap_or(background_m as f64);
+        let (dx, dy) = self.preprocess.crop_offset_px;
+        let centre_px = self
+            .focus
+            .image_px
+            .filter(|p| p.x.is_finite() && p.y.is_finite())
+            .unwrap_or(Point2::new(
+                intrinsics.cx_px + dx as f64,
+                intrinsics.cy_px + dy as f64,
+            ));
+        Ok(self
+            .crop
+            .side_px(range_m, intrinsics)
+            .map(|side_px| ViewWindow {
+                centre_px,
+                side_px,
+                background_m,
+            }))
     }
 }
 

@@ -20,8 +20,8 @@ mod winograd;
 mod winograd_conv;
 
 pub use antipodal::{AntipodalConfig, AntipodalSynthesizer, TablePlane};
-pub use ggcnn::{GgCnn, GgCnnSynthesizer, RawOutputs};
-pub use preprocess::{CropWindow, PreprocessConfig};
+pub use ggcnn::{GgCnn, GgCnnCrop, GgCnnSynthesizer, RawOutputs};
+pub use preprocess::{CropWindow, PreprocessConfig, ViewWindow};
 pub use tracker::{GraspTracker, TrackerConfig};
 
 use crate::geometry::camera::pinhole_inverse;
@@ -220,6 +220,15 @@ pub fn width_px_to_m(width_px: f64, theta_rad: f64, depth_m: f64, intrinsics: &I
     width_px * depth_m * per_px
 }
 
+/// What the controller knows of the tracked grasp, for a synthesiser whose window follows it.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Focus {
+    /// The tracked grasp in the image (px).
+    pub image_px: Option<Point2<f64>>,
+    /// Its depth along the optical axis (m).
+    pub range_m: Option<f64>,
+}
+
 /// Something that turns one depth frame into grasp maps and the best grasp in it.
 pub trait GraspSynthesizer {
     /// The maps for this frame.
@@ -229,10 +238,10 @@ pub trait GraspSynthesizer {
         intrinsics: &Intrinsics,
     ) -> Result<GraspMaps, GraspError>;
 
-    /// Where the tracked object was last seen (image px). A synthesiser whose window can move
-    /// centres it there, so an object near the image border is not cut by the window's edge;
-    /// GG-CNN keeps the fixed crop it was trained with.
-    fn focus(&mut self, _image_px: Option<Point2<f64>>) {}
+    /// Where the tracked object was last seen. A synthesiser whose window can move centres it
+    /// there, so an object near the image border is not cut by the window's edge; GG-CNN also
+    /// sizes its window by the range (see [`GgCnnCrop`]).
+    fn focus(&mut self, _focus: &Focus) {}
 
     /// The maps and the globally best grasp (`max_Q G`).
     fn synthesize(

@@ -1,6 +1,8 @@
 //! GG-CNN post-processing as the authors ran it: quality zeroed where depth was invalid,
 //! Φ = atan2(sin, cos)/2, width in pixels = 150 × output, Gaussian smoothing (σ 2 on Q, 1 on
-//! Φ and W, `skimage.filters.gaussian` semantics), Q clipped to [0, 1 − 10⁻³].
+//! Φ and W, `skimage.filters.gaussian` semantics), Q clipped to [0, 1 − 10⁻³] — with one
+//! change by default: Φ is smoothed as its doubled-angle vector (the cos and sin maps before
+//! the atan2), see [`AngleSmoothing`].
 
 use super::ggcnn::RawOutputs;
 use super::preprocess::{mat_view, Preprocessed};
@@ -10,7 +12,18 @@ use opencv::imgproc;
 use opencv::prelude::{MatTraitConst, MatTraitConstManual};
 use wide::f32x8;
 
-/// Post-processing parameters; the defaults are the authors'.
+/// How the angle map is smoothed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AngleSmoothing {
+    /// The authors': Φ itself. Φ wraps at ±π/2, where one jaw direction is both ends of the
+    /// range: a vertical jaw's pixels mix +π/2 and −π/2 into 0, the perpendicular grasp (a box
+    /// aligned with the image rows came out 87° wrong).
+    Angle,
+    /// The cos 2Φ and sin 2Φ maps, then Φ = atan2(sin, cos)/2: no wrap.
+    DoubledAngle,
+}
+
+/// Post-processing parameters; the defaults are the authors' but for the angle smoothing.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PostprocessConfig {
     /// Map pixels per unit of the width head (the training data divided widths by 150).
@@ -20,6 +33,7 @@ pub struct PostprocessConfig {
     pub sigma_width_px: f64,
     /// Upper clip of Q (so that downstream code never sees exactly 1).
     pub quality_max: f32,
+    pub angle_smoothing: AngleSmoothing,
 }
 
 impl Default for PostprocessConfig {
@@ -30,6 +44,7 @@ impl Default for PostprocessConfig {
             sigma_angle_px: 1.0,
             sigma_width_px: 1.0,
             quality_max: 1.0 - 1e-3,
+            angle_smoothing: AngleSmoothing::DoubledAngle,
         }
     }
 }
@@ -140,7 +155,17 @@ pub fn postprocess(
         ));
     }
     let q = mask_quality(&raw.pos, &pre.invalid_mask);
-    let angle = angle_from_cos_sin(&raw.cos, &raw.sin);
+    let angle_rad = match cfg.angle_smoothing {
+        AngleSmoothing::Angle => gaussian_smooth(
+            &angle_from_cos_sin(&raw.cos, &raw.sin),
+            size,
+            cfg.sigma_angle_px,
+        )?,
+        AngleSmoothing::DoubledAngle => angle_from_cos_sin(
+            &gaussian_smooth(&raw.cos, size, cfg.sigma_angle_px)?,
+            &gaussian_smooth(&raw.sin, size, cfg.sigma_angle_px)?,
+        ),
+    };
     let width = width_px_from_output(&raw.width, cfg.width_scale_px);
     let mut quality = gaussian_smooth(&q, size, cfg.sigma_quality_px)?;
     clip_quality(&mut quality, cfg.quality_max);
@@ -148,7 +173,7 @@ pub fn postprocess(
         size,
         crop: pre.crop,
         quality,
-        angle_rad: gaussian_smooth(&angle, size, cfg.sigma_angle_px)?,
+        angle_rad,
         width_px: gaussian_smooth(&width, size, cfg.sigma_width_px)?,
         depth_m: pre.depth_m.clone(),
     })

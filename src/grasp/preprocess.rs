@@ -12,12 +12,13 @@ use opencv::prelude::*;
 use opencv::{imgproc, photo};
 
 /// Where the square working window sits in the full image, and the map size it is resized to.
+/// A metric-scale GG-CNN window ([`preprocess_window`]) may reach past the image's edges.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 pub struct CropWindow {
-    /// Left column of the window in the image.
-    pub x0_px: u32,
-    /// Top row of the window in the image.
-    pub y0_px: u32,
+    /// Left column of the window in the image (negative: left of the image).
+    pub x0_px: i32,
+    /// Top row of the window in the image (negative: above the image).
+    pub y0_px: i32,
     /// Side of the window in image pixels.
     pub size_px: u32,
     /// Side of the maps (network input) in map pixels.
@@ -81,9 +82,9 @@ pub struct Preprocessed {
 /// larger than the image shrinks to the image's short side).
 pub fn crop_window(width_px: u32, height_px: u32, cfg: &PreprocessConfig) -> CropWindow {
     let size = cfg.crop_size_px.min(width_px).min(height_px);
-    let place = |len: u32, off: i32| -> u32 {
+    let place = |len: u32, off: i32| -> i32 {
         let start = (len as i64 - size as i64) / 2 + off as i64;
-        start.clamp(0, (len - size) as i64) as u32
+        start.clamp(0, (len - size) as i64) as i32
     };
     CropWindow {
         x0_px: place(width_px, cfg.crop_offset_px.0),
@@ -132,6 +133,7 @@ pub fn crop_with_border(depth: &DepthImage, crop: &CropWindow) -> Result<Mat, Gr
     let n = crop.size_px as usize;
     let mut buf = Vec::with_capacity(n * n);
     for r in 0..n {
+        // `crop_window` keeps the window inside the image, so x0, y0 ≥ 0.
         let row0 = (crop.y0_px as usize + r) * depth.width as usize + crop.x0_px as usize;
         buf.extend_from_slice(&depth.data_m[row0..row0 + n]);
     }
@@ -318,6 +320,164 @@ pub fn preprocess(depth: &DepthImage, cfg: &PreprocessConfig) -> Result<Preproce
     })
 }
 
+/// A square GG-CNN window of any size and place (the metric-scale crop): centre and side in
+/// image pixels, and the depth that stands for the table beyond the image's edges.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ViewWindow {
+    pub centre_px: nalgebra::Point2<f64>,
+    pub side_px: f64,
+    pub background_m: f32,
+}
+
+/// The table's depth in a frame, for padding a window that reaches past the image: the 90th
+/// percentile of the valid depths (every 7th pixel). The table is the farthest surface the
+/// wrist camera sees, and an object would have to fill 90 % of the view to move it.
+pub fn background_depth_m(depth: &DepthImage) -> Option<f32> {
+    let mut valid: Vec<f32> = depth
+        .data_m
+        .iter()
+        .step_by(7)
+        .copied()
+        .filter(|&d| is_valid_depth(d))
+        .collect();
+    if valid.is_empty() {
+        return None;
+    }
+    let k = (valid.len() * 9 / 10).min(valid.len() - 1);
+    let (_, p90, _) = valid.select_nth_unstable_by(k, f32::total_cmp);
+    Some(*p90)
+}
+
+/// Steps 1 and 5 for a window of any size: each map pixel is the mean of the valid depths in
+/// its footprint of image pixels (NaN when it has none, a hole to inpaint), and
+/// `window.background_m` where the footprint lies wholly outside the image. Returns the
+/// `out × out` depth and a mask that is 1 on map pixels outside the image.
+fn sample_window(depth: &DepthImage, crop: &CropWindow, background_m: f32) -> (Vec<f32>, Vec<u8>) {
+    let out = crop.out_size_px as usize;
+    let s = crop.image_px_per_map_px();
+    // Footprint of map index i along one axis: image indices [lo, hi), at least one pixel.
+    let span = |i: usize, origin: i32| -> (i64, i64) {
+        let lo = origin as i64 + (i as f64 * s).floor() as i64;
+        let hi = (origin as i64 + ((i + 1) as f64 * s).floor() as i64).max(lo + 1);
+        (lo, hi)
+    };
+    let (w, h) = (depth.width as i64, depth.height as i64);
+    let cols: Vec<(i64, i64)> = (0..out).map(|c| span(c, crop.x0_px)).collect();
+    let mut depth_m = vec![f32::NAN; out * out];
+    let mut outside = vec![0u8; out * out];
+    for r in 0..out {
+        let (v0, v1) = span(r, crop.y0_px);
+        let (v0, v1) = (v0.max(0), v1.min(h));
+        for (c, &(u0, u1)) in cols.iter().enumerate() {
+            let (u0, u1) = (u0.max(0), u1.min(w));
+            let i = r * out + c;
+            if v0 >= v1 || u0 >= u1 {
+                depth_m[i] = background_m;
+                outside[i] = 1;
+                continue;
+            }
+            let (mut sum, mut n) = (0.0f32, 0u32);
+            for v in v0..v1 {
+                let row = &depth.data_m[(v * w) as usize..((v + 1) * w) as usize];
+                for &d in &row[u0 as usize..u1 as usize] {
+                    if is_valid_depth(d) {
+                        sum += d;
+                        n += 1;
+                    }
+                }
+            }
+            if n > 0 {
+                depth_m[i] = sum / n as f32;
+            }
+        }
+    }
+    (depth_m, outside)
+}
+
+/// The authors' pre-processing on a window chosen by the caller instead of the fixed crop:
+/// sampled to the network size first ([`sample_window`]), then the invalid mask, its 3×3
+/// dilation, Navier–Stokes inpainting and the normalisation as in [`preprocess`]. Map pixels
+/// outside the image are set in `invalid_mask`, so post-processing zeroes their quality like a
+/// hole's and no grasp is taken where the camera sees nothing.
+pub fn preprocess_window(
+    depth: &DepthImage,
+    window: &ViewWindow,
+    cfg: &PreprocessConfig,
+) -> Result<Preprocessed, GraspError> {
+    let ok = |v: f64| v.is_finite();
+    if !(ok(window.centre_px.x) && ok(window.centre_px.y) && ok(window.side_px))
+        || window.side_px < 1.0
+        || !is_valid_depth(window.background_m)
+    {
+        return Err(GraspError::InvalidInput(format!(
+            "window centre ({}, {}) px, side {} px, background {} m: need finite values, a side \
+             of at least 1 px and a positive background depth",
+            window.centre_px.x, window.centre_px.y, window.side_px, window.background_m
+        )));
+    }
+    if cfg.out_size_px == 0 {
+        return Err(GraspError::InvalidInput(
+            "the output size must be positive".into(),
+        ));
+    }
+    if depth.data_m.len() != depth.width as usize * depth.height as usize || depth.data_m.is_empty()
+    {
+        return Err(GraspError::InvalidInput(format!(
+            "depth buffer holds {} values for a {}x{} image",
+            depth.data_m.len(),
+            depth.width,
+            depth.height
+        )));
+    }
+    // A side beyond 100 000 px is no image a camera makes; `as` would saturate anyway.
+    let side = window.side_px.round().min(1e5) as u32;
+    let corner = |c: f64| (c + 0.5 - side as f64 / 2.0).round().clamp(-1e6, 1e6) as i32;
+    let crop = CropWindow {
+        x0_px: corner(window.centre_px.x),
+        y0_px: corner(window.centre_px.y),
+        size_px: side,
+        out_size_px: cfg.out_size_px,
+    };
+    let (sampled, outside) = sample_window(depth, &crop, window.background_m);
+    if sampled
+        .iter()
+        .zip(&outside)
+        .all(|(&d, &o)| o == 1 || !is_valid_depth(d))
+    {
+        return Err(GraspError::NoValidDepth);
+    }
+    let n = cfg.out_size_px as usize;
+    let mut bordered = Mat::default();
+    core::copy_make_border(
+        &mat_view(n, n, &sampled)?,
+        &mut bordered,
+        1,
+        1,
+        1,
+        1,
+        BORDER_REFLECT_101,
+        Scalar::default(),
+    )
+    .map_err(GraspError::opencv("copyMakeBorder"))?;
+    let bordered_m: &[f32] = bordered
+        .data_typed()
+        .map_err(GraspError::opencv("reading the window"))?;
+    let mask = dilate_3x3(&mat_from(n + 2, n + 2, &invalid_mask(bordered_m))?)?;
+    let filled = inpaint_ns(&bordered, &mask, cfg.inpaint_radius_px)?;
+    let depth_m: Vec<f32> = strip_border_resized(&filled, cfg.out_size_px, imgproc::INTER_AREA)?;
+    let mut invalid: Vec<u8> =
+        strip_border_resized(&mask, cfg.out_size_px, imgproc::INTER_NEAREST)?;
+    for (m, &o) in invalid.iter_mut().zip(&outside) {
+        *m |= o;
+    }
+    Ok(Preprocessed {
+        crop,
+        input: normalise_input(&depth_m),
+        invalid_mask: invalid,
+        depth_m,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -330,6 +490,69 @@ mod tests {
             }
         }
         d
+    }
+
+    #[test]
+    fn a_window_past_the_image_is_padded_with_the_background_and_masked() {
+        // A plane at 0.5 m with a 0.45 m square in the middle; a 900 px window on the 640×480
+        // image: 3 image px per map px, the map's border band outside the image.
+        let d = plane_depth(640, 480, |u, v| {
+            if (300..340).contains(&u) && (220..260).contains(&v) {
+                0.45
+            } else {
+                0.5
+            }
+        });
+        let w = ViewWindow {
+            centre_px: nalgebra::Point2::new(319.5, 239.5),
+            side_px: 900.0,
+            background_m: 0.55,
+        };
+        let p = preprocess_window(&d, &w, &PreprocessConfig::default()).unwrap();
+        assert_eq!(
+            (p.crop.x0_px, p.crop.y0_px, p.crop.size_px),
+            (-130, -210, 900)
+        );
+        let at = |c: usize, r: usize| (p.depth_m[r * 300 + c], p.invalid_mask[r * 300 + c]);
+        // Outside the image: the background, masked.
+        assert_eq!(at(10, 20), (0.55, 1));
+        assert_eq!(at(150, 10), (0.55, 1));
+        // Inside: the table, and the square's centre, unmasked.
+        let (z, m) = at(100, 150);
+        assert!((z - 0.5).abs() < 1e-6 && m == 0, "{z} {m}");
+        let (z, m) = at(150, 150);
+        assert!((z - 0.45).abs() < 1e-6 && m == 0, "{z} {m}");
+        // The map pixel maps back onto the image pixel it sampled.
+        let uv = p.crop.map_to_image(150.0, 150.0);
+        // Map pixel 150 averages image pixels 320..=322 (from −130 + 3·150).
+        assert!(
+            (uv.x - 321.0).abs() < 1e-9 && (uv.y - 241.0).abs() < 1e-9,
+            "{uv}"
+        );
+        // A window smaller than the map (upsampled) and nonsense windows.
+        let small = ViewWindow {
+            side_px: 150.0,
+            ..w
+        };
+        let p = preprocess_window(&d, &small, &PreprocessConfig::default()).unwrap();
+        assert!(p.invalid_mask.iter().all(|&m| m == 0));
+        for bad in [
+            ViewWindow { side_px: 0.5, ..w },
+            ViewWindow {
+                side_px: f64::NAN,
+                ..w
+            },
+            ViewWindow {
+                background_m: 0.0,
+                ..w
+            },
+        ] {
+            assert!(matches!(
+                preprocess_window(&d, &bad, &PreprocessConfig::default()),
+                Err(GraspError::InvalidInput(_))
+            ));
+        }
+        assert_eq!(background_depth_m(&d), Some(0.5));
     }
 
     #[test]
@@ -460,13 +683,13 @@ mod tests {
         let mut mean = 0.0f64;
         for r in 0..300 {
             for col in 0..300 {
-                let want = d.at(c.x0_px + col, c.y0_px + r);
+                let want = d.at((c.x0_px + col) as u32, (c.y0_px + r) as u32);
                 assert!((p.depth_m[r as usize * 300 + col as usize] - want).abs() < 1e-6);
                 mean += want as f64;
             }
         }
         mean /= 90000.0;
-        let want = d.at(c.x0_px, c.y0_px) - mean as f32;
+        let want = d.at(c.x0_px as u32, c.y0_px as u32) - mean as f32;
         assert!((p.input[0] - want).abs() < 1e-5);
     }
 }

@@ -1,8 +1,11 @@
 //! Grasp tracking across frames (paper §III-A.1: "the next G* is defined as the closest local
-//! maximum around G_p"), as the authors' closed-loop controller does it: far from the object
-//! take the global maximum of Q; closer than ~0.34 m take the local maxima of Q (at least
-//! 10 px apart, above 0.1, the 3 best) and keep the one nearest the previous grasp point, the
-//! previous point itself smoothed as 0.25 new + 0.75 old.
+//! maximum around G_p"), as the authors' closed-loop controller does it: with the gripper
+//! higher than ~0.34 m above the table take the global maximum of Q; lower, take the local
+//! maxima of Q (at least 10 map px apart, above 0.1, the 3 best) and keep the one nearest the
+//! previous grasp point, the previous point itself smoothed as 0.25 new + 0.75 old.
+//!
+//! The previous point is kept in image pixels: a window that follows the grasp and changes its
+//! size with the range (GG-CNN's metric crop) moves the maps under it from frame to frame.
 
 use super::preprocess::mat_from;
 use super::{Grasp, GraspError, GraspMaps};
@@ -16,8 +19,9 @@ use opencv::prelude::*;
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TrackerConfig {
-    /// Beyond this range take the global maximum; within it, track local maxima.
-    pub switch_range_m: f64,
+    /// With the gripper (TCP) higher than this above the table take the global maximum;
+    /// lower, track local maxima (m).
+    pub switch_height_m: f64,
     /// Peaks closer than this (Chebyshev distance, map px) to a stronger one are dropped.
     pub min_distance_px: usize,
     /// Only peaks with Q strictly above this count.
@@ -31,7 +35,7 @@ pub struct TrackerConfig {
 impl Default for TrackerConfig {
     fn default() -> Self {
         Self {
-            switch_range_m: 0.34,
+            switch_height_m: 0.34,
             min_distance_px: 10,
             threshold: 0.1,
             num_peaks: 3,
@@ -109,7 +113,7 @@ pub fn local_maxima(
 #[derive(Debug, Clone, PartialEq)]
 pub struct GraspTracker {
     pub config: TrackerConfig,
-    /// The smoothed previous grasp point G_p in map pixels (column, row).
+    /// The smoothed previous grasp point G_p in image pixels.
     prev_px: Option<Point2<f64>>,
 }
 
@@ -126,24 +130,25 @@ impl GraspTracker {
         self.prev_px = None;
     }
 
-    /// The smoothed previous grasp point in map pixels, if any.
+    /// The smoothed previous grasp point in image pixels, if any.
     pub fn previous_px(&self) -> Option<Point2<f64>> {
         self.prev_px
     }
 
-    /// The map pixel to grasp in this frame. `range_m` is how far the camera is from the
-    /// scene (the authors used the gripper's height above the table). `None` when close up no
-    /// local maximum passes the threshold; the previous point is then kept.
+    /// The map pixel to grasp in this frame. `tcp_height_m` is the gripper's height above the
+    /// table. `None` when, low down, no local maximum passes the threshold; the previous point
+    /// is then kept.
     pub fn select(
         &mut self,
         maps: &GraspMaps,
-        range_m: f64,
+        tcp_height_m: f64,
     ) -> Result<Option<(usize, usize)>, GraspError> {
+        let image = |(c, r): (usize, usize)| maps.crop.map_to_image(c as f64, r as f64);
         let prev = match self.prev_px {
-            Some(p) if range_m <= self.config.switch_range_m => p,
+            Some(p) if tcp_height_m <= self.config.switch_height_m => p,
             _ => {
                 let best = maps.argmax_quality();
-                self.prev_px = best.map(|(c, r)| Point2::new(c as f64, r as f64));
+                self.prev_px = best.map(image);
                 return Ok(best);
             }
         };
@@ -155,12 +160,11 @@ impl GraspTracker {
             cfg.threshold,
             cfg.num_peaks,
         )?;
-        let dist2 =
-            |&(c, r): &(usize, usize)| (c as f64 - prev.x).powi(2) + (r as f64 - prev.y).powi(2);
+        let dist2 = |&p: &(usize, usize)| (image(p) - prev).norm_squared();
         let Some(&best) = peaks.iter().min_by(|a, b| dist2(a).total_cmp(&dist2(b))) else {
             return Ok(None);
         };
-        let new = Point2::new(best.0 as f64, best.1 as f64);
+        let new = image(best);
         self.prev_px = Some(Point2::from(
             new.coords * cfg.new_weight + prev.coords * (1.0 - cfg.new_weight),
         ));
@@ -172,9 +176,9 @@ impl GraspTracker {
         &mut self,
         maps: &GraspMaps,
         intrinsics: &Intrinsics,
-        range_m: f64,
+        tcp_height_m: f64,
     ) -> Result<Option<Grasp>, GraspError> {
-        match self.select(maps, range_m)? {
+        match self.select(maps, tcp_height_m)? {
             Some((c, r)) => maps.grasp_at(c, r, intrinsics).map(Some),
             None => Ok(None),
         }
@@ -255,6 +259,20 @@ mod tests {
         }
         // Far again: back to the global maximum.
         assert_eq!(t.select(&near, 0.5).unwrap(), Some((220, 140)));
+    }
+
+    #[test]
+    fn tracking_is_in_image_pixels_when_the_window_moves() {
+        let mut t = GraspTracker::new(TrackerConfig::default());
+        let first = two_peaks(((100.0, 150.0), 0.9), ((200.0, 150.0), 0.85));
+        assert_eq!(t.select(&first, 0.5).unwrap(), Some((100, 150)));
+        // The window moved 60 image px right: the same two peaks now sit 60 map px further
+        // left, and the other one is a little stronger. In map pixels the nearest peak to the
+        // old (100, 150) would be the other object's; in the image it is the tracked one.
+        let mut moved = two_peaks(((40.0, 150.0), 0.85), ((140.0, 150.0), 0.9));
+        moved.crop.x0_px = 60;
+        assert_eq!(t.select(&moved, 0.2).unwrap(), Some((40, 150)));
+        assert_eq!(t.previous_px(), Some(Point2::new(100.0, 150.0)));
     }
 
     #[test]

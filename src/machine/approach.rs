@@ -1,6 +1,7 @@
 //! Approach: PBVS on the synthesised grasp while depth is valid (paper §III-A), recording the
 //! object's features Θ with depth on the frames close to the handover range (eq. eq:features).
 
+use super::jaw_vote::JawVote;
 use super::{
     twist_array, AbortReason, Ctx, Decision, FrameInput, FrameLog, GraspLog, Handover, OpenLoop,
     Outcome, Phase,
@@ -10,11 +11,14 @@ use crate::control::depth_validity::{depth_validity, DepthValidity};
 use crate::control::goal_footprint;
 use crate::control::pbvs::{desired_camera_pose, grasp_pose, pbvs_camera_velocity};
 use crate::control::vertical_depth::{depth_along_normal, point_from_normal_depth};
-use crate::grasp::{Grasp, GraspTracker, TrackerConfig};
+use crate::grasp::{Focus, Grasp, GraspTracker, TrackerConfig};
 use crate::perception::features::{extract_features, ExtractionInput, MaskRule, Theta};
 use crate::profile::Section;
 use hal::{Intrinsics, Twist};
 use nalgebra::{Isometry3, Point2, Unit, Vector3};
+
+/// Share of the jaw votes kept per frame (a time constant of ~10 frames, 0.3 s).
+const JAW_VOTE_DECAY: f64 = 0.9;
 
 /// The last frame with valid depth: what Handover needs (paper: Θᶠ and ⁰ξ_cᶠ).
 pub(crate) struct ValidDepthFrame {
@@ -55,8 +59,9 @@ pub struct Approach {
     last_twist: Twist,
     no_grasp_since_s: Option<f64>,
     velocity: VelocityEstimate,
-    /// Smoothed jaw direction as a doubled-angle vector (direction modulo π), and when it was
-    /// last updated (s).
+    /// The jaw directions proposed lately, and the approached one as a doubled-angle vector
+    /// (direction modulo π) with when it was last updated (s).
+    jaw_vote: JawVote,
     jaw_doubled: Option<(nalgebra::Vector2<f64>, f64)>,
     /// Quality of the grasp being approached (fades while a jump is refused).
     grasp_quality: f64,
@@ -72,6 +77,7 @@ impl Approach {
             last_twist: Twist::ZERO,
             no_grasp_since_s: None,
             velocity: VelocityEstimate::default(),
+            jaw_vote: JawVote::new(JAW_VOTE_DECAY),
             jaw_doubled: None,
             grasp_quality: 0.0,
         }
@@ -104,15 +110,19 @@ impl Approach {
         } else {
             &frame.depth
         };
-        ctx.synthesizer
-            .focus(self.last_grasp.as_ref().map(|(_, _, uv)| *uv));
+        ctx.synthesizer.focus(&Focus {
+            image_px: self.last_grasp.as_ref().map(|(_, _, uv)| *uv),
+            range_m: Some(self.range_m).filter(|r| r.is_finite()),
+        });
+        // The authors switch from the global maximum to tracking by the gripper's height.
+        let tcp_height_m = input.base_T_ee.translation.z - ctx.cfg.table_height_m;
         let grasp = crate::profile::timed(Section::Grasp, || {
             ctx.synthesizer.grasp_maps(synth_depth, &intr)
         })
         .ok()
         .and_then(|maps| {
             self.tracker
-                .track(&maps, &intr, self.range_m)
+                .track(&maps, &intr, tcp_height_m)
                 .ok()
                 .flatten()
         });
@@ -234,6 +244,7 @@ impl Approach {
         let base_P_2 = base_T_cam.translation.vector + ray * t;
         let base_axis = self.smooth_jaw(
             &(base_P_2 - base_P_s.coords),
+            g.quality,
             ctx.cfg.jaw_smoothing,
             ctx.cfg.max_jaw_rate_rad_s,
             input.now_s,
@@ -248,17 +259,21 @@ impl Approach {
         )
     }
 
-    /// Exponential smoothing of the jaw direction on the table plane, turning at most
-    /// `max_rate_rad_s`. The direction is defined modulo π, so the doubled angle is averaged (as
-    /// a unit vector) and limited.
+    /// The jaw direction on the table plane: the strongest of the directions proposed lately
+    /// ([`JawVote`], each weighted by its grasp's `quality`), approached by exponential
+    /// smoothing that turns at most `max_rate_rad_s`. The direction is defined modulo π, so the
+    /// doubled angle is averaged (as a unit vector) and limited.
     fn smooth_jaw(
         &mut self,
         base_axis: &Vector3<f64>,
+        quality: f64,
         weight: f64,
         max_rate_rad_s: f64,
         now_s: f64,
     ) -> Vector3<f64> {
-        let phi = base_axis.y.atan2(base_axis.x);
+        let seen = base_axis.y.atan2(base_axis.x);
+        self.jaw_vote.add(seen, quality);
+        let phi = self.jaw_vote.mode().unwrap_or(seen);
         let z = nalgebra::Vector2::new((2.0 * phi).cos(), (2.0 * phi).sin());
         let s = match self.jaw_doubled {
             Some((prev, t_prev)) => {
@@ -481,18 +496,25 @@ mod tests {
     #[test]
     fn jaw_direction_turns_no_faster_than_the_bound() {
         let mut a = Approach::new(TrackerConfig::default());
-        let first = a.smooth_jaw(&Vector3::x(), 1.0, 0.4, 0.0);
-        assert!(angle_mod_pi(&first).abs() < 1e-12);
+        let first = a.smooth_jaw(&Vector3::x(), 0.5, 1.0, 0.4, 0.0);
+        let a0 = angle_mod_pi(&first);
+        assert!(a0.min(std::f64::consts::PI - a0) < 1e-9, "{a0}");
         // A jaw seen at 60° a tenth of a second later turns only 0.04 rad.
         let dir = Vector3::new(0.5, 0.75f64.sqrt(), 0.0);
-        let next = a.smooth_jaw(&dir, 1.0, 0.4, 0.1);
-        assert!((angle_mod_pi(&next) - 0.04).abs() < 1e-9, "{next:?}");
-        // Modulo π: a jaw at 179° is 1° the other way, well within the bound (0.06 rad/0.15 s
-        // from 0.04 rad), so it is followed exactly.
+        let next = a.smooth_jaw(&dir, 0.9, 1.0, 0.4, 0.1);
+        let a1 = angle_mod_pi(&next);
+        assert!((a1 - 0.04).abs() < 1e-6, "{next:?}");
+        // Modulo π: a jaw at 179° is 1° the other way from the first vote; with both it is the
+        // strongest direction (0° and 179° share a bin), well within the bound (0.06 rad/0.15 s
+        // from 0.04 rad), so it is followed to within the vote's mean of the two.
         let back = Vector3::new(179f64.to_radians().cos(), 179f64.to_radians().sin(), 0.0);
-        let v = a.smooth_jaw(&back, 1.0, 0.4, 0.25);
+        let v = a.smooth_jaw(&back, 0.9, 1.0, 0.4, 0.25);
         let turned = angle_mod_pi(&v);
-        assert!((turned - 179f64.to_radians()).abs() < 1e-9, "{turned}");
+        assert!(
+            (turned - 179.5f64.to_radians()).abs() < 0.6f64.to_radians(),
+            "{}",
+            turned.to_degrees()
+        );
     }
 
     fn at(x: f64) -> Isometry3<f64> {

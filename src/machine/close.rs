@@ -3,6 +3,7 @@
 
 use super::servo::Visual;
 use super::{twist_array, Ctx, Decision, FrameInput, FrameLog, GripperCommand, Phase, Verify};
+use crate::config::CloseRule;
 use hal::Twist;
 
 /// Fingers take at least this long to report motion after the command.
@@ -39,11 +40,20 @@ impl Close {
         if !self.commanded {
             self.commanded = true;
             let c = &ctx.cfg;
+            let (width_m, epsilon_m) = match c.close_rule {
+                // Width 0 closes until the fingers stop on the object; any stop counts here and
+                // Verify checks it was not on nothing.
+                CloseRule::UntilContact => (0.0, hal::panda::HAND_MAX_WIDTH_M),
+                CloseRule::PredictedWidth => (
+                    self.width_m.clamp(0.0, hal::panda::HAND_MAX_WIDTH_M),
+                    c.gripper_epsilon_m,
+                ),
+            };
             decision.gripper = Some(GripperCommand::Grasp {
-                width_m: self.width_m.clamp(0.0, hal::panda::HAND_MAX_WIDTH_M),
+                width_m,
                 speed_m_s: c.gripper_speed_m_s,
                 force_n: c.gripper_force_n,
-                epsilon_m: c.gripper_epsilon_m,
+                epsilon_m,
             });
             return (Phase::Close(self), decision);
         }

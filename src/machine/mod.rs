@@ -12,6 +12,7 @@ mod approach;
 mod close;
 mod goal_path;
 mod handover;
+mod jaw_vote;
 mod open_loop;
 mod servo;
 mod verify;
