@@ -283,13 +283,8 @@ fn strip_border_resized<T: opencv::core::DataType + Copy>(
     mat_to_vec(&out)
 }
 
-/// All of pre-processing: depth frame → network input (see the module doc).
-pub fn preprocess(depth: &DepthImage, cfg: &PreprocessConfig) -> Result<Preprocessed, GraspError> {
-    if cfg.crop_size_px == 0 || cfg.out_size_px == 0 {
-        return Err(GraspError::InvalidInput(
-            "crop and output sizes must be positive".into(),
-        ));
-    }
+/// A depth image whose buffer holds its width × height values (at least one).
+fn check_depth_buffer(depth: &DepthImage) -> Result<(), GraspError> {
     if depth.data_m.len() != depth.width as usize * depth.height as usize || depth.data_m.is_empty()
     {
         return Err(GraspError::InvalidInput(format!(
@@ -299,6 +294,17 @@ pub fn preprocess(depth: &DepthImage, cfg: &PreprocessConfig) -> Result<Preproce
             depth.height
         )));
     }
+    Ok(())
+}
+
+/// All of pre-processing: depth frame → network input (see the module doc).
+pub fn preprocess(depth: &DepthImage, cfg: &PreprocessConfig) -> Result<Preprocessed, GraspError> {
+    if cfg.crop_size_px == 0 || cfg.out_size_px == 0 {
+        return Err(GraspError::InvalidInput(
+            "crop and output sizes must be positive".into(),
+        ));
+    }
+    check_depth_buffer(depth)?;
     let crop = crop_window(depth.width, depth.height, cfg);
     let bordered = crop_with_border(depth, &crop)?;
     let n = bordered.rows() as usize;
@@ -420,15 +426,7 @@ pub fn preprocess_window(
             "the output size must be positive".into(),
         ));
     }
-    if depth.data_m.len() != depth.width as usize * depth.height as usize || depth.data_m.is_empty()
-    {
-        return Err(GraspError::InvalidInput(format!(
-            "depth buffer holds {} values for a {}x{} image",
-            depth.data_m.len(),
-            depth.width,
-            depth.height
-        )));
-    }
+    check_depth_buffer(depth)?;
     // A side beyond 100 000 px is no image a camera makes; `as` would saturate anyway.
     let side = window.side_px.round().min(1e5) as u32;
     let corner = |c: f64| (c + 0.5 - side as f64 / 2.0).round().clamp(-1e6, 1e6) as i32;
