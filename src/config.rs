@@ -294,7 +294,12 @@ impl ControllerConfig {
                 self.gripper_force_n
             ));
         }
-        if let GgCnnCrop::Metric { px_per_m } = self.ggcnn_crop {
+        if let GgCnnCrop::Metric { px_per_m, views } = self.ggcnn_crop {
+            if !(1..=8).contains(&views) {
+                return Err(format!(
+                    "ggcnn_crop metric views = {views} must be in 1..=8"
+                ));
+            }
             if !(px_per_m.is_finite() && (100.0..=5000.0).contains(&px_per_m)) {
                 return Err(format!(
                     "ggcnn_crop metric px_per_m = {px_per_m} must be in [100, 5000] map pixels \

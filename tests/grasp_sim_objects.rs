@@ -2,7 +2,7 @@
 //! catalogue, seen from the simulator's start height (0.40 m above the table) as the arm holds
 //! the camera, noise-free render.
 //! - Both synthesisers: the best grasp lies on the object (GG-CNN as on the approach's first
-//!   frame: metric window sized by the table's distance; it misses the pill bottle, see below).
+//!   frame: depth along the table normal, metric window sized by the table's distance).
 //! - Antipodal: its jaw axis crosses the object along a chord that fits the 80 mm hand, and the
 //!   reported width matches that chord within 5 mm.
 //! - GG-CNN: the chord is printed, not asserted — on these clean flat-topped renders the
@@ -53,8 +53,22 @@ fn best_grasps_land_on_each_simulated_object_and_fit_the_hand() {
             ("antipodal", Box::new(AntipodalSynthesizer::default())),
             ("ggcnn", Box::new(ggcnn.clone())),
         ];
+        // GG-CNN gets the depth along the table normal, as the approach gives it.
+        let world_T_cam = world.camera_above_object(height_m);
+        let cam_down = world_T_cam.rotation.inverse() * -Vector3::z();
+        let normal_depth =
+            vsgrasp::control::vertical_depth::depth_along_normal(&view.depth, &k, &cam_down);
         for (syn_name, syn) in synths.iter_mut() {
-            let (_, g) = syn.synthesize(&view.depth, &k).unwrap();
+            let (_, g) = if *syn_name == "ggcnn" {
+                let (m, mut g) = syn.synthesize(&normal_depth, &k).unwrap();
+                g.cam_P_s = vsgrasp::control::vertical_depth::point_from_normal_depth(
+                    &g.cam_P_s, &cam_down,
+                )
+                .unwrap();
+                (m, g)
+            } else {
+                syn.synthesize(&view.depth, &k).unwrap()
+            };
             let (u, v) = (
                 g.image_uv_px.x.round() as u32,
                 g.image_uv_px.y.round() as u32,
@@ -62,17 +76,14 @@ fn best_grasps_land_on_each_simulated_object_and_fit_the_hand() {
             let on = surface_object(view.surface[(v * k.width_px + u) as usize]) == Some(0);
             let (on, chord) = check(&world, &g, on);
             println!(
-                "{name:12} {syn_name:9} q {:.2} θ {:+.2} rad  width {:.1} mm  chord {:.1} mm  on object {on}",
+                "{name:12} {syn_name:9} q {:.2} θ {:+.2} rad  width {:.1} mm  chord {:.1} mm  on object {on} at {:.0}",
                 g.quality,
                 g.theta_rad,
                 g.width_m * 1e3,
-                chord * 1e3
+                chord * 1e3,
+                g.image_uv_px
             );
-            // Known miss: GG-CNN's first, unfocused frame (the window sized by the table's
-            // distance, before any grasp is tracked) puts its best grasp off the 52 mm pill
-            // bottle; printed above, not asserted.
-            let known_miss = *syn_name == "ggcnn" && name == "pill_bottle";
-            let mut bad = !on && !known_miss;
+            let mut bad = !on;
             if *syn_name == "antipodal" {
                 bad |= chord > HAND_MAX_WIDTH_M || (g.width_m - chord).abs() > 0.005;
             }
@@ -89,10 +100,9 @@ fn best_grasps_land_on_each_simulated_object_and_fit_the_hand() {
 /// over the approach, on every box at four yaws. A good grasp lies within 5 mm of the top's
 /// centre line across the short side and has its jaw within 20° of the short side (inside the
 /// 21.8° friction cone). The tea box at yaw 1.1 must be good at all three heights; of all 60
-/// views at least the 40 measured good when this test was written (the misses: boxes whose
-/// edges run along the image rows at yaw 0 — the tea box grasped along its length, the others
-/// 8 mm off the centre line — the cube at yaws 0–1.1 with its jaw 20–43° off a face, and the
-/// soap box 9 mm off at yaw 2.3). Deterministic: the same views give the same count.
+/// views at least the 48 measured good when this test was written (with one unturned window
+/// 40: boxes whose edges ran along the image rows were misjudged; see `GgCnnCrop::Metric`'s
+/// `views`). Deterministic: the same views give the same count.
 #[test]
 fn ggcnn_grasps_boxes_across_their_short_side_at_the_approach_scale() {
     use vsgrasp::control::vertical_depth::{depth_along_normal, point_from_normal_depth};

@@ -408,6 +408,7 @@ fn run_preprocessed(args: &GraspMapsArgs, input: DepthImage) -> Result<(), Strin
     let n = INPUT_SIZE as u32;
     let pre = Preprocessed {
         crop: CropWindow {
+            rotation_rad: 0.0,
             x0_px: 0,
             y0_px: 0,
             size_px: n,

@@ -634,12 +634,26 @@ pub enum GgCnnCrop {
     /// hold `px_per_m` map pixels per metre there, centred on the grasp (the image centre
     /// shifted by the crop offset before there is one); padded with the table's depth where it
     /// reaches past the image.
-    Metric { px_per_m: f64 },
+    Metric {
+        px_per_m: f64,
+        /// Windows turned by multiples of 90°/`views` (1: unturned). GG-CNN is not rotation
+        /// equivariant: it misjudges some boxes at some orientations to the image (with their
+        /// quality lower there), so the view whose best grasp is best is taken.
+        #[serde(default = "default_views")]
+        views: u32,
+    },
+}
+
+fn default_views() -> u32 {
+    2
 }
 
 impl Default for GgCnnCrop {
     fn default() -> Self {
-        GgCnnCrop::Metric { px_per_m: 800.0 }
+        GgCnnCrop::Metric {
+            px_per_m: 800.0,
+            views: default_views(),
+        }
     }
 }
 
@@ -648,10 +662,21 @@ impl GgCnnCrop {
     pub fn side_px(&self, range_m: f64, intrinsics: &Intrinsics) -> Option<f64> {
         match *self {
             GgCnnCrop::Fixed => None,
-            GgCnnCrop::Metric { px_per_m } => {
+            GgCnnCrop::Metric { px_per_m, .. } => {
                 Some(INPUT_SIZE as f64 * intrinsics.fx_px / (range_m * px_per_m))
             }
         }
+    }
+
+    /// The window turns, in radians (one, 0, for the fixed crop).
+    pub fn rotations_rad(&self) -> Vec<f64> {
+        let n = match *self {
+            GgCnnCrop::Fixed => 1,
+            GgCnnCrop::Metric { views, .. } => views,
+        };
+        (0..n)
+            .map(|k| k as f64 * std::f64::consts::FRAC_PI_2 / n as f64)
+            .collect()
     }
 }
 
@@ -703,11 +728,25 @@ impl GraspSynthesizer for GgCnnSynthesizer {
         intrinsics: &Intrinsics,
     ) -> Result<GraspMaps, GraspError> {
         validate_frame(depth, intrinsics)?;
-        let pre = match self.window(depth, intrinsics)? {
-            None => preprocess(depth, &self.preprocess)?,
-            Some(w) => preprocess_window(depth, &w, &self.preprocess)?,
+        let Some(window) = self.window(depth, intrinsics)? else {
+            let pre = preprocess(depth, &self.preprocess)?;
+            return self.maps_from_preprocessed(&pre);
         };
-        self.maps_from_preprocessed(&pre)
+        // One view per turn of the window; the maps whose best grasp is best.
+        let mut best: Option<GraspMaps> = None;
+        for rotation_rad in self.crop.rotations_rad() {
+            let w = ViewWindow {
+                rotation_rad,
+                ..window
+            };
+            let maps =
+                self.maps_from_preprocessed(&preprocess_window(depth, &w, &self.preprocess)?)?;
+            let q = |m: &GraspMaps| m.argmax_quality().map(|(c, r)| m.quality[r * m.size + c]);
+            if best.as_ref().is_none_or(|b| q(&maps) > q(b)) {
+                best = Some(maps);
+            }
+        }
+        best.ok_or_else(|| GraspError::InvalidInput("ggcnn_crop metric views must be ≥ 1".into()))
     }
 
     fn focus(&mut self, focus: &Focus) {
@@ -749,6 +788,7 @@ impl GgCnnSynthesizer {
                 centre_px,
                 side_px,
                 background_m,
+                rotation_rad: 0.0,
             }))
     }
 }

@@ -135,7 +135,7 @@ impl GraspMaps {
                 "no valid depth at map pixel ({c}, {r})"
             )));
         }
-        let theta_rad = self.angle_rad[i] as f64;
+        let theta_rad = self.crop.map_angle_to_image(self.angle_rad[i] as f64);
         let image_uv_px = self.crop.map_to_image(c as f64, r as f64);
         let width_image_px = self.width_px[i] as f64 * self.crop.image_px_per_map_px();
         Ok(Grasp {
@@ -299,6 +299,7 @@ mod tests {
         let maps = |quality: Vec<f32>| GraspMaps {
             size: 7,
             crop: CropWindow {
+                rotation_rad: 0.0,
                 x0_px: 0,
                 y0_px: 0,
                 size_px: 7,
@@ -377,6 +378,7 @@ mod tests {
         let maps = GraspMaps {
             size: n,
             crop: CropWindow {
+                rotation_rad: 0.0,
                 x0_px: 0,
                 y0_px: 0,
                 size_px: n as u32,

@@ -13,7 +13,7 @@ use opencv::{imgproc, photo};
 
 /// Where the square working window sits in the full image, and the map size it is resized to.
 /// A metric-scale GG-CNN window ([`preprocess_window`]) may reach past the image's edges.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct CropWindow {
     /// Left column of the window in the image (negative: left of the image).
     pub x0_px: i32,
@@ -23,6 +23,9 @@ pub struct CropWindow {
     pub size_px: u32,
     /// Side of the maps (network input) in map pixels.
     pub out_size_px: u32,
+    /// The maps' axes turned by this much from the image's about the window's centre,
+    /// counter-clockwise as the image is displayed (the sense of `Grasp::theta_rad`).
+    pub rotation_rad: f64,
 }
 
 impl CropWindow {
@@ -33,11 +36,33 @@ impl CropWindow {
 
     /// Image coordinates of the centre of map pixel (c, r) (pixel centres at integers).
     pub fn map_to_image(&self, c: f64, r: f64) -> nalgebra::Point2<f64> {
+        self.image_mapper()(c, r)
+    }
+
+    /// [`CropWindow::map_to_image`] with the window's constants computed once, for loops.
+    pub fn image_mapper(&self) -> impl Fn(f64, f64) -> nalgebra::Point2<f64> {
         let s = self.image_px_per_map_px();
-        nalgebra::Point2::new(
-            self.x0_px as f64 + (c + 0.5) * s - 0.5,
-            self.y0_px as f64 + (r + 0.5) * s - 0.5,
-        )
+        let half = self.size_px as f64 / 2.0;
+        let (u0, v0) = (
+            self.x0_px as f64 + half - 0.5,
+            self.y0_px as f64 + half - 0.5,
+        );
+        // Counter-clockwise as displayed: map +u is image (cos ρ, −sin ρ).
+        let (sin, cos) = self.rotation_rad.sin_cos();
+        move |c, r| {
+            let (du, dv) = ((c + 0.5) * s - half, (r + 0.5) * s - half);
+            nalgebra::Point2::new(u0 + du * cos + dv * sin, v0 - du * sin + dv * cos)
+        }
+    }
+
+    /// A jaw angle measured in the maps, as an image angle in (−π/2, π/2].
+    pub fn map_angle_to_image(&self, theta_rad: f64) -> f64 {
+        let t = (theta_rad + self.rotation_rad).rem_euclid(std::f64::consts::PI);
+        if t > std::f64::consts::FRAC_PI_2 {
+            t - std::f64::consts::PI
+        } else {
+            t
+        }
     }
 }
 
@@ -91,6 +116,7 @@ pub fn crop_window(width_px: u32, height_px: u32, cfg: &PreprocessConfig) -> Cro
         y0_px: place(height_px, cfg.crop_offset_px.1),
         size_px: size,
         out_size_px: cfg.out_size_px,
+        rotation_rad: 0.0,
     }
 }
 
@@ -164,7 +190,13 @@ pub fn invalid_mask(depth: &[f32]) -> Vec<u8> {
 /// Step 3: dilate the invalid mask by a 3×3 square, so the unreliable pixels at hole edges
 /// are re-estimated too.
 pub fn dilate_3x3(mask: &Mat) -> Result<Mat, GraspError> {
-    let kernel = Mat::new_rows_cols_with_default(3, 3, CV_8U, Scalar::all(1.0))
+    dilate_square(mask, 1)
+}
+
+/// Dilate a mask by a (2·radius + 1)² square.
+fn dilate_square(mask: &Mat, radius_px: i32) -> Result<Mat, GraspError> {
+    let side = 2 * radius_px + 1;
+    let kernel = Mat::new_rows_cols_with_default(side, side, CV_8U, Scalar::all(1.0))
         .map_err(GraspError::opencv("dilate kernel"))?;
     let mut out = Mat::default();
     imgproc::dilate(
@@ -326,6 +358,12 @@ pub fn preprocess(depth: &DepthImage, cfg: &PreprocessConfig) -> Result<Preproce
     })
 }
 
+/// Map pixels this close to the image's edge get no grasp (8 map px ≈ 1 cm at 800 px/m).
+const IMAGE_EDGE_MARGIN_PX: i32 = 8;
+
+/// A grasp point must stand at least this far above the background (the table), m.
+const MIN_OBJECT_HEIGHT_M: f32 = 0.01;
+
 /// A square GG-CNN window of any size and place (the metric-scale crop): centre and side in
 /// image pixels, and the depth that stands for the table beyond the image's edges.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -333,6 +371,9 @@ pub struct ViewWindow {
     pub centre_px: nalgebra::Point2<f64>,
     pub side_px: f64,
     pub background_m: f32,
+    /// The window turned by this much, counter-clockwise as displayed (see
+    /// [`CropWindow::rotation_rad`]).
+    pub rotation_rad: f64,
 }
 
 /// The table's depth in a frame, for padding a window that reaches past the image: the 90th
@@ -361,21 +402,23 @@ pub fn background_depth_m(depth: &DepthImage) -> Option<f32> {
 fn sample_window(depth: &DepthImage, crop: &CropWindow, background_m: f32) -> (Vec<f32>, Vec<u8>) {
     let out = crop.out_size_px as usize;
     let s = crop.image_px_per_map_px();
-    // Footprint of map index i along one axis: image indices [lo, hi), at least one pixel.
-    let span = |i: usize, origin: i32| -> (i64, i64) {
-        let lo = origin as i64 + (i as f64 * s).floor() as i64;
-        let hi = (origin as i64 + ((i + 1) as f64 * s).floor() as i64).max(lo + 1);
-        (lo, hi)
+    // Footprint of a map pixel centred at image coordinate x along one axis: image indices
+    // [lo, hi), at least one pixel (for an unturned window, exactly the pixels it covers).
+    let span = |x: f64| -> (i64, i64) {
+        let lo = (x - s / 2.0 + 0.5).floor() as i64;
+        (lo, ((x + s / 2.0 + 0.5).floor() as i64).max(lo + 1))
     };
     let (w, h) = (depth.width as i64, depth.height as i64);
-    let cols: Vec<(i64, i64)> = (0..out).map(|c| span(c, crop.x0_px)).collect();
     let mut depth_m = vec![f32::NAN; out * out];
     let mut outside = vec![0u8; out * out];
+    let to_image = crop.image_mapper();
     for r in 0..out {
-        let (v0, v1) = span(r, crop.y0_px);
-        let (v0, v1) = (v0.max(0), v1.min(h));
-        for (c, &(u0, u1)) in cols.iter().enumerate() {
+        for c in 0..out {
+            let p = to_image(c as f64, r as f64);
+            let (u0, u1) = span(p.x);
+            let (v0, v1) = span(p.y);
             let (u0, u1) = (u0.max(0), u1.min(w));
+            let (v0, v1) = (v0.max(0), v1.min(h));
             let i = r * out + c;
             if v0 >= v1 || u0 >= u1 {
                 depth_m[i] = background_m;
@@ -435,6 +478,7 @@ pub fn preprocess_window(
         y0_px: corner(window.centre_px.y),
         size_px: side,
         out_size_px: cfg.out_size_px,
+        rotation_rad: window.rotation_rad,
     };
     let (sampled, outside) = sample_window(depth, &crop, window.background_m);
     if sampled
@@ -465,8 +509,16 @@ pub fn preprocess_window(
     let depth_m: Vec<f32> = strip_border_resized(&filled, cfg.out_size_px, imgproc::INTER_AREA)?;
     let mut invalid: Vec<u8> =
         strip_border_resized(&mask, cfg.out_size_px, imgproc::INTER_NEAREST)?;
-    for (m, &o) in invalid.iter_mut().zip(&outside) {
-        *m |= o;
+    // The image's edge, where the padding meets the measured depth, is a step GG-CNN takes for
+    // an object's side: no grasp within a margin of it. Nor on the table itself (a table's
+    // far edge is such a step too): only on what stands above the background.
+    let near_outside: Vec<u8> = mat_to_vec(&dilate_square(
+        &mat_from(n, n, &outside)?,
+        IMAGE_EDGE_MARGIN_PX,
+    )?)?;
+    let table_m = window.background_m - MIN_OBJECT_HEIGHT_M;
+    for ((m, &o), &d) in invalid.iter_mut().zip(&near_outside).zip(&sampled) {
+        *m |= o | u8::from(d >= table_m);
     }
     Ok(Preprocessed {
         crop,
@@ -505,6 +557,7 @@ mod tests {
             centre_px: nalgebra::Point2::new(319.5, 239.5),
             side_px: 900.0,
             background_m: 0.55,
+            rotation_rad: 0.0,
         };
         let p = preprocess_window(&d, &w, &PreprocessConfig::default()).unwrap();
         assert_eq!(
@@ -551,6 +604,53 @@ mod tests {
             ));
         }
         assert_eq!(background_depth_m(&d), Some(0.5));
+    }
+
+    #[test]
+    fn a_turned_window_maps_its_pixels_and_angles_into_the_image() {
+        let crop = CropWindow {
+            x0_px: 100,
+            y0_px: 50,
+            size_px: 300,
+            out_size_px: 300,
+            rotation_rad: std::f64::consts::FRAC_PI_2,
+        };
+        // The centre stays; map +u points up the image (counter-clockwise as displayed).
+        let c = crop.map_to_image(149.5, 149.5);
+        assert!(
+            (c.x - 249.5).abs() < 1e-9 && (c.y - 199.5).abs() < 1e-9,
+            "{c}"
+        );
+        let right = crop.map_to_image(159.5, 149.5) - c;
+        assert!(
+            right.x.abs() < 1e-9 && (right.y + 10.0).abs() < 1e-9,
+            "{right}"
+        );
+        let down = crop.map_to_image(149.5, 159.5) - c;
+        assert!(
+            (down.x - 10.0).abs() < 1e-9 && down.y.abs() < 1e-9,
+            "{down}"
+        );
+        // Angles turn with the window and wrap into (−π/2, π/2].
+        let half = std::f64::consts::FRAC_PI_2;
+        assert!((crop.map_angle_to_image(0.0) - half).abs() < 1e-12);
+        assert!((crop.map_angle_to_image(0.3) - (0.3 - half)).abs() < 1e-12);
+        // A turned window samples the scene turned: a bar along the image rows lies along the
+        // map's columns.
+        let d = plane_depth(
+            640,
+            480,
+            |_, v| if (235..245).contains(&v) { 0.45 } else { 0.5 },
+        );
+        let w = ViewWindow {
+            centre_px: nalgebra::Point2::new(319.5, 239.5),
+            side_px: 300.0,
+            background_m: 0.5,
+            rotation_rad: half,
+        };
+        let p = preprocess_window(&d, &w, &PreprocessConfig::default()).unwrap();
+        assert!((p.depth_m[20 * 300 + 150] - 0.45).abs() < 1e-6);
+        assert!((p.depth_m[150 * 300 + 20] - 0.5).abs() < 1e-6);
     }
 
     #[test]

@@ -208,6 +208,7 @@ mod tests {
         GraspMaps {
             size: N,
             crop: CropWindow {
+                rotation_rad: 0.0,
                 x0_px: 0,
                 y0_px: 0,
                 size_px: N as u32,
