@@ -3,16 +3,16 @@
 //! that breaks GG-CNN grasping fails CI instead of only moving a README number. The set: the
 //! eight household objects at 5 cm/s, seed 201, 33 ms latency, `ideal` world; success by the
 //! simulator's truth. It is a CI set, neither a tuning nor a report seed of the README's tables.
-//! The floor is what the controller grasped on it when the test was written (5/8: the soup can
-//! closed on nothing, the cube and the pill bottle off-centre); the broken state this guards
-//! against grasped 2 of 16.
+//! The floor is what the controller grasped on it when the test was written (6/8: the soup can
+//! closed on nothing, the cube off-centre); the broken state this guards against grasped 2 of
+//! 16.
 
 use vsgrasp::batch::{run_batch, TrialSpec};
 use vsgrasp::config::{ControllerConfig, ControllerKind};
 use vsgrasp::sim_cli::{sim_config, SynthesizerArgs};
 
 #[test]
-fn switching_with_ggcnn_grasps_at_least_five_of_eight_moving_objects() {
+fn switching_with_ggcnn_grasps_at_least_six_of_eight_moving_objects() {
     let specs: Vec<TrialSpec> = sim_hal::objects::textured_objects()
         .map(|object| TrialSpec {
             sim: sim_config(object, 201, 0.05),
@@ -38,7 +38,7 @@ fn switching_with_ggcnn_grasps_at_least_five_of_eight_moving_objects() {
         held += usize::from(r.report.truth_held);
     }
     assert!(
-        held >= 5,
-        "GG-CNN + switching grasped {held}/8 moving objects (floor 5)"
+        held >= 6,
+        "GG-CNN + switching grasped {held}/8 moving objects (floor 6)"
     );
 }
