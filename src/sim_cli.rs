@@ -88,7 +88,7 @@ impl SynthesizerKind {
 #[derive(Debug, Clone, PartialEq, clap::Args)]
 pub struct SynthesizerArgs {
     /// Grasp synthesiser.
-    #[arg(long, value_enum, default_value_t = SynthesizerKind::Antipodal)]
+    #[arg(long, value_enum, default_value_t = SynthesizerKind::Ggcnn)]
     pub synthesizer: SynthesizerKind,
     /// GG-CNN weights (safetensors, see docs/ggcnn.md) to use instead of the shipped ones.
     #[arg(long, value_name = "FILE")]

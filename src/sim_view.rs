@@ -1,7 +1,12 @@
 //! `vsgrasp sim-view`: render the simulated world from a chosen camera height so a person can
 //! look at what the controller will see.
 
+use crate::config::ControllerConfig;
+use crate::control::vertical_depth::depth_along_normal;
+use crate::grasp::Focus;
+use crate::sim_cli::SynthesizerArgs;
 use crate::viz;
+use nalgebra::{Point3, Vector3};
 use sim_hal::{SimConfig, SimWorld};
 use std::path::PathBuf;
 
@@ -20,6 +25,13 @@ pub struct SimViewArgs {
     /// Output folder (created if missing).
     #[arg(long, default_value = "out/sim-view")]
     pub out: PathBuf,
+    /// Also run the grasp synthesiser on the view as the approach does (depth along the table
+    /// normal, the window on the object at its range) and write `OBJECT_maps.png`: the depth it
+    /// saw, Q, Φ and W, the best grasp drawn on each.
+    #[arg(long)]
+    pub maps: bool,
+    #[command(flatten)]
+    pub synthesizer: SynthesizerArgs,
 }
 
 pub fn run(args: &SimViewArgs) -> Result<(), String> {
@@ -40,5 +52,31 @@ pub fn run(args: &SimViewArgs) -> Result<(), String> {
     viz::write_rgb_png(&view.color, &color)?;
     viz::write_rgb_png(&viz::depth_to_rgb(&view.depth), &depth)?;
     println!("wrote {} and {}", color.display(), depth.display());
+    if args.maps {
+        let world_T_cam = world.camera_above_object(args.height_m);
+        let k = world.config().intrinsics;
+        let cam_down = world_T_cam.rotation.inverse() * -Vector3::z();
+        let normal = depth_along_normal(&view.depth, &k, &cam_down);
+        let top = world_T_cam.inverse()
+            * (world.object_pose() * Point3::new(0.0, 0.0, world.object().shape.height_m()));
+        let mut synth = args.synthesizer.build(&ControllerConfig::default())?;
+        synth.focus(&Focus {
+            image_px: k.project(&top),
+            range_m: Some(top.z),
+        });
+        let (maps, grasp) = synth.synthesize(&normal, &k).map_err(|e| e.to_string())?;
+        let path = args.out.join(format!("{}_maps.png", args.object));
+        crate::grasp::cli::maps_strip(&maps, Some(grasp.map_px))
+            .save(&path)
+            .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+        println!(
+            "wrote {} (depth, Q, Φ, W; window {} image px turned {:.0}°; grasp q {:.2}, θ {:+.2} rad)",
+            path.display(),
+            maps.crop.size_px,
+            maps.crop.rotation_rad.to_degrees(),
+            grasp.quality,
+            grasp.theta_rad
+        );
+    }
     Ok(())
 }

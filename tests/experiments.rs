@@ -161,3 +161,32 @@ fn experiment_commands_refuse_bad_values() {
         assert!(!err.contains("panicked"), "{args:?}: {err}");
     }
 }
+
+#[test]
+fn sim_view_writes_the_ggcnn_maps_figure_with_a_grasp_on_the_object() {
+    let dir = scratch("sim_view_maps");
+    let out = vsgrasp(&[
+        "sim-view",
+        "--object",
+        "wallet",
+        "--height-m",
+        "0.35",
+        "--maps",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("wallet_maps.png"), "{text}");
+    let img = image::open(dir.join("wallet_maps.png")).unwrap().to_rgb8();
+    // Depth, Q, Φ and W side by side, 300 px each.
+    assert_eq!((img.width(), img.height()), (1200, 300));
+    // The grasp is drawn in white on the Q tile at its centre region, where the wallet is.
+    let white = (300..600)
+        .flat_map(|x| (100..200).map(move |y| (x, y)))
+        .filter(|&(x, y)| img.get_pixel(x, y).0 == [255, 255, 255])
+        .count();
+    assert!(
+        white > 20,
+        "no grasp drawn near the Q tile's centre ({white} px)"
+    );
+}

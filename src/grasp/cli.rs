@@ -321,6 +321,43 @@ fn render_map(
 }
 
 /// Writes quality.png, angle.png and width.png into `dir`.
+/// The depth the maps were computed on, Q, Φ and W side by side (each `size` px square, the
+/// grasp at `best` drawn on each), as in the paper's Fig. 2 insets.
+pub fn maps_strip(maps: &GraspMaps, best: Option<(usize, usize)>) -> image::RgbImage {
+    let g = best.map(|(c, r)| {
+        let i = r * maps.size + c;
+        ((c, r), maps.angle_rad[i], maps.width_px[i])
+    });
+    let finite = |v: &[f32]| {
+        v.iter()
+            .copied()
+            .filter(|x| x.is_finite())
+            .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), x| {
+                (a.min(x), b.max(x))
+            })
+    };
+    // Depth drawn negated, so that near (the object) is bright.
+    let neg_depth: Vec<f32> = maps.depth_m.iter().map(|d| -d).collect();
+    let (dlo, dhi) = finite(&neg_depth);
+    let (_, wmax) = finite(&maps.width_px);
+    let half_pi = std::f32::consts::FRAC_PI_2;
+    let n = maps.size as u32;
+    let mut out = image::RgbImage::new(4 * n, n);
+    for (k, (values, lo, hi)) in [
+        (&neg_depth, dlo, dhi),
+        (&maps.quality, 0.0, 1.0),
+        (&maps.angle_rad, -half_pi, half_pi),
+        (&maps.width_px, 0.0, wmax.max(1.0)),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let tile = render_map(values, maps.size, lo, hi, g);
+        image::imageops::replace(&mut out, &tile, k as i64 * n as i64, 0);
+    }
+    out
+}
+
 fn write_maps(dir: &Path, maps: &GraspMaps, best: Option<(usize, usize)>) -> Result<(), String> {
     let g = best.map(|(c, r)| {
         let i = r * maps.size + c;
