@@ -689,6 +689,8 @@ pub struct GgCnnSynthesizer {
     pub crop: GgCnnCrop,
     focus: Focus,
     raw: RawOutputs,
+    /// With several views, the raw outputs of the best one so far.
+    best_raw: RawOutputs,
 }
 
 impl GgCnnSynthesizer {
@@ -700,6 +702,7 @@ impl GgCnnSynthesizer {
             crop: GgCnnCrop::default(),
             focus: Focus::default(),
             raw: RawOutputs::default(),
+            best_raw: RawOutputs::default(),
         }
     }
 
@@ -708,7 +711,8 @@ impl GgCnnSynthesizer {
         Ok(Self::new(GgCnn::load(path)?))
     }
 
-    /// The raw head outputs of the last [`GraspSynthesizer::grasp_maps`] call.
+    /// The raw head outputs behind the maps of the last [`GraspSynthesizer::grasp_maps`] call
+    /// (of the view chosen, when there are several).
     pub fn last_raw(&self) -> &RawOutputs {
         &self.raw
     }
@@ -744,8 +748,12 @@ impl GraspSynthesizer for GgCnnSynthesizer {
             let q = |m: &GraspMaps| m.argmax_quality().map(|(c, r)| m.quality[r * m.size + c]);
             if best.as_ref().is_none_or(|b| q(&maps) > q(b)) {
                 best = Some(maps);
+                // Keep this view's raw outputs for `last_raw`; the next view writes into the
+                // other buffer (no copy).
+                std::mem::swap(&mut self.raw, &mut self.best_raw);
             }
         }
+        std::mem::swap(&mut self.raw, &mut self.best_raw);
         best.ok_or_else(|| GraspError::InvalidInput("ggcnn_crop metric views must be ≥ 1".into()))
     }
 
@@ -1309,5 +1317,50 @@ mod tests {
         x[301] = f32::NAN;
         let msg = net.forward(&x).unwrap_err().to_string();
         assert!(msg.contains("row 1, column 1"), "{msg}");
+    }
+
+    #[test]
+    fn with_two_views_last_raw_is_the_chosen_views_output() {
+        // A 14 × 6 cm box at 0.45 m on a table at 0.5 m, its long side at `beta` to the rows.
+        let k = Intrinsics::d415_640x480();
+        let mut chosen = Vec::new();
+        for beta in [0.0f64, 0.6, 1.2, 1.9] {
+            let mut depth = DepthImage::new(k.width_px, k.height_px);
+            for v in 0..k.height_px {
+                for u in 0..k.width_px {
+                    let r = k.pixel_ray(u as f64, v as f64) * 0.45;
+                    let along = r.x * beta.cos() + r.y * beta.sin();
+                    let across = -r.x * beta.sin() + r.y * beta.cos();
+                    let on = along.abs() < 0.07 && across.abs() < 0.03;
+                    depth.data_m[(v * k.width_px + u) as usize] = if on { 0.45 } else { 0.5 };
+                }
+            }
+            let mut syn = GgCnnSynthesizer::new(GgCnn::shipped().unwrap());
+            syn.focus(&Focus {
+                image_px: Some(Point2::new(319.5, 239.5)),
+                range_m: Some(0.45),
+            });
+            assert_eq!(syn.crop.rotations_rad().len(), 2);
+            let maps = syn.grasp_maps(&depth, &k).unwrap();
+            // Recompute the chosen view alone: its raw outputs are what `last_raw` holds.
+            let c = maps.crop;
+            chosen.push(c.rotation_rad);
+            let w = ViewWindow {
+                centre_px: c.map_to_image(149.5, 149.5),
+                side_px: c.size_px as f64,
+                background_m: 0.5,
+                rotation_rad: c.rotation_rad,
+            };
+            let pre = preprocess_window(&depth, &w, &syn.preprocess).unwrap();
+            assert_eq!(pre.crop, c);
+            let raw = GgCnn::shipped().unwrap().forward(&pre.input).unwrap();
+            assert_eq!(syn.last_raw().pos, raw.pos, "beta {beta}");
+            assert_eq!(syn.last_raw().sin, raw.sin, "beta {beta}");
+        }
+        // Both views won somewhere, so both orders of the buffers were exercised.
+        assert!(
+            chosen.contains(&0.0) && chosen.iter().any(|&r| r > 0.0),
+            "{chosen:?}"
+        );
     }
 }
