@@ -337,6 +337,28 @@ mod tests {
     }
 
     #[test]
+    fn ggcnn_window_and_close_rule_read_as_documented() {
+        let c = ControllerConfig::from_toml(
+            "ggcnn_crop = { metric = { px_per_m = 800.0, views = 1 } }\nclose_rule = \"predicted-width\"",
+        )
+        .unwrap();
+        assert_eq!(
+            c.ggcnn_crop,
+            GgCnnCrop::Metric {
+                px_per_m: 800.0,
+                views: 1
+            }
+        );
+        assert_eq!(c.close_rule, CloseRule::PredictedWidth);
+        let c = ControllerConfig::from_toml("ggcnn_crop = \"fixed\"").unwrap();
+        assert_eq!(c.ggcnn_crop, GgCnnCrop::Fixed);
+        // `views` may be left out: two.
+        let c =
+            ControllerConfig::from_toml("ggcnn_crop = { metric = { px_per_m = 700.0 } }").unwrap();
+        assert_eq!(c.ggcnn_crop.rotations_rad().len(), 2);
+    }
+
+    #[test]
     fn bad_files_say_what_is_wrong() {
         let e = ControllerConfig::from_toml("min_valid_range_m = -0.25").unwrap_err();
         assert!(e.contains("min_valid_range_m"), "{e}");
@@ -346,6 +368,14 @@ mod tests {
         assert!(e.contains("min_features"), "{e}");
         let e = ControllerConfig::from_toml("[shaper]\nlinear_vel_max_m_s = 3.0").unwrap_err();
         assert!(e.contains("linear_vel_max_m_s"), "{e}");
+        let e = ControllerConfig::from_toml(
+            "ggcnn_crop = { metric = { px_per_m = 800.0, views = 0 } }",
+        )
+        .unwrap_err();
+        assert!(e.contains("views"), "{e}");
+        let e = ControllerConfig::from_toml("ggcnn_crop = { metric = { px_per_m = 5.0 } }")
+            .unwrap_err();
+        assert!(e.contains("px_per_m"), "{e}");
         let e = ControllerConfig::from_toml("controller = \"fast\"").unwrap_err();
         assert!(e.contains("controller") || e.contains("variant"), "{e}");
     }
