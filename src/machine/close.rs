@@ -9,6 +9,19 @@ use hal::Twist;
 /// Fingers take at least this long to report motion after the command.
 const MIN_CLOSE_S: f64 = 0.1;
 
+/// The width and tolerance Close commands the hand with (`hal::Gripper::grasp`).
+fn grasp_width_and_epsilon(rule: CloseRule, synth_width_m: f64, epsilon_m: f64) -> (f64, f64) {
+    match rule {
+        // Width 0 closes until the fingers stop on the object; any stop counts here and
+        // Verify checks it was not on nothing.
+        CloseRule::UntilContact => (0.0, hal::panda::HAND_MAX_WIDTH_M),
+        CloseRule::PredictedWidth => (
+            synth_width_m.clamp(0.0, hal::panda::HAND_MAX_WIDTH_M),
+            epsilon_m,
+        ),
+    }
+}
+
 pub struct Close {
     /// Present when closing after IBVS: the servo continues while features allow.
     visual: Option<Visual>,
@@ -40,15 +53,8 @@ impl Close {
         if !self.commanded {
             self.commanded = true;
             let c = &ctx.cfg;
-            let (width_m, epsilon_m) = match c.close_rule {
-                // Width 0 closes until the fingers stop on the object; any stop counts here and
-                // Verify checks it was not on nothing.
-                CloseRule::UntilContact => (0.0, hal::panda::HAND_MAX_WIDTH_M),
-                CloseRule::PredictedWidth => (
-                    self.width_m.clamp(0.0, hal::panda::HAND_MAX_WIDTH_M),
-                    c.gripper_epsilon_m,
-                ),
-            };
+            let (width_m, epsilon_m) =
+                grasp_width_and_epsilon(c.close_rule, self.width_m, c.gripper_epsilon_m);
             decision.gripper = Some(GripperCommand::Grasp {
                 width_m,
                 speed_m_s: c.gripper_speed_m_s,
@@ -61,5 +67,25 @@ impl Close {
             return Verify::new(input).step(input, ctx);
         }
         (Phase::Close(self), decision)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hal::panda::HAND_MAX_WIDTH_M;
+
+    #[test]
+    fn until_contact_accepts_any_stop_and_predicted_width_only_near_it() {
+        // GG-CNN's width for a 45 mm object is ~1.5–2× it: until-contact must still accept the
+        // fingers stopping at 45 mm, predicted-width (±30 mm of 90 mm) must not.
+        let stop_m = 0.045;
+        let accepts = |(w, e): (f64, f64)| (stop_m - w).abs() <= e;
+        let until = grasp_width_and_epsilon(CloseRule::UntilContact, 0.09, 0.03);
+        assert_eq!(until, (0.0, HAND_MAX_WIDTH_M));
+        assert!(accepts(until));
+        let predicted = grasp_width_and_epsilon(CloseRule::PredictedWidth, 0.09, 0.03);
+        assert_eq!(predicted, (HAND_MAX_WIDTH_M, 0.03), "clamped to the hand");
+        assert!(!accepts(predicted));
     }
 }
