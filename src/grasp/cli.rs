@@ -324,10 +324,7 @@ fn render_map(
 /// The depth the maps were computed on, Q, Φ and W side by side (each `size` px square, the
 /// grasp at `best` drawn on each), as in the paper's Fig. 2 insets.
 pub fn maps_strip(maps: &GraspMaps, best: Option<(usize, usize)>) -> image::RgbImage {
-    let g = best.map(|(c, r)| {
-        let i = r * maps.size + c;
-        ((c, r), maps.angle_rad[i], maps.width_px[i])
-    });
+    let g = drawn_grasp(maps, best);
     let finite = |v: &[f32]| {
         v.iter()
             .copied()
@@ -358,11 +355,19 @@ pub fn maps_strip(maps: &GraspMaps, best: Option<(usize, usize)>) -> image::RgbI
     out
 }
 
-fn write_maps(dir: &Path, maps: &GraspMaps, best: Option<(usize, usize)>) -> Result<(), String> {
-    let g = best.map(|(c, r)| {
+/// The grasp at map pixel `best` as `render_map` draws it: pixel, angle and width.
+fn drawn_grasp(
+    maps: &GraspMaps,
+    best: Option<(usize, usize)>,
+) -> Option<((usize, usize), f32, f32)> {
+    best.map(|(c, r)| {
         let i = r * maps.size + c;
         ((c, r), maps.angle_rad[i], maps.width_px[i])
-    });
+    })
+}
+
+fn write_maps(dir: &Path, maps: &GraspMaps, best: Option<(usize, usize)>) -> Result<(), String> {
+    let g = drawn_grasp(maps, best);
     let wmax = maps
         .width_px
         .iter()

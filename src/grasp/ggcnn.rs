@@ -737,7 +737,8 @@ impl GraspSynthesizer for GgCnnSynthesizer {
             return self.maps_from_preprocessed(&pre);
         };
         // One view per turn of the window; the maps whose best grasp is best.
-        let mut best: Option<GraspMaps> = None;
+        // (maps, their best quality); `None` quality (no finite value) loses to any other.
+        let mut best: Option<(GraspMaps, Option<f32>)> = None;
         for rotation_rad in self.crop.rotations_rad() {
             let w = ViewWindow {
                 rotation_rad,
@@ -745,16 +746,19 @@ impl GraspSynthesizer for GgCnnSynthesizer {
             };
             let maps =
                 self.maps_from_preprocessed(&preprocess_window(depth, &w, &self.preprocess)?)?;
-            let q = |m: &GraspMaps| m.argmax_quality().map(|(c, r)| m.quality[r * m.size + c]);
-            if best.as_ref().is_none_or(|b| q(&maps) > q(b)) {
-                best = Some(maps);
+            let q = maps
+                .argmax_quality()
+                .map(|(c, r)| maps.quality[r * maps.size + c]);
+            if best.as_ref().is_none_or(|(_, bq)| q > *bq) {
+                best = Some((maps, q));
                 // Keep this view's raw outputs for `last_raw`; the next view writes into the
                 // other buffer (no copy).
                 std::mem::swap(&mut self.raw, &mut self.best_raw);
             }
         }
         std::mem::swap(&mut self.raw, &mut self.best_raw);
-        best.ok_or_else(|| GraspError::InvalidInput("ggcnn_crop metric views must be ≥ 1".into()))
+        best.map(|(maps, _)| maps)
+            .ok_or_else(|| GraspError::InvalidInput("ggcnn_crop metric views must be ≥ 1".into()))
     }
 
     fn focus(&mut self, focus: &Focus) {

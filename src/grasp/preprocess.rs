@@ -338,24 +338,29 @@ pub fn preprocess(depth: &DepthImage, cfg: &PreprocessConfig) -> Result<Preproce
     }
     check_depth_buffer(depth)?;
     let crop = crop_window(depth.width, depth.height, cfg);
-    let bordered = crop_with_border(depth, &crop)?;
-    let n = bordered.rows() as usize;
-    let bordered_m: &[f32] = bordered
-        .data_typed()
-        .map_err(GraspError::opencv("reading the crop"))?;
-    let mask = dilate_3x3(&mat_from(n, n, &invalid_mask(bordered_m))?)?;
-    let filled = inpaint_ns(&bordered, &mask, cfg.inpaint_radius_px)?;
-    // Resized by pixel-area averaging (the mask by nearest neighbour) when the crop is not
-    // the network's size.
-    let depth_m: Vec<f32> = strip_border_resized(&filled, cfg.out_size_px, imgproc::INTER_AREA)?;
-    let invalid_mask: Vec<u8> =
-        strip_border_resized(&mask, cfg.out_size_px, imgproc::INTER_NEAREST)?;
+    let (depth_m, invalid_mask) = fill_holes(&crop_with_border(depth, &crop)?, cfg)?;
     Ok(Preprocessed {
         crop,
         input: normalise_input(&depth_m),
         invalid_mask,
         depth_m,
     })
+}
+
+/// Steps 2–5 on a window with its one-pixel border: the invalid mask, its 3×3 dilation,
+/// inpainting, and the border stripped — resized by pixel-area averaging (the mask by nearest
+/// neighbour) when the window is not the network's size. Returns the depth and the mask.
+fn fill_holes(bordered: &Mat, cfg: &PreprocessConfig) -> Result<(Vec<f32>, Vec<u8>), GraspError> {
+    let n = bordered.rows() as usize;
+    let bordered_m: &[f32] = bordered
+        .data_typed()
+        .map_err(GraspError::opencv("reading the window"))?;
+    let mask = dilate_3x3(&mat_from(n, n, &invalid_mask(bordered_m))?)?;
+    let filled = inpaint_ns(bordered, &mask, cfg.inpaint_radius_px)?;
+    Ok((
+        strip_border_resized(&filled, cfg.out_size_px, imgproc::INTER_AREA)?,
+        strip_border_resized(&mask, cfg.out_size_px, imgproc::INTER_NEAREST)?,
+    ))
 }
 
 /// Map pixels this close to the image's edge get no grasp (8 map px ≈ 1 cm at 800 px/m).
@@ -501,14 +506,7 @@ pub fn preprocess_window(
         Scalar::default(),
     )
     .map_err(GraspError::opencv("copyMakeBorder"))?;
-    let bordered_m: &[f32] = bordered
-        .data_typed()
-        .map_err(GraspError::opencv("reading the window"))?;
-    let mask = dilate_3x3(&mat_from(n + 2, n + 2, &invalid_mask(bordered_m))?)?;
-    let filled = inpaint_ns(&bordered, &mask, cfg.inpaint_radius_px)?;
-    let depth_m: Vec<f32> = strip_border_resized(&filled, cfg.out_size_px, imgproc::INTER_AREA)?;
-    let mut invalid: Vec<u8> =
-        strip_border_resized(&mask, cfg.out_size_px, imgproc::INTER_NEAREST)?;
+    let (depth_m, mut invalid) = fill_holes(&bordered, cfg)?;
     // The image's edge, where the padding meets the measured depth, is a step GG-CNN takes for
     // an object's side: no grasp within a margin of it. Nor on the table itself (a table's
     // far edge is such a step too): only on what stands above the background.
