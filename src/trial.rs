@@ -341,6 +341,6 @@ where
         max_ee_jerk_m_s3: stats.max_j,
         limit_violations: stats.violations,
         time_to_rest_s: rest_at_s.zip(stop_at_s).map(|(r, s)| r - s),
-        open_loop_reason: log.iter().find_map(|l| l.note),
+        open_loop_reason: log.iter().find_map(|l| l.open_loop_reason),
     })
 }

@@ -102,3 +102,29 @@ fn a_grasp_with_the_calibrated_mount_succeeds_like_one_with_the_true_mount() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// Two log bugs (issue 23): the approach's "centring a partly visible object" note was reported
+/// as the trial's open-loop reason, and a frame without a grasp logged a zero twist while the
+/// camera was being moved over the object. Tea box seed 2 starts at the image border: the
+/// approach centres it (and finds no grasp on some frames) and never goes open-loop.
+#[test]
+fn centring_is_no_open_loop_reason_and_no_grasp_frames_log_their_twist() {
+    let (r, log) = trial("tea_box", 2, None);
+    assert!(
+        log.iter()
+            .any(|l| l.note == Some("centring a partly visible object")),
+        "the scene no longer starts with the object at the border"
+    );
+    assert!(log.iter().all(|l| l.state != "open_loop"));
+    assert_eq!(r.summary.open_loop_reason, None);
+    let no_grasp: Vec<_> = log
+        .iter()
+        .filter(|l| l.state == "approach" && l.grasp.is_none())
+        .collect();
+    assert!(!no_grasp.is_empty(), "every frame had a grasp");
+    assert!(
+        no_grasp.iter().any(|l| l.base_twist != [0.0; 6]),
+        "frames without a grasp logged only zero twists: {:?}",
+        no_grasp.iter().map(|l| l.base_twist).collect::<Vec<_>>()
+    );
+}

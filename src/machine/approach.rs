@@ -87,8 +87,7 @@ impl Approach {
         let mut log = FrameLog::new(input.now_s, "approach");
         let frame = input.frame;
         if frame.validate().is_err() {
-            ctx.log.push(log);
-            return self.no_grasp(input, ctx);
+            return self.no_grasp(log, input, ctx);
         }
         let intr = frame.intrinsics;
         // Depth at the previous grasp first: once it is invalid the synthesiser's output is
@@ -136,8 +135,7 @@ impl Approach {
             Some(g)
         });
         let Some(grasp) = grasp else {
-            ctx.log.push(log);
-            return self.no_grasp(input, ctx);
+            return self.no_grasp(log, input, ctx);
         };
         let v = self.validity(input, ctx, &grasp.image_uv_px);
         log.object_depth_m = v.object_depth_m;
@@ -148,8 +146,7 @@ impl Approach {
         self.no_grasp_since_s = None;
         self.range_m = grasp.cam_P_s.z;
         let Some(raw_T_grasp) = self.base_T_grasp(&grasp, &base_T_cam, input, ctx) else {
-            ctx.log.push(log);
-            return self.no_grasp(input, ctx);
+            return self.no_grasp(log, input, ctx);
         };
         let near = v
             .object_depth_m
@@ -365,9 +362,16 @@ impl Approach {
         }
     }
 
-    fn no_grasp(mut self, input: &FrameInput<'_>, ctx: &mut Ctx) -> (Phase, Decision) {
+    /// No usable grasp this frame: `log` is completed with the twist commanded and pushed.
+    fn no_grasp(
+        mut self,
+        mut log: FrameLog,
+        input: &FrameInput<'_>,
+        ctx: &mut Ctx,
+    ) -> (Phase, Decision) {
         let since = *self.no_grasp_since_s.get_or_insert(input.now_s);
         if input.now_s - since >= ctx.cfg.no_grasp_timeout_s {
+            ctx.log.push(log);
             return (
                 Phase::Done(Outcome::Aborted(AbortReason::NoGrasp)),
                 Decision::stop(),
@@ -379,6 +383,8 @@ impl Approach {
             .and_then(|view| acquire_twist(input, ctx, &view))
             .unwrap_or(Twist::ZERO);
         self.last_twist = twist;
+        log.base_twist = twist_array(&twist);
+        ctx.log.push(log);
         (Phase::Approach(self), Decision::moving(twist))
     }
 }

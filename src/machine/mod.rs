@@ -188,9 +188,11 @@ pub struct FrameLog {
     /// The grasp tracked on this frame (Approach): image point, jaw angle, width, quality, and
     /// the TCP goal position in the base frame.
     pub grasp: Option<GraspLog>,
-    /// Why the controller is in this state, where that is not obvious (e.g. an open-loop
-    /// fallback).
+    /// What the controller is doing that its state does not say (e.g. centring a partly
+    /// visible object).
     pub note: Option<&'static str>,
+    /// Why the grasp is reached open-loop (OpenLoop frames only).
+    pub open_loop_reason: Option<&'static str>,
     /// Matched features: (current, goal) pixels, for the image-plane figures.
     #[serde(skip)]
     pub features: Vec<(Point2<f64>, Point2<f64>)>,
@@ -207,6 +209,7 @@ impl FrameLog {
             base_twist: [0.0; 6],
             grasp: None,
             note: None,
+            open_loop_reason: None,
             features: Vec::new(),
         }
     }

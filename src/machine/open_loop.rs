@@ -24,7 +24,7 @@ impl OpenLoop {
 
     pub fn step(self, input: &FrameInput<'_>, ctx: &mut Ctx) -> (Phase, Decision) {
         let mut log = FrameLog::new(input.now_s, "open_loop");
-        log.note = Some(self.reason);
+        log.open_loop_reason = Some(self.reason);
         let (dp, dr) = pose_error(&input.base_T_ee, &self.base_T_grasp);
         if dp.norm() < ctx.cfg.open_loop_close_m && dr.norm() < ctx.cfg.open_loop_close_rad {
             ctx.log.push(log);
