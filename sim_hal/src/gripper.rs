@@ -36,8 +36,11 @@ pub enum GraspVerdict {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) enum Mode {
     Idle,
-    Moving { target_m: f64 },
-    Grasping { target_m: f64, epsilon_m: f64 },
+    Moving {
+        target_m: f64,
+    },
+    /// Closing until contact or zero; the target and tolerance are in `grasp_band`.
+    Grasping,
 }
 
 #[derive(Debug, Clone)]
@@ -45,7 +48,10 @@ pub(crate) struct GripperSim {
     pub width_m: f64,
     pub speed_m_s: f64,
     pub mode: Mode,
-    pub is_grasped: bool,
+    /// The last grasp's target width and tolerance while it stands (cleared by a move or a
+    /// failed grasp): the Franka Hand reports "grasped" while the fingers rest within the
+    /// tolerance of the target, whatever is between them.
+    pub grasp_band: Option<(f64, f64)>,
     pub stuck: bool,
     /// Set when a grasp attempt ends.
     pub verdict: Option<GraspVerdict>,
@@ -65,6 +71,18 @@ pub(crate) enum Contact {
         ee_T_obj: Isometry3<f64>,
     },
     Slipped(GraspVerdict),
+}
+
+impl GripperSim {
+    /// What the hand reports as `is_grasped`: at rest within the last grasp's tolerance of its
+    /// target width. Closing on nothing to a target of 0 counts, as on the real hand; only the
+    /// width tells such a grasp from a hold.
+    pub fn reports_grasped(&self) -> bool {
+        matches!(self.mode, Mode::Idle)
+            && self
+                .grasp_band
+                .is_some_and(|(target_m, epsilon_m)| (self.width_m - target_m).abs() <= epsilon_m)
+    }
 }
 
 /// Check fingers closing from `opening_m` to `width_m` this tick against `placed`, for the hand

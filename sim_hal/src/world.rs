@@ -220,7 +220,7 @@ impl SimWorld {
                 width_m: panda::HAND_MAX_WIDTH_M,
                 speed_m_s: cfg.gripper_speed_m_s,
                 mode: Mode::Idle,
-                is_grasped: false,
+                grasp_band: None,
                 stuck: cfg.faults.gripper_stuck,
                 verdict: None,
             },
@@ -529,7 +529,9 @@ impl SimWorld {
         let world_T_ee = panda::base_T_ee(&self.arm.q);
         let hand = &mut self.hand;
         if hand.stuck {
+            // The hand does not move: a grasp fails as the Franka Hand's does.
             hand.mode = Mode::Idle;
+            hand.grasp_band = None;
             return;
         }
         let step = hand.speed_m_s * TICK_S;
@@ -544,17 +546,13 @@ impl SimWorld {
                         [w.translation.x, w.translation.y, yaw],
                         self.cfg.table_height_m,
                     ));
-                    hand.is_grasped = false;
                 }
                 hand.width_m = approach(hand.width_m, target_m, step);
                 if hand.width_m == target_m {
                     hand.mode = Mode::Idle;
                 }
             }
-            Mode::Grasping {
-                target_m,
-                epsilon_m,
-            } => {
+            Mode::Grasping => {
                 let next = (hand.width_m - step).max(0.0);
                 let obj_T_ee = self.scene.objects[0].world_T_obj.inverse() * world_T_ee;
                 let contact = gripper::contact(
@@ -576,14 +574,12 @@ impl SimWorld {
                         hand.width_m = next;
                         if next == 0.0 {
                             hand.mode = Mode::Idle;
-                            hand.is_grasped = false;
                             hand.verdict.get_or_insert(GraspVerdict::ClosedOnNothing);
                         }
                     }
                     Contact::Held { width_m, ee_T_obj } => {
                         hand.width_m = width_m;
                         hand.mode = Mode::Idle;
-                        hand.is_grasped = (width_m - target_m).abs() <= epsilon_m;
                         hand.verdict = Some(GraspVerdict::Held);
                         self.held = Some(ee_T_obj);
                         self.resting = None;
@@ -593,7 +589,6 @@ impl SimWorld {
                         hand.verdict = Some(v);
                         hand.width_m = next;
                         hand.mode = Mode::Moving { target_m: 0.0 };
-                        hand.is_grasped = false;
                         self.knocked = true;
                     }
                 }
@@ -618,7 +613,7 @@ impl SimWorld {
         }
         self.stats.final_joint_speed_rad_s = self.arm.dq.iter().fold(0.0, |m, v| m.max(v.abs()));
         if self.held.is_none()
-            && !matches!(self.hand.mode, Mode::Grasping { .. })
+            && !matches!(self.hand.mode, Mode::Grasping)
             && gripper::finger_inside(&world_T_ee, self.hand.width_m, &self.scene.objects[0])
         {
             self.stats.finger_collisions += 1;
@@ -929,6 +924,7 @@ impl Gripper for SimWorld {
     fn move_to(&mut self, width_m: f64, _speed_m_s: f64) -> Result<(), HalError> {
         check_width(width_m)?;
         self.hand.mode = Mode::Moving { target_m: width_m };
+        self.hand.grasp_band = None;
         Ok(())
     }
 
@@ -947,10 +943,8 @@ impl Gripper for SimWorld {
             });
         }
         self.stats.grasp_commands += 1;
-        self.hand.mode = Mode::Grasping {
-            target_m: width_m,
-            epsilon_m,
-        };
+        self.hand.mode = Mode::Grasping;
+        self.hand.grasp_band = Some((width_m, epsilon_m));
         self.hand.verdict = None;
         Ok(())
     }
@@ -960,7 +954,7 @@ impl Gripper for SimWorld {
             width_m: self.hand.width_m,
             max_width_m: panda::HAND_MAX_WIDTH_M,
             is_moving: !matches!(self.hand.mode, Mode::Idle),
-            is_grasped: self.hand.is_grasped && self.held.is_some(),
+            is_grasped: self.hand.reports_grasped(),
         }
     }
 }

@@ -436,3 +436,35 @@ fn chessboard_layout_is_configurable() {
     let err = SimWorld::new(cfg).err().expect("a 20 m square is refused");
     assert!(err.contains("metres"), "{err}");
 }
+
+/// The hand reports what the Franka Hand reports, not the simulator's truth: "grasped" once the
+/// fingers rest within the tolerance of the target, so closing on nothing to 0 with ε = 8 cm
+/// reads as grasped at width 0 (only the width tells it from a hold), and a hold reads as
+/// grasped at the object's width. A new move clears it.
+#[test]
+fn hand_reports_grasped_by_its_width_band_not_by_the_truth() {
+    let close_at = |height: f64| {
+        let mut w = SimWorld::new(config("tea_box", 1)).unwrap();
+        w.set_object_pose(0.45, 0.0, 0.2);
+        let tcp = w.object_pose() * Point3::new(0.0, 0.0, height);
+        place_hand(&mut w, tcp, 0.2 + std::f64::consts::FRAC_PI_2);
+        w.grasp(0.0, 0.1, 20.0, 0.08).unwrap();
+        for _ in 0..2000 {
+            w.tick().unwrap();
+            if !Gripper::state(&w).is_moving {
+                break;
+            }
+        }
+        w
+    };
+    let mut over = close_at(0.10);
+    let g = Gripper::state(&over);
+    assert_eq!(over.grasp_verdict(), Some(GraspVerdict::ClosedOnNothing));
+    assert!(g.is_grasped && g.width_m == 0.0, "{g:?}");
+    over.move_to(0.08, 0.1).unwrap();
+    assert!(!Gripper::state(&over).is_grasped);
+    let held = close_at(0.04);
+    let g = Gripper::state(&held);
+    assert_eq!(held.grasp_verdict(), Some(GraspVerdict::Held));
+    assert!(g.is_grasped && (g.width_m - 0.065).abs() < 1e-6, "{g:?}");
+}
