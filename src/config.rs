@@ -94,6 +94,9 @@ pub struct ControllerConfig {
     /// Height of the table top in the base frame (m): the mask of the object's features and the
     /// floor the TCP may not cross (plus the workspace margin).
     pub table_height_m: f64,
+    /// The approach's first frame with a table in view must see it within this of
+    /// `table_height_m` (m), else it aborts before moving.
+    pub table_height_tolerance_m: f64,
     /// IBVS gain λ_i (1/s).
     pub ibvs_gain_per_s: f64,
     /// Depth Z in the interaction matrix. Default: odometry. With the paper's fixed 5 cm the
@@ -168,6 +171,7 @@ impl Default for ControllerConfig {
             feature_range_m: 0.32,
             grasp_depth_below_surface_m: 0.018,
             table_height_m: 0.0,
+            table_height_tolerance_m: 0.02,
             ibvs_gain_per_s: 8.0,
             ibvs_depth: IbvsDepth::Odometry,
             min_features: 4,
@@ -237,6 +241,7 @@ impl ControllerConfig {
             ("max_jaw_rate_rad_s", self.max_jaw_rate_rad_s),
             ("descent_speed_m_s", self.descent_speed_m_s),
             ("descent_gate_px", self.descent_gate_px),
+            ("table_height_tolerance_m", self.table_height_tolerance_m),
         ];
         for (name, v) in positive {
             if !(v.is_finite() && v > 0.0) {

@@ -249,6 +249,10 @@ fn abort_reason_name(r: &AbortReason) -> String {
         AbortReason::Timeout => "timeout".into(),
         AbortReason::ArmFault(f) => format!("arm_fault ({f})"),
         AbortReason::CameraLost => "camera_lost".into(),
+        AbortReason::TableHeightMismatch {
+            configured_mm,
+            seen_mm,
+        } => format!("table_height_mismatch (configured {configured_mm} mm, seen {seen_mm} mm)"),
     }
 }
 

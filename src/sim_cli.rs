@@ -176,7 +176,6 @@ pub fn run_sim_trial(
     observer: Option<crate::trial::FrameObserver<'_>>,
 ) -> Result<(SimTrialReport, Ctx), String> {
     cfg.controller = controller;
-    cfg.table_height_m = sim.table_height_m;
     cfg.validate()?;
     let (object, seed, speed) = (sim.object.clone(), sim.seed, sim.motion.max_speed_m_s);
     let mut world = SimWorld::new(sim)?;

@@ -128,3 +128,50 @@ fn centring_is_no_open_loop_reason_and_no_grasp_frames_log_their_twist() {
         no_grasp.iter().map(|l| l.base_twist).collect::<Vec<_>>()
     );
 }
+
+/// The controller is told the table height, never handed the simulator's: with the table 5 cm
+/// higher than configured it aborts on the first frame without moving, and told the right
+/// height (and the floor above it) it grasps.
+#[test]
+fn a_wrong_table_height_aborts_before_moving_and_the_right_one_grasps() {
+    use vsgrasp::machine::AbortReason;
+    let run = |cfg: ControllerConfig| {
+        let mut sim = sim_config("tea_box", 3, 0.0);
+        sim.table_height_m = 0.05;
+        run_sim_trial(
+            sim,
+            cfg,
+            ControllerKind::Switching,
+            1.0 / 30.0,
+            SynthesizerArgs::antipodal()
+                .build(&ControllerConfig::default())
+                .unwrap(),
+            None,
+            None,
+        )
+        .unwrap()
+        .0
+    };
+    let wrong = run(ControllerConfig::default());
+    assert_eq!(
+        wrong.summary.outcome,
+        Outcome::Aborted(AbortReason::TableHeightMismatch {
+            configured_mm: 0,
+            seen_mm: 50
+        })
+    );
+    assert!(wrong.summary.max_ee_speed_m_s < 1e-9, "{:?}", wrong.summary);
+    let mut told = ControllerConfig {
+        table_height_m: 0.05,
+        ..ControllerConfig::default()
+    };
+    told.shaper.workspace.floor_z_m += 0.05;
+    let right = run(told);
+    assert_eq!(
+        right.summary.outcome,
+        Outcome::Grasped,
+        "{:?}",
+        right.summary
+    );
+    assert!(right.truth_held);
+}

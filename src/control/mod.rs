@@ -5,6 +5,7 @@ pub mod depth_validity;
 pub mod goal_prediction;
 pub mod ibvs;
 pub mod pbvs;
+pub mod table_height;
 pub mod vertical_depth;
 
 pub use goal_prediction::{

@@ -69,7 +69,6 @@ enum State {
 struct BlobServo<'a> {
     cfg: &'a ControllerConfig,
     ee_T_cam: Isometry3<f64>,
-    table_height_m: f64,
     reference_height_m: f64,
     end_s: f64,
     state: State,
@@ -155,7 +154,7 @@ fn reference_pose(
 impl BlobServo<'_> {
     fn detect(&self, input: &FrameInput<'_>) -> Vec<Blob> {
         let base_T_cam = input.base_T_cam(&self.ee_T_cam);
-        let (n, d) = table_in_camera(&base_T_cam, self.table_height_m);
+        let (n, d) = table_in_camera(&base_T_cam, self.cfg.table_height_m);
         match detect_blobs(&input.frame.color, &self.blobs) {
             Ok((b, _)) => b
                 .into_iter()
@@ -361,7 +360,6 @@ pub fn run_trial(
     let mut ctl = BlobServo {
         cfg,
         ee_T_cam: world.ee_T_cam(),
-        table_height_m: world.config().table_height_m,
         reference_height_m,
         end_s: world.time_s() + duration_s,
         state: State::Acquire,

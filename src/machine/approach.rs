@@ -10,6 +10,7 @@ use crate::config::ControllerKind;
 use crate::control::depth_validity::{depth_validity, DepthValidity};
 use crate::control::goal_footprint;
 use crate::control::pbvs::{desired_camera_pose, grasp_pose, pbvs_camera_velocity};
+use crate::control::table_height::estimate_table_height_m;
 use crate::control::vertical_depth::{depth_along_normal, point_from_normal_depth};
 use crate::grasp::{Focus, Grasp, GraspTracker, TrackerConfig};
 use crate::perception::features::{extract_features, ExtractionInput, MaskRule, Theta};
@@ -65,6 +66,8 @@ pub struct Approach {
     jaw_doubled: Option<(nalgebra::Vector2<f64>, f64)>,
     /// Quality of the grasp being approached (fades while a jump is refused).
     grasp_quality: f64,
+    /// Whether the configured table height has been checked against the depth image.
+    table_checked: bool,
 }
 
 impl Approach {
@@ -80,6 +83,7 @@ impl Approach {
             jaw_vote: JawVote::new(JAW_VOTE_DECAY),
             jaw_doubled: None,
             grasp_quality: 0.0,
+            table_checked: false,
         }
     }
 
@@ -88,6 +92,12 @@ impl Approach {
         let frame = input.frame;
         if frame.validate().is_err() {
             return self.no_grasp(log, input, ctx);
+        }
+        if !self.table_checked {
+            if let Some(abort) = self.check_table(input, ctx) {
+                ctx.log.push(log);
+                return (Phase::Done(abort), Decision::stop());
+            }
         }
         let intr = frame.intrinsics;
         // Depth at the previous grasp first: once it is invalid the synthesiser's output is
@@ -360,6 +370,27 @@ impl Approach {
                 Decision::stop(),
             ),
         }
+    }
+
+    /// On the first frame where the table dominates the view, the configured table height
+    /// against the one seen ([`estimate_table_height_m`]): the aborted outcome when they differ
+    /// by more than `table_height_tolerance_m`.
+    fn check_table(&mut self, input: &FrameInput<'_>, ctx: &Ctx) -> Option<Outcome> {
+        let frame = input.frame;
+        let base_T_cam = input.base_T_cam(&ctx.ee_T_cam);
+        let seen_m = estimate_table_height_m(&frame.depth, &frame.intrinsics, &base_T_cam)?;
+        self.table_checked = true;
+        let configured_m = ctx.cfg.table_height_m;
+        ((seen_m - configured_m).abs() > ctx.cfg.table_height_tolerance_m).then(|| {
+            tracing::error!(
+                "the table is seen at {seen_m:.3} m but table_height_m is {configured_m:.3} m: \
+                 set table_height_m to the table's height in the base frame"
+            );
+            Outcome::Aborted(AbortReason::TableHeightMismatch {
+                configured_mm: (configured_m * 1e3).round() as i64,
+                seen_mm: (seen_m * 1e3).round() as i64,
+            })
+        })
     }
 
     /// No usable grasp this frame: `log` is completed with the twist commanded and pushed.

@@ -61,6 +61,9 @@ pub enum AbortReason {
     ArmFault(String),
     /// The camera stopped delivering frames.
     CameraLost,
+    /// The table in the depth image is not at the configured `table_height_m` (millimetres in
+    /// the base frame): the floor the TCP keeps above would be wrong, so nothing moves.
+    TableHeightMismatch { configured_mm: i64, seen_mm: i64 },
 }
 
 /// Everything a state may use besides its own data: configuration, calibration, the grasp

@@ -1,0 +1,136 @@
+//! The table's height as the camera sees it, to check the height the user configured.
+//!
+//! The controller is told the table height (`table_height_m`): it sets the floor the TCP may not
+//! cross and which features count as on the object. A wrong value is dangerous (the floor sits in
+//! or under the table) and nothing else would notice, so the approach's first frames compare it
+//! with the table in the depth image: the most common height of the points seen, the table being
+//! the largest surface in view at the start.
+
+use hal::{DepthImage, Intrinsics};
+use nalgebra::{Isometry3, Point3};
+
+/// Height bins of the histogram (m).
+const BIN_M: f64 = 0.002;
+/// Every `STEP`-th pixel in each direction is enough for a mode over ~19 000 points.
+const STEP: usize = 4;
+/// The mode must hold at least this share of the sampled valid pixels to be called the table.
+const MIN_SHARE: f64 = 0.2;
+
+/// The base-frame height of the dominant horizontal surface in `depth` seen from `base_T_cam`:
+/// the mode of the points' heights in 2 mm bins, refined to the mean height inside its bin and
+/// the two beside it. `None` if under a fifth of the valid points share it (no surface dominates,
+/// e.g. the view is filled by the object or the depth is mostly invalid).
+pub fn estimate_table_height_m(
+    depth: &DepthImage,
+    intrinsics: &Intrinsics,
+    base_T_cam: &Isometry3<f64>,
+) -> Option<f64> {
+    let w = depth.width as usize;
+    let heights: Vec<f64> = (0..depth.height as usize)
+        .step_by(STEP)
+        .flat_map(|v| (0..w).step_by(STEP).map(move |u| (u, v)))
+        .filter_map(|(u, v)| {
+            let z = depth.data_m[v * w + u];
+            (z.is_finite() && z > 0.0).then(|| {
+                let ray = intrinsics.pixel_ray(u as f64, v as f64);
+                (base_T_cam * Point3::from(ray * z as f64)).z
+            })
+        })
+        .collect();
+    let lo = heights.iter().copied().reduce(f64::min)?;
+    let bin = |h: f64| ((h - lo) / BIN_M) as usize;
+    let mut counts = vec![0usize; bin(heights.iter().copied().reduce(f64::max)?) + 1];
+    for &h in &heights {
+        counts[bin(h)] += 1;
+    }
+    let (mode, _) = counts
+        .iter()
+        .enumerate()
+        .max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(&a.0)))?;
+    let near: Vec<f64> = heights
+        .iter()
+        .copied()
+        .filter(|&h| bin(h).abs_diff(mode) <= 1)
+        .collect();
+    (near.len() as f64 >= MIN_SHARE * heights.len() as f64)
+        .then(|| near.iter().sum::<f64>() / near.len() as f64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Translation3, UnitQuaternion};
+
+    fn intrinsics() -> Intrinsics {
+        Intrinsics {
+            width_px: 640,
+            height_px: 480,
+            fx_px: 615.0,
+            fy_px: 615.0,
+            cx_px: 319.5,
+            cy_px: 239.5,
+        }
+    }
+
+    /// A camera at height `cam_z_m` looking down, tilted 15° about its x axis, over a table at
+    /// `table_m` with a 10 cm box of height 7 cm under the image centre. Depth by ray casting.
+    fn scene(cam_z_m: f64, table_m: f64) -> (DepthImage, Isometry3<f64>) {
+        let k = intrinsics();
+        let base_T_cam = Isometry3::from_parts(
+            Translation3::new(0.4, 0.0, cam_z_m),
+            UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0)
+                * UnitQuaternion::from_euler_angles(0.26, 0.0, 0.0),
+        );
+        let centre = {
+            let ray = base_T_cam.rotation * k.pixel_ray(k.cx_px, k.cy_px);
+            let t = (table_m - cam_z_m) / ray.z;
+            base_T_cam.translation.vector + ray * t
+        };
+        let mut depth = DepthImage::new(k.width_px, k.height_px);
+        for v in 0..k.height_px as usize {
+            for u in 0..k.width_px as usize {
+                let cam_ray = k.pixel_ray(u as f64, v as f64);
+                let ray = base_T_cam.rotation * cam_ray;
+                let mut t = (table_m - cam_z_m) / ray.z;
+                let top_t = (table_m + 0.07 - cam_z_m) / ray.z;
+                let top = base_T_cam.translation.vector + ray * top_t;
+                if (top.x - centre.x).abs() < 0.05 && (top.y - centre.y).abs() < 0.05 {
+                    t = top_t;
+                }
+                // Depth is the camera-frame z of the point hit.
+                depth.data_m[v * k.width_px as usize + u] = (cam_ray.z * t) as f32;
+            }
+        }
+        (depth, base_T_cam)
+    }
+
+    #[test]
+    fn finds_the_table_under_a_box_from_a_tilted_camera() {
+        let k = intrinsics();
+        for table_m in [0.0, 0.05, -0.12] {
+            let (depth, base_T_cam) = scene(table_m + 0.4, table_m);
+            let h = estimate_table_height_m(&depth, &k, &base_T_cam).unwrap();
+            assert!(
+                (h - table_m).abs() < 0.001,
+                "table at {table_m} m seen at {h} m"
+            );
+        }
+    }
+
+    #[test]
+    fn refuses_when_no_surface_dominates() {
+        let k = intrinsics();
+        let (mut depth, base_T_cam) = scene(0.4, 0.0);
+        // Depth valid only on a few scattered pixels at random-looking ranges.
+        for (i, d) in depth.data_m.iter_mut().enumerate() {
+            *d = if i % 97 == 0 {
+                0.2 + (i % 1013) as f32 * 3e-4
+            } else {
+                f32::NAN
+            };
+        }
+        assert_eq!(estimate_table_height_m(&depth, &k, &base_T_cam), None);
+        let empty = DepthImage::new(k.width_px, k.height_px);
+        assert_eq!(estimate_table_height_m(&empty, &k, &base_T_cam), None);
+    }
+}
