@@ -64,6 +64,10 @@ pub struct ControllerConfig {
     /// Give the synthesiser depth measured along the table normal (as if the camera looked
     /// straight down, GG-CNN's assumption) rather than along the tilted optical axis.
     pub synthesizer_depth_along_normal: bool,
+    /// Turn the synthesiser's window against the wrist's yaw, so that it keeps its orientation
+    /// on the table (GG-CNN's answer on a square top follows the window's axes; with the window
+    /// fixed to the image it turned with the wrist).
+    pub synthesizer_window_fixed_on_table: bool,
     /// Smoothing of the grasp's jaw direction across frames (weight of the new one).
     pub jaw_smoothing: f64,
     /// Fastest the approached jaw direction may turn (rad/s), a bound on how fast a pushed
@@ -158,6 +162,7 @@ impl Default for ControllerConfig {
             controller: ControllerKind::Switching,
             pbvs_gains: PbvsGains::default(),
             synthesizer_depth_along_normal: true,
+            synthesizer_window_fixed_on_table: true,
             jaw_smoothing: 0.3,
             max_jaw_rate_rad_s: 0.4,
             grasp_smoothing: 0.5,

@@ -63,6 +63,7 @@ pub fn run(args: &SimViewArgs) -> Result<(), String> {
         synth.focus(&Focus {
             image_px: k.project(&top),
             range_m: Some(top.z),
+            ..Focus::default()
         });
         let (maps, grasp) = synth.synthesize(&normal, &k).map_err(|e| e.to_string())?;
         let path = args.out.join(format!("{}_maps.png", args.object));

@@ -4,8 +4,8 @@
 //! eight household objects at 5 cm/s, seed 201, 33 ms latency, `ideal` world; success by the
 //! simulator's truth. It is a CI set, neither a tuning nor a report seed of the README's tables.
 //! The floor is what the controller grasped on it when the test was written (6/8: the soup can
-//! closed on nothing, the cube off-centre); the broken state this guards against grasped 2 of
-//! 16.
+//! closed on nothing, the cube off-centre); with the window fixed on the table it grasps 7/8
+//! (the soup can missed). The broken state this guards against grasped 2 of 16.
 
 use vsgrasp::batch::{run_batch, TrialSpec};
 use vsgrasp::config::{ControllerConfig, ControllerKind};

@@ -133,6 +133,7 @@ fn ggcnn_grasps_boxes_across_their_short_side_at_the_approach_scale() {
                 syn.focus(&Focus {
                     image_px: k.project(&cam_top),
                     range_m: Some(cam_top.z),
+                    ..Focus::default()
                 });
                 let (_, g) = syn.synthesize(&depth, &k).unwrap();
                 let cam_p = point_from_normal_depth(&g.cam_P_s, &cam_down).unwrap();

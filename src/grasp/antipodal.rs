@@ -859,6 +859,7 @@ mod tests {
         syn.focus(&crate::grasp::Focus {
             image_px: Some(nalgebra::Point2::new(47.0, 240.0)),
             range_m: None,
+            ..crate::grasp::Focus::default()
         });
         let (maps, g) = syn.synthesize(&depth, &k).unwrap();
         assert_eq!(maps.crop.x0_px, 0);

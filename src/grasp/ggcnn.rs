@@ -741,7 +741,7 @@ impl GraspSynthesizer for GgCnnSynthesizer {
         let mut best: Option<(GraspMaps, Option<f32>)> = None;
         for rotation_rad in self.crop.rotations_rad() {
             let w = ViewWindow {
-                rotation_rad,
+                rotation_rad: rotation_rad + self.focus.window_rotation_rad,
                 ..window
             };
             let maps =
@@ -1343,6 +1343,7 @@ mod tests {
             syn.focus(&Focus {
                 image_px: Some(Point2::new(319.5, 239.5)),
                 range_m: Some(0.45),
+                ..Focus::default()
             });
             assert_eq!(syn.crop.rotations_rad().len(), 2);
             let maps = syn.grasp_maps(&depth, &k).unwrap();

@@ -227,6 +227,10 @@ pub struct Focus {
     pub image_px: Option<Point2<f64>>,
     /// Its depth along the optical axis (m).
     pub range_m: Option<f64>,
+    /// Turn of the working window from the image's axes, counter-clockwise as displayed (rad):
+    /// the controller turns it against the wrist's yaw so that the window keeps its orientation
+    /// on the table while the camera turns (see `GgCnnCrop`).
+    pub window_rotation_rad: f64,
 }
 
 /// Something that turns one depth frame into grasp maps and the best grasp in it.

@@ -68,6 +68,9 @@ pub struct Approach {
     grasp_quality: f64,
     /// Whether the configured table height has been checked against the depth image.
     table_checked: bool,
+    /// [`image_yaw_of_base_x`] on the first frame: the synthesiser's window keeps the
+    /// orientation on the table it had then.
+    start_image_yaw_rad: Option<f64>,
 }
 
 impl Approach {
@@ -84,6 +87,7 @@ impl Approach {
             jaw_doubled: None,
             grasp_quality: 0.0,
             table_checked: false,
+            start_image_yaw_rad: None,
         }
     }
 
@@ -119,9 +123,16 @@ impl Approach {
         } else {
             &frame.depth
         };
+        let image_yaw_rad = image_yaw_of_base_x(&base_T_cam);
+        let start_yaw_rad = *self.start_image_yaw_rad.get_or_insert(image_yaw_rad);
         ctx.synthesizer.focus(&Focus {
             image_px: self.last_grasp.as_ref().map(|(_, _, uv)| *uv),
             range_m: Some(self.range_m).filter(|r| r.is_finite()),
+            window_rotation_rad: if ctx.cfg.synthesizer_window_fixed_on_table {
+                image_yaw_rad - start_yaw_rad
+            } else {
+                0.0
+            },
         });
         // The authors switch from the global maximum to tracking by the gripper's height.
         let tcp_height_m = input.base_T_ee.translation.z - ctx.cfg.table_height_m;
@@ -420,6 +431,16 @@ impl Approach {
     }
 }
 
+/// The image angle of the base frame's x axis (counter-clockwise as displayed, rad): it changes
+/// by the wrist's yaw. GG-CNN is not rotation equivariant, and on a square top its jaw angle
+/// follows the window's axes; a window fixed to the image turns with the wrist, and so did the
+/// grasp the wrist was turning towards, with nothing to stop it. Turning the window by this
+/// angle since the first frame keeps its orientation on the table.
+fn image_yaw_of_base_x(base_T_cam: &Isometry3<f64>) -> f64 {
+    let cam_x = base_T_cam.rotation.inverse() * Vector3::x();
+    (-cam_x.y).atan2(cam_x.x)
+}
+
 /// The above-table pixels seen in this frame: their centroid (base frame) and whether they
 /// reach the image border (the object is partly out of view).
 struct ObjectView {
@@ -528,6 +549,59 @@ mod tests {
 
     fn angle_mod_pi(v: &Vector3<f64>) -> f64 {
         v.y.atan2(v.x).rem_euclid(std::f64::consts::PI)
+    }
+
+    /// The window's axis, turned by `image_yaw_of_base_x`, is the image of the base x axis:
+    /// checked against projecting a point and the point 1 cm along base x, for a camera looking
+    /// straight down and one tilted 15° as on the wrist, at several wrist yaws. So the window
+    /// keeps its orientation on the table however the wrist turns.
+    #[test]
+    fn window_turn_follows_the_base_x_axis_in_the_image() {
+        use nalgebra::{Point3, Translation3, UnitQuaternion};
+        let intr = Intrinsics {
+            width_px: 640,
+            height_px: 480,
+            fx_px: 615.0,
+            fy_px: 615.0,
+            cx_px: 319.5,
+            cy_px: 239.5,
+        };
+        for tilt_rad in [0.0, 0.26] {
+            for yaw_rad in [-2.0f64, -0.5, 0.0, 0.4, 1.3, 3.0] {
+                let base_T_cam = Isometry3::from_parts(
+                    Translation3::new(0.45, 0.0, 0.4),
+                    UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw_rad)
+                        * UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0)
+                        * UnitQuaternion::from_euler_angles(tilt_rad, 0.0, 0.0),
+                );
+                let cam_T_base = base_T_cam.inverse();
+                let p = Point3::new(0.45, 0.0, 0.0);
+                let uv0 = intr.project(&(cam_T_base * p)).unwrap();
+                let uv1 = intr
+                    .project(&(cam_T_base * (p + Vector3::x() * 0.01)))
+                    .unwrap();
+                let projected = (-(uv1.y - uv0.y)).atan2(uv1.x - uv0.x);
+                let a = image_yaw_of_base_x(&base_T_cam);
+                let diff = (a - projected + std::f64::consts::PI)
+                    .rem_euclid(2.0 * std::f64::consts::PI)
+                    - std::f64::consts::PI;
+                // Straight down: exact; tilted: perspective bends it a little off the centre.
+                let tol = if tilt_rad == 0.0 { 1e-9 } else { 0.1 };
+                assert!(
+                    diff.abs() < tol,
+                    "tilt {tilt_rad} yaw {yaw_rad}: {a} vs {projected}"
+                );
+            }
+            // A wrist yaw of δ turns the window by δ (the sign depends on the view, the size not).
+            let at = |yaw: f64| {
+                image_yaw_of_base_x(&Isometry3::from_parts(
+                    Translation3::new(0.45, 0.0, 0.4),
+                    UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw)
+                        * UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0),
+                ))
+            };
+            assert!(((at(0.3) - at(0.0)).abs() - 0.3).abs() < 1e-9);
+        }
     }
 
     #[test]
