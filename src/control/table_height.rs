@@ -61,21 +61,10 @@ mod tests {
     use super::*;
     use nalgebra::{Translation3, UnitQuaternion};
 
-    fn intrinsics() -> Intrinsics {
-        Intrinsics {
-            width_px: 640,
-            height_px: 480,
-            fx_px: 615.0,
-            fy_px: 615.0,
-            cx_px: 319.5,
-            cy_px: 239.5,
-        }
-    }
-
     /// A camera at height `cam_z_m` looking down, tilted 15° about its x axis, over a table at
     /// `table_m` with a 10 cm box of height 7 cm under the image centre. Depth by ray casting.
     fn scene(cam_z_m: f64, table_m: f64) -> (DepthImage, Isometry3<f64>) {
-        let k = intrinsics();
+        let k = Intrinsics::d415_640x480();
         let base_T_cam = Isometry3::from_parts(
             Translation3::new(0.4, 0.0, cam_z_m),
             UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0)
@@ -106,7 +95,7 @@ mod tests {
 
     #[test]
     fn finds_the_table_under_a_box_from_a_tilted_camera() {
-        let k = intrinsics();
+        let k = Intrinsics::d415_640x480();
         for table_m in [0.0, 0.05, -0.12] {
             let (depth, base_T_cam) = scene(table_m + 0.4, table_m);
             let h = estimate_table_height_m(&depth, &k, &base_T_cam).unwrap();
@@ -119,7 +108,7 @@ mod tests {
 
     #[test]
     fn refuses_when_no_surface_dominates() {
-        let k = intrinsics();
+        let k = Intrinsics::d415_640x480();
         let (mut depth, base_T_cam) = scene(0.4, 0.0);
         // Depth valid only on a few scattered pixels at random-looking ranges.
         for (i, d) in depth.data_m.iter_mut().enumerate() {

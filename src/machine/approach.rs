@@ -558,14 +558,7 @@ mod tests {
     #[test]
     fn window_turn_follows_the_base_x_axis_in_the_image() {
         use nalgebra::{Point3, Translation3, UnitQuaternion};
-        let intr = Intrinsics {
-            width_px: 640,
-            height_px: 480,
-            fx_px: 615.0,
-            fy_px: 615.0,
-            cx_px: 319.5,
-            cy_px: 239.5,
-        };
+        let intr = Intrinsics::d415_640x480();
         for tilt_rad in [0.0, 0.26] {
             for yaw_rad in [-2.0f64, -0.5, 0.0, 0.4, 1.3, 3.0] {
                 let base_T_cam = Isometry3::from_parts(
