@@ -165,6 +165,18 @@ pub fn sim_config(object: &str, seed: u64, speed_m_s: f64) -> SimConfig {
     cfg
 }
 
+/// The `ee_T_cam` of a hand-eye calibration file (from `vsgrasp calibrate`), checked against
+/// the camera it is to be used with.
+pub fn calibrated_ee_T_cam(
+    path: &std::path::Path,
+    intrinsics: &hal::Intrinsics,
+) -> Result<nalgebra::Isometry3<f64>, String> {
+    let cal = calibration::CalibrationFile::load(path).map_err(|e| e.to_string())?;
+    cal.check_camera(intrinsics, path)
+        .map_err(|e| e.to_string())?;
+    Ok(cal.ee_T_cam)
+}
+
 /// Run one trial and report it.
 pub fn run_sim_trial(
     sim: SimConfig,
@@ -229,15 +241,11 @@ pub fn run(args: &SimArgs) -> Result<(), String> {
     };
     let synth = args.synthesizer.build(&cfg)?;
     let sim = sim_config(&args.object, args.seed, args.speed);
-    let ee_T_cam = match &args.calibration {
-        Some(p) => {
-            let cal = calibration::CalibrationFile::load(p).map_err(|e| e.to_string())?;
-            cal.check_camera(&sim.intrinsics, p)
-                .map_err(|e| e.to_string())?;
-            Some(cal.ee_T_cam)
-        }
-        None => None,
-    };
+    let ee_T_cam = args
+        .calibration
+        .as_deref()
+        .map(|p| calibrated_ee_T_cam(p, &sim.intrinsics))
+        .transpose()?;
     let mut strip = args
         .out
         .as_ref()

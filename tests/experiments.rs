@@ -150,6 +150,7 @@ fn experiment_commands_refuse_bad_values() {
         &["experiment2", "--jobs", "0"],
         &["sweep", "--speeds", "0.05,nan"],
         &["experiment1", "--duration-s", "0"],
+        &["experiment2", "--calibration", "/nonexistent/calib.toml"],
     ] {
         let out = Command::new(env!("CARGO_BIN_EXE_vsgrasp"))
             .args(args)
@@ -160,6 +161,51 @@ fn experiment_commands_refuse_bad_values() {
         assert!(err.contains("error"), "{args:?}: {err}");
         assert!(!err.contains("panicked"), "{args:?}: {err}");
     }
+}
+
+/// Experiments run on a hand-eye calibration instead of the true mount when given one, and the
+/// report says which mount the controller used and how far it is from the truth.
+#[test]
+fn experiment2_uses_a_simulated_calibration_and_reports_its_error() {
+    let dir = scratch("experiment2_calibrated");
+    std::fs::create_dir_all(&dir).unwrap();
+    let calib = dir.join("calib.toml");
+    let calib = calib.to_str().expect("utf-8 path");
+    vsgrasp(&["calibrate", "--sim", "--seed", "11", "--out", calib]);
+    let out = vsgrasp(&[
+        "experiment2",
+        "--trials-per-object",
+        "1",
+        "--objects",
+        "tea_box",
+        "--controllers",
+        "switching",
+        "--static-controllers",
+        "--synthesizer",
+        "antipodal",
+        "--seed",
+        "3",
+        "--calibration",
+        calib,
+        "--out",
+        dir.to_str().expect("utf-8 path"),
+    ]);
+    let md = String::from_utf8_lossy(&out.stdout);
+    let line = md
+        .lines()
+        .find(|l| l.contains("hand-eye: `"))
+        .unwrap_or_else(|| panic!("no hand-eye line in:\n{md}"));
+    // calibrate --sim seed 11 is ~0.13 mm and ~0.02° off the true mount.
+    let mm: f64 = line
+        .split("`, ")
+        .nth(1)
+        .and_then(|r| r.split(" mm").next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no error in {line}"));
+    assert!(mm > 0.0 && mm < 1.0, "{line}");
+    let json: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("table1.json")).unwrap()).unwrap();
+    assert_eq!(json["trials"][0]["outcome"]["outcome"], "grasped", "{json:#}");
 }
 
 #[test]

@@ -347,6 +347,7 @@ pub struct Experiment1Trial {
 /// Run one trial of the blob target at `speed_m_s` (0 = static).
 pub fn run_trial(
     cfg: &ControllerConfig,
+    ee_T_cam: Option<Isometry3<f64>>,
     latency_s: f64,
     seed: u64,
     speed_m_s: f64,
@@ -359,7 +360,7 @@ pub fn run_trial(
     let mut world = SimWorld::new(sim)?;
     let mut ctl = BlobServo {
         cfg,
-        ee_T_cam: world.ee_T_cam(),
+        ee_T_cam: ee_T_cam.unwrap_or_else(|| world.ee_T_cam()),
         reference_height_m,
         end_s: world.time_s() + duration_s,
         state: State::Acquire,
@@ -424,7 +425,7 @@ pub fn run(args: &Experiment1Args) -> Result<(), String> {
     if args.trials == 0 || !(args.duration_s > 0.0 && args.duration_s <= 60.0) {
         return Err("--trials must be ≥ 1 and --duration-s in (0, 60]".into());
     }
-    let (cfg, latency_s) = args.common.resolve()?;
+    let r = args.common.resolve()?;
     let mut runs: Vec<(u64, f64)> = (0..args.trials)
         .map(|k| (args.common.seed + k, 0.0))
         .collect();
@@ -439,8 +440,9 @@ pub fn run(args: &Experiment1Args) -> Result<(), String> {
         runs.par_iter()
             .map(|(seed, v)| {
                 run_trial(
-                    &cfg,
-                    latency_s,
+                    &r.cfg,
+                    r.ee_T_cam,
+                    r.latency_s,
                     *seed,
                     *v,
                     args.duration_s,

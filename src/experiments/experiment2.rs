@@ -82,7 +82,8 @@ pub fn run(args: &Experiment2Args) -> Result<(), String> {
     if args.trials_per_object == 0 {
         return Err("--trials-per-object must be at least 1".into());
     }
-    let (cfg, latency_s) = args.common.resolve()?;
+    let r = args.common.resolve()?;
+    let latency_s = r.latency_s;
     let objects = objects(&args.objects)?;
     let c = &args.common;
     // Rows in Table 1 order: static baselines first, then the moving-object controllers.
@@ -93,14 +94,14 @@ pub fn run(args: &Experiment2Args) -> Result<(), String> {
     for (kind, speed) in &groups {
         for o in &objects {
             for k in 0..args.trials_per_object {
-                specs.push(c.spec(&cfg, latency_s, o, c.seed + k, *speed, *kind));
+                specs.push(r.spec(&c.synthesizer, latency_s, o, c.seed + k, *speed, *kind));
             }
         }
     }
     // Fig. 6: one static and one dynamic trial of the paper's controller.
     let fig_specs = [0.0, args.speed].map(|v| {
-        c.spec(
-            &cfg,
+        r.spec(
+            &c.synthesizer,
             latency_s,
             &objects[0],
             c.seed,
@@ -175,19 +176,24 @@ pub fn run(args: &Experiment2Args) -> Result<(), String> {
             markers: &markers,
         },
     )?;
-    let md = report_md(&table, &timing, args);
+    let md = report_md(
+        &table,
+        &timing,
+        args,
+        &r.hand_eye_line(args.common.calibration.as_deref()),
+    );
     write(&args.out, "table1.md", &md)?;
     println!("{md}");
     Ok(())
 }
 
-fn report_md(t: &Table1, timing: &Timing, args: &Experiment2Args) -> String {
+fn report_md(t: &Table1, timing: &Timing, args: &Experiment2Args, hand_eye: &str) -> String {
     let m = &timing.mean_trial;
     format!(
         "# Experiment 2: grasping trials (simulated Panda + D415)\n\n\
          {} objects × {} trials each (seeds {}–{}), moving objects at up to {} m/s, perception \
-         latency {} ms, grasp synthesiser: {}. Success = the object is in the hand after the \
-         lift (simulator truth).\n\n## Table 1\n\n{}\n## Failure modes\n\n{}\n\
+         latency {} ms, grasp synthesiser: {}, {}. Success = the object is in the hand after \
+         the lift (simulator truth).\n\n## Table 1\n\n{}\n## Failure modes\n\n{}\n\
          ## Figures\n\n- [fig6_feature_error.png](fig6_feature_error.png) \
          ([svg](fig6_feature_error.svg)): mean feature error vs time, one static and one \
          moving trial (paper Fig. 6); grey lines mark state changes of the moving trial.\n\n\
@@ -202,6 +208,7 @@ fn report_md(t: &Table1, timing: &Timing, args: &Experiment2Args) -> String {
         t.speed_m_s,
         t.latency_ms,
         t.synthesizer,
+        hand_eye,
         rate_table_md(&t.rows, &t.objects),
         failure_table_md(&t.rows),
         timing.trials,

@@ -33,11 +33,62 @@ pub struct CommonArgs {
     /// Controller configuration (TOML); defaults otherwise.
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Hand-eye calibration file (from `vsgrasp calibrate --sim`): every trial's controller
+    /// uses its `ee_T_cam` instead of the simulator's true mount.
+    #[arg(long)]
+    pub calibration: Option<PathBuf>,
+}
+
+/// [`CommonArgs`] checked: what every trial of a batch shares.
+#[derive(Debug, Clone)]
+pub struct Resolved {
+    pub cfg: ControllerConfig,
+    pub latency_s: f64,
+    /// The calibrated mount the controller uses; `None` = the simulator's true one.
+    pub ee_T_cam: Option<nalgebra::Isometry3<f64>>,
+}
+
+impl Resolved {
+    /// The spec of one grasp trial.
+    pub fn spec(
+        &self,
+        synthesizer: &SynthesizerArgs,
+        latency_s: f64,
+        object: &str,
+        seed: u64,
+        speed_m_s: f64,
+        controller: ControllerKind,
+    ) -> TrialSpec {
+        TrialSpec {
+            sim: sim_config(object, seed, speed_m_s),
+            controller,
+            cfg: self.cfg.clone(),
+            latency_s,
+            synthesizer: synthesizer.clone(),
+            controller_ee_T_cam: self.ee_T_cam,
+        }
+    }
+
+    /// Where the controller's `ee_T_cam` came from, for report headers: the true mount, or the
+    /// calibration with its error against the truth (which the controller never sees).
+    pub fn hand_eye_line(&self, calibration: Option<&Path>) -> String {
+        let (Some(ee_T_cam), Some(path)) = (self.ee_T_cam, calibration) else {
+            return "hand-eye: the simulator's true mount".into();
+        };
+        let truth = sim_hal::SimConfig::default().ee_T_cam.to_isometry();
+        let err = truth.inverse() * ee_T_cam;
+        format!(
+            "hand-eye: `{}`, {:.2} mm and {:.3}° from the true mount",
+            path.display(),
+            err.translation.vector.norm() * 1e3,
+            err.rotation.angle().to_degrees()
+        )
+    }
 }
 
 impl CommonArgs {
-    /// Checked values: the controller configuration and the latency in seconds.
-    pub fn resolve(&self) -> Result<(ControllerConfig, f64), String> {
+    /// Checked values: the controller configuration, the latency and the calibrated mount.
+    pub fn resolve(&self) -> Result<Resolved, String> {
         if !(self.latency_ms.is_finite() && (0.0..=500.0).contains(&self.latency_ms)) {
             return Err(format!(
                 "--latency-ms {} must be in [0, 500]",
@@ -53,27 +104,17 @@ impl CommonArgs {
         };
         // Fail before the batch starts, not once per trial.
         self.synthesizer.build(&cfg)?;
-        Ok((cfg, self.latency_ms / 1000.0))
-    }
-
-    /// The spec of one grasp trial.
-    pub fn spec(
-        &self,
-        cfg: &ControllerConfig,
-        latency_s: f64,
-        object: &str,
-        seed: u64,
-        speed_m_s: f64,
-        controller: ControllerKind,
-    ) -> TrialSpec {
-        TrialSpec {
-            sim: sim_config(object, seed, speed_m_s),
-            controller,
-            cfg: cfg.clone(),
-            latency_s,
-            synthesizer: self.synthesizer.clone(),
-            controller_ee_T_cam: None,
-        }
+        let intrinsics = sim_hal::SimConfig::default().intrinsics;
+        let ee_T_cam = self
+            .calibration
+            .as_deref()
+            .map(|p| crate::sim_cli::calibrated_ee_T_cam(p, &intrinsics))
+            .transpose()?;
+        Ok(Resolved {
+            cfg,
+            latency_s: self.latency_ms / 1000.0,
+            ee_T_cam,
+        })
     }
 }
 

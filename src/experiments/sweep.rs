@@ -50,7 +50,7 @@ pub fn run(args: &SweepArgs) -> Result<(), String> {
     for v in &args.speeds {
         super::check_speed(*v)?;
     }
-    let (cfg, _) = args.common.resolve()?;
+    let r = args.common.resolve()?;
     let latencies_ms = args
         .latencies_ms
         .clone()
@@ -70,7 +70,7 @@ pub fn run(args: &SweepArgs) -> Result<(), String> {
                 groups.push((*kind, *v, *l));
                 for o in &objects {
                     for k in 0..args.trials_per_object {
-                        specs.push(c.spec(&cfg, l / 1000.0, o, c.seed + k, *v, *kind));
+                        specs.push(r.spec(&c.synthesizer, l / 1000.0, o, c.seed + k, *v, *kind));
                     }
                 }
             }
