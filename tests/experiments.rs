@@ -205,7 +205,10 @@ fn experiment2_uses_a_simulated_calibration_and_reports_its_error() {
     assert!(mm > 0.0 && mm < 1.0, "{line}");
     let json: Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("table1.json")).unwrap()).unwrap();
-    assert_eq!(json["trials"][0]["outcome"]["outcome"], "grasped", "{json:#}");
+    assert_eq!(
+        json["trials"][0]["outcome"]["outcome"], "grasped",
+        "{json:#}"
+    );
 }
 
 #[test]

@@ -585,16 +585,16 @@ mod tests {
                     "tilt {tilt_rad} yaw {yaw_rad}: {a} vs {projected}"
                 );
             }
-            // A wrist yaw of δ turns the window by δ (the sign depends on the view, the size not).
-            let at = |yaw: f64| {
-                image_yaw_of_base_x(&Isometry3::from_parts(
-                    Translation3::new(0.45, 0.0, 0.4),
-                    UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw)
-                        * UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0),
-                ))
-            };
-            assert!(((at(0.3) - at(0.0)).abs() - 0.3).abs() < 1e-9);
         }
+        // A wrist yaw of δ turns the window by δ (the sign depends on the view, the size not).
+        let at = |yaw: f64| {
+            image_yaw_of_base_x(&Isometry3::from_parts(
+                Translation3::new(0.45, 0.0, 0.4),
+                UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw)
+                    * UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0),
+            ))
+        };
+        assert!(((at(0.3) - at(0.0)).abs() - 0.3).abs() < 1e-9);
     }
 
     #[test]
