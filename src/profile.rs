@@ -6,6 +6,11 @@ use serde::Serialize;
 use std::cell::Cell;
 use std::time::Instant;
 
+/// Milliseconds elapsed since `t` (for the per-stage timings perception reports).
+pub fn ms_since(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
 /// A part of the per-frame work.
 #[derive(Debug, Clone, Copy)]
 pub enum Section {

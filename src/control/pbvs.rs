@@ -28,14 +28,14 @@ impl Default for PbvsGains {
 }
 
 /// Pose error `e` of the end-effector towards its goal, both in the base frame: the translation
-/// and the rotation vector (axis × angle) of `base_R_goal · base_R_eeᵀ`.
+/// and the rotation vector (axis × angle) of `base_R_goal · base_R_eeᵀ` ([`hal::panda::pose_error`]
+/// split into its two halves).
 pub fn pose_error(
     base_T_ee: &Isometry3<f64>,
     base_T_goal: &Isometry3<f64>,
 ) -> (Vector3<f64>, Vector3<f64>) {
-    let dp = base_T_goal.translation.vector - base_T_ee.translation.vector;
-    let dr = (base_T_goal.rotation * base_T_ee.rotation.inverse()).scaled_axis();
-    (dp, dr)
+    let e = hal::panda::pose_error(base_T_ee, base_T_goal);
+    (e.fixed_rows::<3>(0).into(), e.fixed_rows::<3>(3).into())
 }
 
 /// Paper §III-A.2: `ν = λ_p e`, the spatial velocity in the world (base) frame of a frame at

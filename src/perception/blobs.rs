@@ -3,6 +3,7 @@
 //! moments). No descriptors: blobs are corresponded by identity, i.e. by their relative size and
 //! their shape, both invariant to the scale change between the Handover view and later views.
 
+use crate::profile::ms_since;
 use std::time::Instant;
 
 use hal::{Intrinsics, RgbImage};
@@ -126,10 +127,6 @@ pub struct BlobDiagnostics {
     pub t_components_ms: f64,
     pub t_shape_ms: f64,
     pub t_total_ms: f64,
-}
-
-fn ms_since(t: Instant) -> f64 {
-    t.elapsed().as_secs_f64() * 1e3
 }
 
 /// Threshold, connected components (8-connected), and per component centroid, area, perimeter,

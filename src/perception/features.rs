@@ -11,6 +11,7 @@
 //! Speed: detection can be restricted to a region of interest and run on a down-scaled image
 //! (a pyramid level); keypoint coordinates are always reported in full-resolution pixels.
 
+use crate::profile::ms_since;
 use std::time::Instant;
 
 use hal::{DepthImage, Intrinsics, RgbImage};
@@ -525,10 +526,6 @@ pub struct ExtractionDiagnostics {
     pub t_detect_ms: f64,
     pub t_select_ms: f64,
     pub t_total_ms: f64,
-}
-
-fn ms_since(t: Instant) -> f64 {
-    t.elapsed().as_secs_f64() * 1e3
 }
 
 /// Extracts Θ (eq. eq:features) from one image: detect on the masked (ROI, scaled) image, keep

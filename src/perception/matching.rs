@@ -10,6 +10,7 @@
 //!
 //! Each step is its own function and can be switched off in [`MatcherConfig`] for ablation.
 
+use crate::profile::ms_since;
 use std::time::Instant;
 
 use nalgebra::Matrix3;
@@ -438,10 +439,6 @@ pub fn grid_filter(
         }
     }
     best.into_iter().flatten().collect()
-}
-
-fn ms_since(t: Instant) -> f64 {
-    t.elapsed().as_secs_f64() * 1e3
 }
 
 /// The whole hierarchy: distances, nearest neighbours, then steps 1–5 as configured. An empty
