@@ -3,57 +3,48 @@
 //! The controller is told the table height (`table_height_m`): it sets the floor the TCP may not
 //! cross and which features count as on the object. A wrong value is dangerous (the floor sits in
 //! or under the table) and nothing else would notice, so the approach's first frames compare it
-//! with the table in the depth image: the most common height of the points seen, the table being
+//! with the table in the depth image: the plane most of the points seen lie on, the table being
 //! the largest surface in view at the start.
 
+use crate::grasp::antipodal::{estimate_table_plane, AntipodalConfig};
 use hal::{DepthImage, Intrinsics};
 use nalgebra::{Isometry3, Point3};
 
-/// Height bins of the histogram (m).
-const BIN_M: f64 = 0.002;
-/// Every `STEP`-th pixel in each direction is enough for a mode over ~19 000 points.
+/// Every `STEP`-th pixel in each direction is enough for a plane fit (~19 000 points).
 const STEP: usize = 4;
-/// The mode must hold at least this share of the sampled valid pixels to be called the table.
+/// The plane must hold at least this share of the sampled valid pixels to be called the table.
 const MIN_SHARE: f64 = 0.2;
 
-/// The base-frame height of the dominant horizontal surface in `depth` seen from `base_T_cam`:
-/// the mode of the points' heights in 2 mm bins, refined to the mean height inside its bin and
-/// the two beside it. `None` if under a fifth of the valid points share it (no surface dominates,
-/// e.g. the view is filled by the object or the depth is mostly invalid).
+/// The base-frame height of the dominant plane in `depth` seen from `base_T_cam`: the antipodal
+/// detector's RANSAC table fit ([`estimate_table_plane`], with its iterations and inlier
+/// tolerance), at the plane's point below the camera. `None` if under a fifth of the valid
+/// points lie on it (no surface dominates, e.g. the view is filled by the object or the depth is
+/// mostly invalid).
 pub fn estimate_table_height_m(
     depth: &DepthImage,
     intrinsics: &Intrinsics,
     base_T_cam: &Isometry3<f64>,
 ) -> Option<f64> {
     let w = depth.width as usize;
-    let heights: Vec<f64> = (0..depth.height as usize)
+    let cam_points: Vec<Point3<f64>> = (0..depth.height as usize)
         .step_by(STEP)
         .flat_map(|v| (0..w).step_by(STEP).map(move |u| (u, v)))
         .filter_map(|(u, v)| {
             let z = depth.data_m[v * w + u];
-            (z.is_finite() && z > 0.0).then(|| {
-                let ray = intrinsics.pixel_ray(u as f64, v as f64);
-                (base_T_cam * Point3::from(ray * z as f64)).z
-            })
+            (z.is_finite() && z > 0.0)
+                .then(|| Point3::from(intrinsics.pixel_ray(u as f64, v as f64) * z as f64))
         })
         .collect();
-    let lo = heights.iter().copied().reduce(f64::min)?;
-    let bin = |h: f64| ((h - lo) / BIN_M) as usize;
-    let mut counts = vec![0usize; bin(heights.iter().copied().reduce(f64::max)?) + 1];
-    for &h in &heights {
-        counts[bin(h)] += 1;
-    }
-    let (mode, _) = counts
+    let cfg = AntipodalConfig::default();
+    let plane = estimate_table_plane(&cam_points, cfg.ransac_iterations, cfg.plane_tolerance_m)?;
+    let on_plane = cam_points
         .iter()
-        .enumerate()
-        .max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(&a.0)))?;
-    let near: Vec<f64> = heights
-        .iter()
-        .copied()
-        .filter(|&h| bin(h).abs_diff(mode) <= 1)
-        .collect();
-    (near.len() as f64 >= MIN_SHARE * heights.len() as f64)
-        .then(|| near.iter().sum::<f64>() / near.len() as f64)
+        .filter(|p| plane.height_m(p).abs() <= cfg.plane_tolerance_m)
+        .count();
+    (on_plane as f64 >= MIN_SHARE * cam_points.len() as f64).then(|| {
+        let cam_below = Point3::from(-plane.cam_normal.into_inner() * plane.offset_m);
+        (base_T_cam * cam_below).z
+    })
 }
 
 #[cfg(test)]

@@ -97,8 +97,9 @@ impl Approach {
         if frame.validate().is_err() {
             return self.no_grasp(log, input, ctx);
         }
+        let base_T_cam = input.base_T_cam(&ctx.ee_T_cam);
         if !self.table_checked {
-            if let Some(abort) = self.check_table(input, ctx) {
+            if let Some(abort) = self.check_table(input, ctx, &base_T_cam) {
                 ctx.log.push(log);
                 return (Phase::Done(abort), Decision::stop());
             }
@@ -114,7 +115,6 @@ impl Approach {
                 return self.depth_lost(input, ctx);
             }
         }
-        let base_T_cam = input.base_T_cam(&ctx.ee_T_cam);
         let cam_down = base_T_cam.rotation.inverse() * Vector3::new(0.0, 0.0, -1.0);
         let normal_depth;
         let synth_depth = if ctx.cfg.synthesizer_depth_along_normal {
@@ -386,10 +386,14 @@ impl Approach {
     /// On the first frame where the table dominates the view, the configured table height
     /// against the one seen ([`estimate_table_height_m`]): the aborted outcome when they differ
     /// by more than `table_height_tolerance_m`.
-    fn check_table(&mut self, input: &FrameInput<'_>, ctx: &Ctx) -> Option<Outcome> {
+    fn check_table(
+        &mut self,
+        input: &FrameInput<'_>,
+        ctx: &Ctx,
+        base_T_cam: &Isometry3<f64>,
+    ) -> Option<Outcome> {
         let frame = input.frame;
-        let base_T_cam = input.base_T_cam(&ctx.ee_T_cam);
-        let seen_m = estimate_table_height_m(&frame.depth, &frame.intrinsics, &base_T_cam)?;
+        let seen_m = estimate_table_height_m(&frame.depth, &frame.intrinsics, base_T_cam)?;
         self.table_checked = true;
         let configured_m = ctx.cfg.table_height_m;
         ((seen_m - configured_m).abs() > ctx.cfg.table_height_tolerance_m).then(|| {
