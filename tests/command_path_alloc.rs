@@ -61,6 +61,7 @@ fn command_ticks_allocate_nothing() {
             dq_rad_s: [0.0; 7],
             base_T_ee: Isometry3::translation(0.45, 0.0, 0.3),
             fault: None,
+            commanded: None,
         };
         let mut sum = 0.0;
         COUNTING.set(true);

@@ -236,6 +236,7 @@ proptest! {
             dq_rad_s: [0.0; DOF],
             base_T_ee: panda::base_T_ee(&q),
             fault: None,
+            commanded: None,
         };
         let mut mb = Mailbox::new();
         let (mut tx, mut rx) = split(&mut mb);
@@ -264,8 +265,8 @@ proptest! {
                             let a = (dq[i] - dq_prev[i]) / dt;
                             let j = (a - ddq_prev[i]) / dt;
                             prop_assert!(dq[i].is_finite() && dq[i].abs() <= panda::DQ_MAX_RAD_S[i]);
-                            prop_assert!(a.abs() <= panda::DDQ_MAX_RAD_S2[i] * cfg.joint_limit_fraction + 1e-9);
-                            prop_assert!(j.abs() <= panda::DDDQ_MAX_RAD_S3[i] * cfg.joint_limit_fraction + 1e-6);
+                            prop_assert!(a.abs() <= panda::DDQ_STREAM_MAX_RAD_S2[i] * cfg.joint_limit_fraction + 1e-9);
+                            prop_assert!(j.abs() <= panda::DDDQ_STREAM_MAX_RAD_S3[i] * cfg.joint_limit_fraction + 1e-6);
                             ddq_prev[i] = a;
                         }
                         dq_prev = dq;

@@ -16,6 +16,19 @@ pub struct ArmState {
     pub base_T_ee: Isometry3<f64>,
     /// Set once the arm has stopped itself; cleared only by an explicit recovery.
     pub fault: Option<ArmFault>,
+    /// What the robot's joint motion generator last applied, if the backend reports it.
+    pub commanded: Option<CommandEcho>,
+}
+
+/// The robot's echo of the joint-velocity command it applied last cycle (libfranka's `dq_d`,
+/// `ddq_d`). After a lost packet this is the robot's own extrapolation, not what the client
+/// sent, and the robot differences the next command against it: a command path that steps on
+/// from its own last output instead sees `a/dt` of jerk (the
+/// `joint_motion_generator_acceleration_discontinuity` reflex).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CommandEcho {
+    pub dq_rad_s: [f64; DOF],
+    pub ddq_rad_s2: [f64; DOF],
 }
 
 /// What one command tick asks of the arm. `Copy` and fixed-size so the 1 kHz path never allocates.

@@ -23,7 +23,7 @@ pub mod panda;
 pub mod panda_backend;
 pub mod twist;
 
-pub use arm::{Arm, ArmFault, ArmState};
+pub use arm::{Arm, ArmFault, ArmState, CommandEcho};
 pub use camera::{RgbdCamera, RgbdFrame};
 pub use clock::Ticker;
 pub use error::HalError;

@@ -23,7 +23,7 @@
 //! [`PandaArm::connect`] returns the connecting thread to normal scheduling, and
 //! [`PandaArm::run_joint_velocity`] raises whichever thread calls it for the motion's length.
 
-use crate::arm::{ArmFault, ArmState, DOF};
+use crate::arm::{ArmFault, ArmState, CommandEcho, DOF};
 use crate::gripper::GripperState;
 use crate::{panda, Gripper, HalError};
 use franka::{
@@ -182,6 +182,10 @@ pub fn arm_state(s: &RobotState, fault: Option<ArmFault>) -> ArmState {
         dq_rad_s: s.dq,
         base_T_ee: panda::base_T_ee(&s.q),
         fault,
+        commanded: Some(CommandEcho {
+            dq_rad_s: s.dq_d,
+            ddq_rad_s2: s.ddq_d,
+        }),
     }
 }
 

@@ -891,6 +891,10 @@ impl Arm for SimWorld {
             dq_rad_s: self.arm.dq,
             base_T_ee: panda::base_T_ee(&q_rad),
             fault: self.arm.fault,
+            commanded: Some(hal::CommandEcho {
+                dq_rad_s: self.arm.dq,
+                ddq_rad_s2: self.arm.ddq,
+            }),
         }
     }
 

@@ -16,7 +16,9 @@ use std::time::Instant;
 /// The robot differentiates successive commands at this fixed cycle, whatever the callback's
 /// period says: after a late cycle (period 2 ms) the next command still counts as 1 ms after the
 /// last one, so shaping over the real period would look like twice the acceleration to the
-/// robot's discontinuity checks. The shaper therefore always steps one FCI cycle per command.
+/// robot's discontinuity checks. The shaper therefore always steps one FCI cycle per command,
+/// from the velocity the robot reports it applied ([`hal::CommandEcho`]): after a lost packet
+/// that is the robot's extrapolation, not the last command sent.
 const FCI_CYCLE_S: f64 = 0.001;
 
 /// The motion ends once the commands are at rest *and* the measured joint speeds are below
@@ -33,7 +35,7 @@ pub struct LoopReport {
     /// Cycles in which the watchdog found no fresh target (the arm was braking or resting).
     pub watchdog_cycles: u64,
     /// Largest commanded joint acceleration (change of the commanded velocity per FCI cycle)
-    /// as a fraction of that joint's Panda limit ([`hal::panda::DDQ_MAX_RAD_S2`]).
+    /// as a fraction of that joint's Panda limit ([`hal::panda::DDQ_STREAM_MAX_RAD_S2`]).
     pub max_acc_fraction: f64,
     /// The shaped TCP twist's linear part integrated over the robot's cycle periods (m, base
     /// frame): where the commands should have taken the TCP.
@@ -123,7 +125,7 @@ pub fn run_shaped_motion(
         for ((new, old), limit) in dq
             .iter()
             .zip(report.last_dq_rad_s.iter())
-            .zip(panda::DDQ_MAX_RAD_S2.iter())
+            .zip(panda::DDQ_STREAM_MAX_RAD_S2.iter())
         {
             let acc = (new - old).abs() / FCI_CYCLE_S;
             report.max_acc_fraction = report.max_acc_fraction.max(acc / limit);

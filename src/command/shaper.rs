@@ -168,6 +168,11 @@ impl ShaperConfig {
 /// Time constant with which the joint command follows the resolved twist (s).
 const JOINT_TRACKING_S: f64 = 0.005;
 
+/// An echo further than this from the last command (rad/s) is not the command read back
+/// through the wire's float32 (at most ~2e-7 rad/s off at the Panda's speeds) but a
+/// substitute: the robot extrapolated a lost packet.
+const ECHO_TOLERANCE_RAD_S: f64 = 1e-6;
+
 /// What the last tick did, for logs and tests.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ShaperStatus {
@@ -313,6 +318,9 @@ impl CommandShaper {
         );
         let base_twist = Twist::new(self.linear.v, self.angular.v);
         let command = if c.joint_velocity_mode {
+            if let Some(echo) = &arm.commanded {
+                self.anchor_on_echo(echo);
+            }
             let dq = self.joint_velocities(&arm.q_rad, &base_twist);
             ArmCommand::JointVelocity(self.limit_joint_rates(dq, dt_s))
         } else {
@@ -351,17 +359,38 @@ impl CommandShaper {
         limited
     }
 
+    /// Continue from what the robot applied rather than from what was sent, when the two
+    /// differ: after a lost packet the robot extrapolated (velocity += frozen acceleration ·
+    /// 1 ms) and differences the next command against that, so it must be one rate-limited
+    /// step from the extrapolation.
+    fn anchor_on_echo(&mut self, echo: &hal::CommandEcho) {
+        let differs = self
+            .dq
+            .iter()
+            .zip(echo.dq_rad_s.iter())
+            .any(|(ours, applied)| (ours - applied).abs() > ECHO_TOLERANCE_RAD_S);
+        let finite = echo
+            .dq_rad_s
+            .iter()
+            .chain(echo.ddq_rad_s2.iter())
+            .all(|v| v.is_finite());
+        if differs && finite {
+            self.dq = echo.dq_rad_s;
+            self.ddq = echo.ddq_rad_s2;
+        }
+    }
+
     /// Per-joint acceleration and jerk limits on the joint command: the acceleration may move
     /// from the last one by at most `jerk · dt`, and stays within the acceleration limit.
     fn limit_joint_rates(&mut self, dq_des: [f64; DOF], dt: f64) -> [f64; DOF] {
         let f = self.cfg.joint_limit_fraction;
         for (i, &want) in dq_des.iter().enumerate() {
-            let a_max = panda::DDQ_MAX_RAD_S2[i] * f;
-            let j_step = panda::DDDQ_MAX_RAD_S3[i] * f * dt;
+            let a_max = panda::DDQ_STREAM_MAX_RAD_S2[i] * f;
+            let j_step = panda::DDDQ_STREAM_MAX_RAD_S3[i] * f * dt;
             // Track the resolved velocity within a few ticks, braking early enough that the
             // jerk limit can bring the acceleration back to zero on arrival (no overshoot).
             let err = want - self.dq[i];
-            let brake = (2.0 * panda::DDDQ_MAX_RAD_S3[i] * f * err.abs()).sqrt();
+            let brake = (2.0 * panda::DDDQ_STREAM_MAX_RAD_S3[i] * f * err.abs()).sqrt();
             let a_des = (err / JOINT_TRACKING_S).clamp(-brake, brake);
             let a = a_des
                 .clamp(self.ddq[i] - j_step, self.ddq[i] + j_step)
@@ -407,6 +436,7 @@ mod tests {
             dq_rad_s: [0.0; DOF],
             base_T_ee: Isometry3::translation(x, y, z),
             fault: None,
+            commanded: None,
         }
     }
 
@@ -605,17 +635,79 @@ mod tests {
                     dq[i]
                 );
                 assert!(
-                    a.abs() <= panda::DDQ_MAX_RAD_S2[i] * 0.5 + 1e-9,
+                    a.abs() <= panda::DDQ_STREAM_MAX_RAD_S2[i] * 0.5 + 1e-9,
                     "joint {i} acceleration {a}"
                 );
                 assert!(
-                    j.abs() <= panda::DDDQ_MAX_RAD_S3[i] * 0.5 + 1e-6,
+                    j.abs() <= panda::DDDQ_STREAM_MAX_RAD_S3[i] * 0.5 + 1e-6,
                     "joint {i} jerk {j}"
                 );
                 ddq_prev[i] = a;
             }
             dq_prev = dq;
         }
+    }
+
+    /// A robot that loses packets: every 7th cycle it applies its own extrapolation (velocity
+    /// += frozen acceleration · 1 ms) instead of the command, and echoes that. Differenced
+    /// against what the robot applied, as the robot does, the commands stay inside the jerk
+    /// limits; stepping on from the shaper's own output would not.
+    #[test]
+    fn after_a_lost_packet_the_next_command_continues_from_the_robots_extrapolation() {
+        let run = |anchor: bool| -> f64 {
+            let mut s = CommandShaper::new(ShaperConfig::default()).unwrap();
+            let mut arm = arm_at(0.45, 0.0, 0.4);
+            let mut mb = Mailbox::new();
+            let (mut tx, mut rx) = split(&mut mb);
+            let (mut applied, mut applied_acc) = ([0.0; DOF], [0.0; DOF]);
+            let mut worst = 0.0f64;
+            for k in 0..600 {
+                let now = k as f64 * 0.001;
+                if k % 33 == 0 {
+                    let sgn = if (k / 200) % 2 == 0 { 1.0 } else { -1.0 };
+                    let tw = Twist::new(
+                        Vector3::new(0.3 * sgn, -0.2, 0.1),
+                        Vector3::new(0.0, 0.0, 1.0 * sgn),
+                    );
+                    tx.send(TimedTwist {
+                        base_twist: tw,
+                        issued_s: now,
+                    })
+                    .unwrap();
+                }
+                arm.commanded = anchor.then_some(hal::CommandEcho {
+                    dq_rad_s: applied,
+                    ddq_rad_s2: applied_acc,
+                });
+                let (cmd, _) = s.tick(now, 0.001, &arm, &mut rx);
+                let ArmCommand::JointVelocity(dq) = cmd else {
+                    panic!("joint mode")
+                };
+                let next: [f64; DOF] = if k % 7 == 3 {
+                    std::array::from_fn(|i| applied[i] + applied_acc[i] * 0.001)
+                } else {
+                    dq
+                };
+                for i in 0..DOF {
+                    let a = (next[i] - applied[i]) / 0.001;
+                    let j = (a - applied_acc[i]) / 0.001;
+                    worst = worst.max(j.abs() / panda::DDDQ_STREAM_MAX_RAD_S3[i]);
+                    applied_acc[i] = a;
+                }
+                applied = next;
+            }
+            worst
+        };
+        let anchored = run(true);
+        assert!(
+            anchored <= 0.5 + 1e-6,
+            "anchored: {anchored} of the jerk limit"
+        );
+        let unanchored = run(false);
+        assert!(
+            unanchored > 1.0,
+            "the test must provoke the reflex: {unanchored}"
+        );
     }
 
     #[test]

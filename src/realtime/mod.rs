@@ -160,6 +160,7 @@ mod tests {
             dq_rad_s: [0.0; DOF],
             base_T_ee: panda::base_T_ee(&panda::Q_READY_RAD),
             fault: None,
+            commanded: None,
         }
     }
 
