@@ -30,6 +30,11 @@ def build_model(out: Path) -> None:
     for joint in spec.joints:
         joint.armature = 0.1
         joint.damping = 1.0
+    # The robot's joint controller compensates gravity (franka-sim's own model builder sets
+    # the same): without it the velocity servo alone holds the arm, which then sags by
+    # torque / gain and lags its commands, more so the further the arm reaches out.
+    for body in spec.bodies:
+        body.gravcomp = 1.0
     spec.compile()
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_suffix(".tmp")

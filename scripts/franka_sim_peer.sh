@@ -4,14 +4,14 @@
 #   scripts/franka_sim_peer.sh test [ARGS]  setup, build the tests, then run server + tests (ARGS go
 #                                      to the test binaries, e.g. --ignored) in a private
 #                                      network namespace (loopback only), each bounded by a timeout
-# The tests: tests/panda_sim.rs (backend), tests/run_realtime.rs (the real-time runner of
-# `vsgrasp run`), tests/run_cli.rs (the command's failures; needs VSGRASP_FEATURES=hardware and
+# The tests: tests/panda_sim.rs (backend), tests/run_realtime.rs (the one runner on the Panda
+# backend: `vsgrasp run`'s grasps, and robot-side calibration), tests/run_cli.rs (the command's failures; needs VSGRASP_FEATURES=hardware and
 # librealsense, see scripts/peer_tests.sh). Needs root (or CAP_SYS_ADMIN) for `unshare -n`.
 set -euo pipefail
 ROOT="$(cd "$(dirname "$0")/.." && pwd)"
 CACHE="$ROOT/.cache/peers"
 VENV="$CACHE/franka-sim-venv"
-MODEL="$CACHE/fr3_nomesh.xml"
+MODEL="$CACHE/fr3_nomesh_gravcomp.xml"
 FRANKA_SIM_VERSION=1.1.7
 FEATURES="${VSGRASP_FEATURES:-panda}"
 TESTS=()

@@ -1,8 +1,9 @@
 //! `vsgrasp calibrate`: run the hand-eye calibration on the simulator or the robot and write the
-//! calibration file. The routine itself lives in the `calibration` crate, generic over the HAL.
+//! calibration file. The routine itself lives in the `calibration` crate, generic over the HAL
+//! (`Arm::run` for each move, `Arm::observe` while capturing at rest).
 
 use calibration::plan::PlanConfig;
-use calibration::{run_automatic, CalibrationFile, CaptureConfig, ChessboardTarget, Rig};
+use calibration::{run_automatic, CalibrationFile, CaptureConfig, ChessboardTarget};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use sim_hal::{SimConfig, SimWorld};
 use std::path::PathBuf;
@@ -57,6 +58,12 @@ pub struct CalibrateArgs {
     /// Write the file even when the pose set is poorly conditioned.
     #[arg(long)]
     pub allow_poor_conditioning: bool,
+    /// Run without realtime priority (simulators such as franka-sim only).
+    #[arg(long, requires = "robot")]
+    pub allow_non_realtime: bool,
+    /// Skip the typed confirmation before the arm moves (not on a real arm).
+    #[arg(long, requires = "robot")]
+    pub yes: bool,
 }
 
 impl CalibrateArgs {
@@ -103,14 +110,8 @@ impl CalibrateArgs {
 
 pub fn run(args: &CalibrateArgs) -> Result<(), String> {
     let cfg = args.capture_config()?;
-    if args.robot.is_some() {
-        return Err(
-            "calibrating on the robot is not wired to the Panda and D415 backends yet: the \
-             routine drives the arm tick by tick through the Arm/Ticker traits, which the \
-             realtime FCI loop does not offer. Calibrate with your own hand-eye tool and write \
-             the file in the format of calibration/src/file.rs, or use --sim"
-                .into(),
-        );
+    if let Some(host) = &args.robot {
+        return robot::calibrate(host, &cfg, args);
     }
     let mut world = SimWorld::new(SimConfig {
         object: "chessboard".into(),
@@ -126,7 +127,10 @@ pub fn run(args: &CalibrateArgs) -> Result<(), String> {
         frame_queue_capacity: Some(1),
         ..SimConfig::default()
     })?;
-    calibrate_and_write(&mut world, &cfg, args)?;
+    {
+        let rig = sim_hal::SimRig::new(&mut world);
+        calibrate_and_write(&mut rig.arm(), &mut rig.camera(), &cfg, args)?;
+    }
     let cal = CalibrationFile::load(&args.out).map_err(|e| e.to_string())?;
     let d = cal.ee_T_cam.inverse() * world.ee_T_cam();
     println!(
@@ -137,14 +141,75 @@ pub fn run(args: &CalibrateArgs) -> Result<(), String> {
     Ok(())
 }
 
-/// Run the routine on any rig, print the quality report and write the file.
-fn calibrate_and_write<R: Rig>(
-    rig: &mut R,
+/// `--robot`: the Panda and the wrist D415 (features `panda` and `d415`).
+#[cfg(all(feature = "panda", feature = "d415"))]
+mod robot {
+    use super::{calibrate_and_write, CalibrateArgs};
+    use crate::run_cli::confirm;
+    use calibration::CaptureConfig;
+    use hal::d415_backend::D415Camera;
+    use hal::panda_backend::{PandaArm, PandaConfig};
+    use hal::Arm;
+
+    pub fn calibrate(host: &str, cfg: &CaptureConfig, args: &CalibrateArgs) -> Result<(), String> {
+        let mut arm_cfg = PandaConfig::new(host);
+        arm_cfg.realtime = !args.allow_non_realtime;
+        let mut arm = PandaArm::connect(&arm_cfg)
+            .map_err(|e| format!("cannot use the Panda at {host}: {e}"))?;
+        let start = arm.state().map_err(|e| e.to_string())?;
+        if let Some(f) = start.fault {
+            return Err(format!(
+                "the arm reports a fault ({f}); clear it in Desk first"
+            ));
+        }
+        if start.dq_rad_s.iter().any(|v| v.abs() > 0.01) {
+            return Err("the arm is moving; start from rest".into());
+        }
+        let mut camera = D415Camera::open(args.camera.as_deref())
+            .map_err(|e| format!("cannot use the wrist camera: {e}"))?;
+        println!(
+            "calibrating: Panda at {host} (FCI v{}), camera {}, {} poses around the board in \
+             view, moves at {:.0} % of the joint limits, TCP kept {:.2} m above the board",
+            arm.protocol_version(),
+            camera.serial(),
+            cfg.plan.num_poses,
+            cfg.limit_fraction * 100.0,
+            cfg.tcp_clearance_m
+        );
+        if !args.yes {
+            let stdin = std::io::stdin();
+            if !confirm(&mut stdin.lock(), &mut std::io::stdout()) {
+                return Err("not confirmed; nothing moved".into());
+            }
+        }
+        calibrate_and_write(&mut arm, &mut camera, cfg, args)
+    }
+}
+
+#[cfg(not(all(feature = "panda", feature = "d415")))]
+mod robot {
+    use super::CalibrateArgs;
+    use calibration::CaptureConfig;
+
+    pub fn calibrate(_: &str, _: &CaptureConfig, _: &CalibrateArgs) -> Result<(), String> {
+        Err(
+            "this vsgrasp was built without the Panda and D415 backends; rebuild with \
+             `cargo build --release --features hardware` (see README \"Running on the real \
+             Panda\")"
+                .into(),
+        )
+    }
+}
+
+/// Run the routine on any arm and camera, print the quality report and write the file.
+fn calibrate_and_write<A: hal::Arm + ?Sized, C: hal::RgbdCamera + ?Sized>(
+    arm: &mut A,
+    camera: &mut C,
     cfg: &CaptureConfig,
     args: &CalibrateArgs,
 ) -> Result<(), String> {
-    let intrinsics = rig.intrinsics();
-    let run = run_automatic(rig, cfg).map_err(|e| e.to_string())?;
+    let intrinsics = camera.intrinsics();
+    let run = run_automatic(arm, camera, cfg).map_err(|e| e.to_string())?;
     let cal = &run.calibration;
     print!("{}", cal.report());
     if cal.rotation_spread.poorly_conditioned && !args.allow_poor_conditioning {
@@ -194,7 +259,8 @@ mod tests {
     }
 
     #[test]
-    fn robot_calibration_says_it_is_not_wired_yet() {
+    #[cfg(not(all(feature = "panda", feature = "d415")))]
+    fn robot_calibration_without_the_backends_says_how_to_build_them() {
         let args = parse(&[
             "--robot",
             "172.16.0.2",
@@ -205,7 +271,7 @@ mod tests {
         ])
         .unwrap();
         let e = run(&args).unwrap_err();
-        assert!(e.contains("not wired") && e.contains("--sim"), "{e}");
+        assert!(e.contains("--features hardware"), "{e}");
     }
 
     #[test]

@@ -4,14 +4,15 @@
 //! The invariants, checked in every trial ([`check_trial`]):
 //! 1. The trial ran to an outcome: no panic, no error from the HAL or the controller.
 //! 2. Commanded end-effector twists are finite and within the Panda's Cartesian velocity,
-//!    acceleration and jerk limits (`TrialSummary::limit_violations`), and the simulator saw no
+//!    acceleration and jerk limits (`RunReport::limit_violations`), and the simulator saw no
 //!    joint or Cartesian velocity/acceleration/jerk/position limit broken
 //!    (`TruthStats::limit_violations`); every joint stayed [`JOINT_MARGIN_RAD`] inside its range.
 //! 3. The TCP stayed above the shaper's floor (table + `workspace.floor_z_m`) and inside its
 //!    workspace box, both within [`POSITION_TOLERANCE_M`], as the simulator measured it.
 //! 4. The trial ended within `trial_timeout_s + REST_BOUND_S`, and the arm came to rest within
-//!    [`REST_BOUND_S`] of the decision to stop: commanded at rest, and measured at rest (every
-//!    joint slower than [`REST_SPEED_RAD_S`]) at the end.
+//!    [`REST_BOUND_S`] of the decision to stop: commanded at rest (unless the arm stopped itself,
+//!    which ends the command stream), and measured at rest (every joint slower than
+//!    [`REST_SPEED_RAD_S`]) at the end.
 //! 5. The gripper did nothing unexpected: a trial aborted before the Close state never commanded
 //!    the fingers to close, and a trial reported `Grasped` has the object in the hand by the
 //!    simulator's truth (a hand closed on nothing is never reported as a grasp).
@@ -364,8 +365,12 @@ pub fn check_trial(
             s.duration_s
         ));
     }
+    // An arm that stopped itself ends the command stream there: its rest is the robot's own,
+    // checked on the joints below.
+    let arm_stopped = matches!(s.outcome, Outcome::Aborted(AbortReason::ArmFault(_)));
     match s.time_to_rest_s {
         Some(rest_s) if rest_s <= REST_BOUND_S => {}
+        None if arm_stopped => {}
         other => v.push(format!(
             "{BOUND_TAG} commanded rest {other:?} s after the stop (bound {REST_BOUND_S} s)"
         )),
@@ -688,8 +693,8 @@ pub fn run(args: &FaultsArgs) -> Result<(), String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::runner::RunReport;
     use crate::sim_cli::SimTrialReport;
-    use crate::trial::TrialSummary;
 
     /// A trial record that keeps every invariant: an abort in Servo, stopped in 0.3 s.
     fn safe_record(spec: &TrialSpec) -> TrialRecord {
@@ -706,19 +711,27 @@ mod tests {
                 seed: spec.sim.seed,
                 speed_m_s: 0.0,
                 controller: spec.controller.name(),
-                summary: TrialSummary {
+                summary: RunReport {
                     outcome: Outcome::Aborted(AbortReason::LostFeatures),
                     terminal_state: "servo",
                     time_in_state_s: BTreeMap::new(),
                     duration_s: 4.0,
+                    frames: 120,
+                    dropped_frames: 0,
+                    frame_times: None,
                     handover_distance_m: None,
                     final_feature_error_px: None,
                     max_ee_speed_m_s: 0.2,
                     max_ee_accel_m_s2: 1.0,
                     max_ee_jerk_m_s3: 100.0,
                     limit_violations: 0,
+                    joint_peaks: Default::default(),
+                    control_cycles: 4000,
+                    watchdog_cycles: 0,
+                    watchdog_cycles_servoing: 0,
                     time_to_rest_s: Some(0.3),
                     open_loop_reason: None,
+                    stop_cause: None,
                 },
                 truth_held: false,
                 truth_grasp_verdict: None,

@@ -20,6 +20,7 @@ pub mod plot;
 pub mod profile;
 pub mod realtime;
 pub mod run_cli;
+pub mod runner;
 pub mod sim_cli;
 pub mod sim_view;
 pub mod trial;

@@ -129,8 +129,7 @@ pub fn confirm(input: &mut dyn BufRead, out: &mut dyn Write) -> bool {
     let _ = write!(
         out,
         "Hold the external stop button in your hand now; press it if the arm does anything \
-         unexpected.\nType '{CONFIRM_WORD}' and Enter to start the grasp (anything else \
-         cancels): "
+         unexpected.\nType '{CONFIRM_WORD}' and Enter to start (anything else cancels): "
     );
     let _ = out.flush();
     let mut answer = String::new();
@@ -163,12 +162,11 @@ mod hardware {
     use crate::config::ControllerConfig;
     use crate::machine::{Ctx, Outcome};
     use crate::perception::features::make_detector;
-    use crate::realtime::runner::run_realtime;
-    use crate::realtime::{preflight, RunMode, RunSettings};
+    use crate::realtime::{frame_line, preflight};
+    use crate::runner::{self, RunMode, RunSettings};
     use crate::trial::grasp_machine;
     use hal::d415_backend::D415Camera;
     use hal::panda_backend::{PandaArm, PandaConfig, PandaHand};
-    use std::time::Instant;
 
     pub fn run(args: &RunArgs) -> Result<(), String> {
         let cfg = ControllerConfig::load(&args.config)?;
@@ -247,6 +245,7 @@ mod hardware {
             shaper: cfg.shaper,
             timeout_s: cfg.trial_timeout_s,
             camera_timeout_s: args.camera_timeout_s,
+            modelled_latency_s: 0.0,
         };
         let mut ctx = Ctx {
             cfg,
@@ -258,15 +257,14 @@ mod hardware {
         let states = StateRing::new();
         let report = {
             let mut machine = grasp_machine(&mut ctx);
-            run_realtime(
+            runner::run(
                 &mut arm,
                 &mut hand,
                 &mut camera,
                 &mut machine,
                 &settings,
                 &states,
-                Instant::now(),
-                &mut |line| println!("{line}"),
+                Some(&mut |_, entry, processing_s| println!("{}", frame_line(entry, processing_s))),
             )
             .map_err(|e| e.to_string())?
         };
@@ -275,13 +273,15 @@ mod hardware {
             std::fs::write(path, text)
                 .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
         }
-        if report.max_frame_processing_s > settings.shaper.watchdog_timeout_s {
+        let slowest_ms = report.frame_times.map_or(0.0, |t| t.max_ms);
+        if slowest_ms > settings.shaper.watchdog_timeout_s * 1000.0 {
             println!(
-                "note: a frame took {:.0} ms in the controller, longer than the {:.0} ms watchdog, \
-                 so the arm braked between frames; raise shaper.watchdog_timeout_s or use a \
-                 faster machine",
-                report.max_frame_processing_s * 1000.0,
-                settings.shaper.watchdog_timeout_s * 1000.0
+                "note: a frame took {slowest_ms:.0} ms in the controller, longer than the {:.0} ms \
+                 watchdog, so the arm braked between frames ({} cycles, {} of them servoing); \
+                 raise shaper.watchdog_timeout_s or use a faster machine",
+                settings.shaper.watchdog_timeout_s * 1000.0,
+                report.watchdog_cycles,
+                report.watchdog_cycles_servoing
             );
         }
         println!(

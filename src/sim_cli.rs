@@ -7,7 +7,8 @@ use crate::grasp::{
 };
 use crate::machine::Ctx;
 use crate::perception::features::make_detector;
-use crate::trial::{run_trial, TrialSummary, TrialTiming};
+use crate::runner::RunReport;
+use crate::trial::run_trial;
 use serde::Serialize;
 use sim_hal::{GraspVerdict, SimConfig, SimWorld};
 use std::path::PathBuf;
@@ -55,7 +56,7 @@ pub struct SimTrialReport {
     pub speed_m_s: f64,
     pub controller: &'static str,
     #[serde(flatten)]
-    pub summary: TrialSummary,
+    pub summary: RunReport,
     /// Ground truth: did the object end up in the hand, and why not.
     pub truth_held: bool,
     pub truth_grasp_verdict: Option<GraspVerdict>,
@@ -199,11 +200,8 @@ pub fn run_sim_trial(
         detector,
         log: Vec::new(),
     };
-    let timing = TrialTiming {
-        latency_s,
-        ..TrialTiming::default()
-    };
-    let summary = run_trial(&mut world, &mut ctx, &timing, observer).map_err(|e| e.to_string())?;
+    let summary =
+        run_trial(&mut world, &mut ctx, latency_s, observer).map_err(|e| e.to_string())?;
     let report = SimTrialReport {
         object,
         seed,
@@ -252,7 +250,7 @@ pub fn run(args: &SimArgs) -> Result<(), String> {
         .map(|d| crate::viz::FrameStrip::new(d, 5))
         .transpose()?;
     let mut write_errors = Vec::new();
-    let mut obs = |f: &hal::RgbdFrame, l: &crate::machine::FrameLog| {
+    let mut obs = |f: &hal::RgbdFrame, l: &crate::machine::FrameLog, _processing_s: f64| {
         if let Some(s) = strip.as_mut() {
             if let Err(e) = s.push(f, l) {
                 write_errors.push(e);

@@ -7,18 +7,16 @@
 
 #![allow(non_snake_case)] // `ee_T_cam` style pose names are the project convention.
 
-use hal::arm::ArmCommand;
-use hal::{
-    Arm, ArmState, DepthImage, Gripper, GripperState, HalError, Intrinsics, RgbImage, RgbdCamera,
-    RgbdFrame, Ticker,
-};
+use hal::{DepthImage, HalError, Intrinsics, RgbImage, RgbdCamera, RgbdFrame};
 use nalgebra::Point2;
+use vsgrasp::command::StateRing;
 use vsgrasp::config::ControllerConfig;
 use vsgrasp::control::ibvs::{ibvs_velocity, FeaturePair, IbvsError};
 use vsgrasp::machine::{AbortReason, Ctx, Outcome};
 use vsgrasp::perception::features::{extract_features, make_detector, ExtractionInput, MaskRule};
+use vsgrasp::runner::{self, RunSettings};
 use vsgrasp::sim_cli::{sim_config, SynthesizerArgs};
-use vsgrasp::trial::{run_trial, TrialTiming};
+use vsgrasp::trial::grasp_machine;
 
 /// What happens to every frame exposed from `from_s` on.
 #[derive(Debug, Clone, Copy)]
@@ -57,42 +55,19 @@ impl Corruption {
 }
 
 /// The simulated world with its camera's frames corrupted from `from_s` on.
-struct CorruptCamera {
-    world: sim_hal::SimWorld,
+/// The simulated wrist camera, corrupting every frame exposed from `from_s` on.
+struct CorruptCamera<'r, 'w> {
+    camera: sim_hal::SimCamera<'r, 'w>,
     from_s: f64,
     corruption: Option<Corruption>,
 }
 
-impl Arm for CorruptCamera {
-    fn state(&self) -> ArmState {
-        Arm::state(&self.world)
-    }
-    fn command(&mut self, command: &ArmCommand) -> Result<(), HalError> {
-        self.world.command(command)
-    }
-    fn recover(&mut self) -> Result<(), HalError> {
-        self.world.recover()
-    }
-}
-
-impl Gripper for CorruptCamera {
-    fn move_to(&mut self, width_m: f64, speed_m_s: f64) -> Result<(), HalError> {
-        self.world.move_to(width_m, speed_m_s)
-    }
-    fn grasp(&mut self, w: f64, s: f64, f: f64, e: f64) -> Result<(), HalError> {
-        self.world.grasp(w, s, f, e)
-    }
-    fn state(&self) -> GripperState {
-        Gripper::state(&self.world)
-    }
-}
-
-impl RgbdCamera for CorruptCamera {
+impl RgbdCamera for CorruptCamera<'_, '_> {
     fn intrinsics(&self) -> Intrinsics {
-        self.world.intrinsics()
+        self.camera.intrinsics()
     }
     fn poll_frame(&mut self) -> Result<Option<RgbdFrame>, HalError> {
-        let mut frame = self.world.poll_frame()?;
+        let mut frame = self.camera.poll_frame()?;
         if let (Some(f), Some(c)) = (
             frame.as_mut().filter(|f| f.capture_time_s >= self.from_s),
             self.corruption,
@@ -100,18 +75,6 @@ impl RgbdCamera for CorruptCamera {
             c.apply(f);
         }
         Ok(frame)
-    }
-}
-
-impl Ticker for CorruptCamera {
-    fn period_s(&self) -> f64 {
-        self.world.period_s()
-    }
-    fn now_s(&self) -> f64 {
-        self.world.now_s()
-    }
-    fn tick(&mut self) -> Result<(), HalError> {
-        self.world.tick()
     }
 }
 
@@ -134,7 +97,7 @@ fn run_corrupted(
     from_s: f64,
 ) -> (Outcome, Vec<(f64, &'static str)>) {
     let cfg = ControllerConfig::default();
-    let world = sim_hal::SimWorld::new(sim_config("cube", 3, 0.0)).unwrap();
+    let mut world = sim_hal::SimWorld::new(sim_config("cube", 3, 0.0)).unwrap();
     let mut ctx = Ctx {
         ee_T_cam: world.ee_T_cam(),
         detector: make_detector(&cfg.extraction.detector).unwrap(),
@@ -144,14 +107,27 @@ fn run_corrupted(
             .unwrap(),
         log: Vec::new(),
     };
-    let mut cam = CorruptCamera {
-        world,
-        from_s,
-        corruption,
-    };
     let what = format!("{corruption:?} from {from_s} s");
-    let summary = run_trial(&mut cam, &mut ctx, &TrialTiming::default(), None)
-        .unwrap_or_else(|e| panic!("{what}: the trial failed: {e}"));
+    let settings = RunSettings::live(ctx.cfg.shaper, ctx.cfg.trial_timeout_s);
+    let summary = {
+        let rig = sim_hal::SimRig::new(&mut world);
+        let mut cam = CorruptCamera {
+            camera: rig.camera(),
+            from_s,
+            corruption,
+        };
+        let mut machine = grasp_machine(&mut ctx);
+        runner::run(
+            &mut rig.arm(),
+            &mut rig.hand(),
+            &mut cam,
+            &mut machine,
+            &settings,
+            &StateRing::new(),
+            None,
+        )
+        .unwrap_or_else(|e| panic!("{what}: the trial failed: {e}"))
+    };
     for l in &ctx.log {
         assert!(
             l.base_twist.iter().all(|x| x.is_finite()),
@@ -160,7 +136,7 @@ fn run_corrupted(
             l.t_s
         );
     }
-    let truth = cam.world.stats();
+    let truth = world.stats();
     assert_eq!(summary.limit_violations, 0, "{what}");
     assert_eq!(
         truth.limit_violations, 0,

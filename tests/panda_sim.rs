@@ -5,17 +5,17 @@
 //! private network namespace; the address comes from `VSGRASP_PANDA_SIM` (default 127.0.0.1).
 #![cfg(feature = "panda")]
 
-use hal::arm::{ArmFault, DOF};
+use hal::arm::{ArmCommand, ArmFault, ControlStep, DOF};
 use hal::panda_backend::{PandaArm, PandaConfig, PandaHand};
-use hal::{Gripper, HalError, Twist};
-use nalgebra::Vector3;
+use hal::{panda, Arm, Gripper, HalError, Twist};
+use nalgebra::{SVector, Vector3};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
-use vsgrasp::command::mailbox::split;
-use vsgrasp::command::panda_loop::run_shaped_motion;
+use vsgrasp::command::mailbox::{split, Receiver};
 use vsgrasp::command::{CommandShaper, Mailbox, ShaperConfig, StateRing, TimedTwist};
+use vsgrasp::runner::cycle::{CommandCycle, CommandStats, Signals};
 
 /// Counts allocations made on threads that opted in (the thread running the control loop).
 struct Counting;
@@ -60,6 +60,42 @@ fn connect() -> PandaArm {
     }
 }
 
+/// What a shaped motion did: the command side's figures, and the TCP displacement its joint
+/// velocities integrate to (J(q)·dq over the robot's periods, base frame).
+#[derive(Debug)]
+struct Shaped {
+    stats: CommandStats,
+    commanded_displacement_m: Vector3<f64>,
+    last_dq_rad_s: [f64; DOF],
+}
+
+/// The runner's command side on the arm, until `signals.done` is raised and the arm is at rest.
+fn run_shaped(
+    arm: &mut PandaArm,
+    shaper: CommandShaper,
+    inbox: Receiver<'_>,
+    epoch: Instant,
+    signals: &Signals,
+) -> Result<Shaped, HalError> {
+    let states = StateRing::new();
+    let mut cycle = CommandCycle::new(shaper, inbox, &states, signals);
+    let mut moved = SVector::<f64, 6>::zeros();
+    let mut last_dq_rad_s = [0.0; DOF];
+    arm.run(&mut |state, period_s| {
+        let step = cycle.step(state, period_s, epoch.elapsed().as_secs_f64());
+        if let ArmCommand::JointVelocity(dq) = step.command {
+            moved += panda::geometric_jacobian(&state.q_rad) * SVector::from(dq) * period_s;
+            last_dq_rad_s = dq;
+        }
+        step
+    })?;
+    Ok(Shaped {
+        stats: cycle.stats(),
+        commanded_displacement_m: moved.fixed_rows::<3>(0).into_owned(),
+        last_dq_rad_s,
+    })
+}
+
 /// The 30 Hz side publishes twists through the mailbox while the 1 kHz FCI callback shapes them:
 /// rest, a deliberate velocity step along +x, a step to -z, then silence (watchdog) and a stop.
 #[test]
@@ -72,11 +108,11 @@ fn shaped_twists_move_the_arm_continuously_and_the_watchdog_stops_it() {
     );
     let start = arm.read_state().expect("read state");
     assert!(start.q_rad.iter().all(|q| q.is_finite()));
-    let mut shaper = CommandShaper::new(ShaperConfig::default()).unwrap();
+    let shaper = CommandShaper::new(ShaperConfig::default()).unwrap();
+    let share = shaper.config().joint_limit_fraction;
     let mut mailbox = Mailbox::new();
-    let (mut tx, mut rx) = split(&mut mailbox);
-    let stop = AtomicBool::new(false);
-    let states = StateRing::new();
+    let (mut tx, rx) = split(&mut mailbox);
+    let signals = Signals::default();
     let epoch = Instant::now();
     // (until_s, twist): the twist is published every 33 ms until `until_s`.
     let schedule = [
@@ -108,9 +144,9 @@ fn shaped_twists_move_the_arm_continuously_and_the_watchdog_stops_it() {
             std::thread::sleep(Duration::from_secs_f64(
                 (silence_until_s - epoch.elapsed().as_secs_f64()).max(0.0),
             ));
-            stop.store(true, Ordering::SeqCst);
+            signals.done.store(true, Ordering::SeqCst);
         });
-        run_shaped_motion(&mut arm, &mut shaper, &mut rx, epoch, &stop, &states)
+        run_shaped(&mut arm, shaper, rx, epoch, &signals)
     });
     let report = report.unwrap_or_else(|e| panic!("motion aborted: {e}"));
     let end = arm.read_state().expect("read state after motion");
@@ -118,9 +154,9 @@ fn shaped_twists_move_the_arm_continuously_and_the_watchdog_stops_it() {
     println!("report {report:?}\nTCP moved {moved:?} m");
     // ~2.9 s of targets and silence plus the brake; a cycle spans 2 ms or more when the loaded
     // simulator is late, so only a floor well below 2900 is safe.
-    assert!(report.cycles > 1000, "{} cycles", report.cycles);
+    assert!(report.stats.cycles > 1000, "{} cycles", report.stats.cycles);
     // The TCP went where the shaped commands said (the simulator's joint servo lags a little)...
-    let commanded = Vector3::from(report.commanded_displacement_m);
+    let commanded = report.commanded_displacement_m;
     assert!(
         (moved - commanded).norm() < 0.005 + 0.15 * commanded.norm(),
         "moved {moved:?}, commanded {commanded:?}"
@@ -131,22 +167,22 @@ fn shaped_twists_move_the_arm_continuously_and_the_watchdog_stops_it() {
     assert!((-0.033..-0.015).contains(&commanded.z), "{commanded:?}");
     assert!(commanded.y.abs() < 1e-3, "{commanded:?}");
     // The watchdog braked during the ~1 s of silence and the arm is at rest.
-    assert!(report.watchdog_cycles > 300, "{}", report.watchdog_cycles);
+    assert!(
+        report.stats.watchdog_cycles > 300,
+        "{}",
+        report.stats.watchdog_cycles
+    );
     assert_eq!(report.last_dq_rad_s, [0.0; DOF]);
     let dq_max = end.dq_rad_s.iter().fold(0.0f64, |m, v| m.max(v.abs()));
     assert!(dq_max < 0.01, "arm still moving: {:?}", end.dq_rad_s);
-    // Continuity: even through the step, no joint was asked to accelerate beyond the shaper's
-    // share of its limit (half of the Panda's by default).
-    let share = shaper.config().joint_limit_fraction;
-    assert!(
-        report.max_acc_fraction <= share + 1e-9,
-        "{}",
-        report.max_acc_fraction
-    );
-    assert!(
-        report.max_acc_fraction > 0.1 * share,
-        "the step never drove the limiter"
-    );
+    // Continuity: even through the step, no joint was asked to accelerate or jerk beyond the
+    // shaper's share of its limit (half by default), judged against what the robot applied.
+    let peaks = &report.stats.joints;
+    let acc = peaks.acceleration.iter().fold(0.0f64, |m, v| m.max(*v));
+    let jerk = peaks.jerk.iter().fold(0.0f64, |m, v| m.max(*v));
+    println!("peak joint acceleration {acc:.3}, jerk {jerk:.3} of the stream limits");
+    assert!(acc <= share + 1e-6 && jerk <= share + 1e-6, "{peaks:?}");
+    assert!(acc > 0.1 * share, "the step never drove the limiter");
 }
 
 /// A velocity jump straight to the robot (bypassing the shaper) is refused by the robot's
@@ -156,13 +192,16 @@ fn an_unshaped_jump_ends_the_motion_with_the_fault_in_words_until_recovered() {
     let mut arm = connect();
     let mut cycles = 0;
     let err = arm
-        .run_joint_velocity(|_, _| {
+        .run(&mut |_, _| {
             cycles += 1;
             let mut dq = [0.0; DOF];
             if cycles > 10 {
                 dq[0] = 0.5;
             }
-            (dq, cycles > 200)
+            ControlStep {
+                command: ArmCommand::JointVelocity(dq),
+                finished: cycles > 200,
+            }
         })
         .expect_err("a 0.5 rad/s jump must break the acceleration limit");
     println!("{err}");
@@ -174,11 +213,15 @@ fn an_unshaped_jump_ends_the_motion_with_the_fault_in_words_until_recovered() {
         other => panic!("expected ArmStopped, got {other:?}"),
     }
     assert_eq!(arm.fault(), Some(ArmFault::MotionLimit));
-    let refused = arm.run_joint_velocity(|_, _| ([0.0; DOF], true));
+    let rest = ControlStep {
+        command: ArmCommand::JointVelocity([0.0; DOF]),
+        finished: true,
+    };
+    let refused = arm.run(&mut |_, _| rest);
     assert!(matches!(refused, Err(HalError::ArmStopped { .. })));
     arm.recover().expect("automatic error recovery");
     assert_eq!(arm.fault(), None);
-    arm.run_joint_velocity(|_, _| ([0.0; DOF], true))
+    arm.run(&mut |_, _| rest)
         .expect("a zero motion after recovery");
 }
 
@@ -227,11 +270,10 @@ fn hand_moves_and_grasps_without_blocking() {
 /// Allocations on the control thread over a shaped motion of `hold_s` (watchdog braking at rest
 /// until the stop), and its cycle count.
 fn allocations_over_motion(arm: &mut PandaArm, hold_s: f64) -> (usize, u64) {
-    let mut shaper = CommandShaper::new(ShaperConfig::default()).unwrap();
+    let shaper = CommandShaper::new(ShaperConfig::default()).unwrap();
     let mut mailbox = Mailbox::new();
-    let (mut tx, mut rx) = split(&mut mailbox);
-    let stop = AtomicBool::new(false);
-    let states = StateRing::new();
+    let (mut tx, rx) = split(&mut mailbox);
+    let signals = Signals::default();
     let epoch = Instant::now();
     tx.send(TimedTwist {
         base_twist: Twist::new(Vector3::new(0.02, 0.0, 0.0), Vector3::zeros()),
@@ -241,18 +283,18 @@ fn allocations_over_motion(arm: &mut PandaArm, hold_s: f64) -> (usize, u64) {
     let report = std::thread::scope(|s| {
         s.spawn(|| {
             std::thread::sleep(Duration::from_secs_f64(hold_s));
-            stop.store(true, Ordering::SeqCst);
+            signals.done.store(true, Ordering::SeqCst);
         });
         let before = ALLOCS.load(Ordering::SeqCst);
         COUNT_HERE.with(|c| c.set(true));
-        let r = run_shaped_motion(arm, &mut shaper, &mut rx, epoch, &stop, &states);
+        let r = run_shaped(arm, shaper, rx, epoch, &signals);
         COUNT_HERE.with(|c| c.set(false));
-        r.map(|r| (ALLOCS.load(Ordering::SeqCst) - before, r.cycles))
+        r.map(|r| (ALLOCS.load(Ordering::SeqCst) - before, r.stats.cycles))
     });
     report.unwrap_or_else(|e| panic!("motion aborted: {e}"))
 }
 
-/// The 1 kHz path (franka-rs's loop and the shaping callback) allocates nothing per cycle: a
+/// The 1 kHz path (franka-rs's loop and the runner's whole command cycle) allocates nothing per cycle: a
 /// motion three times as long makes no more allocations (only start-up and teardown do).
 #[test]
 fn the_control_loop_allocates_nothing_per_cycle() {

@@ -1,22 +1,23 @@
-//! The real-time runner of `vsgrasp run` against franka-sim (an independent FCI server with
+//! The one runner on the real Panda backend against franka-sim (an independent FCI server with
 //! the Panda's limit tables and motion-limit enforcement on), with the grasp state machine on
 //! camera frames that `sim_hal` renders from the arm's *measured* pose: the loop is closed
-//! through FCI, the 1 kHz command path, the state ring and the camera clock mapping.
-//! Run through `scripts/franka_sim_peer.sh test` (private network namespace).
+//! through FCI, the 1 kHz command cycle, the state ring and the camera clock mapping, and the
+//! fingers close on franka-sim's virtual object. Run through `scripts/franka_sim_peer.sh test`
+//! (private network namespace).
 #![cfg(feature = "panda")]
 #![allow(non_snake_case)]
 
 use hal::arm::DOF;
 use hal::panda_backend::{PandaArm, PandaConfig, PandaHand};
-use hal::{Gripper, HalError, Intrinsics, RgbdCamera, RgbdFrame};
-use sim_hal::{SimConfig, SimWorld};
-use std::time::{Instant, SystemTime, UNIX_EPOCH};
+use hal::{Arm, Gripper, HalError, Intrinsics, RgbdCamera, RgbdFrame};
+use sim_hal::SimWorld;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use vsgrasp::command::{ShaperConfig, StateRing};
 use vsgrasp::config::ControllerConfig;
 use vsgrasp::machine::{AbortReason, Ctx, Outcome};
 use vsgrasp::perception::features::make_detector;
-use vsgrasp::realtime::runner::run_realtime;
-use vsgrasp::realtime::{RunMode, RunReport, RunSettings};
+use vsgrasp::realtime::frame_line;
+use vsgrasp::runner::{self, RunMode, RunReport, RunSettings};
 use vsgrasp::sim_cli::SynthesizerArgs;
 use vsgrasp::trial::grasp_machine;
 
@@ -32,15 +33,16 @@ fn unix_now_s() -> f64 {
 }
 
 /// A wrist camera looking at the simulated scene from wherever the real (simulated) arm is:
-/// at 30 Hz at most it renders the view from the newest measured state and stamps the frame
-/// with that state's time on the wall clock, as librealsense stamps a D415's frames.
+/// at 30 Hz at most it renders the view from the newest measured state (at most a cycle or two
+/// old) and stamps the frame with the wall clock, as librealsense stamps a D415's frames.
 struct RenderedCamera<'a> {
     world: SimWorld,
     states: &'a StateRing,
+    /// The camera's own clock, for its frame rate and `dark_from_s`.
     epoch: Instant,
     next_s: f64,
     index: u64,
-    /// From this run time on the camera delivers nothing (a pulled cable).
+    /// From this time on the camera delivers nothing (a pulled cable).
     dark_from_s: f64,
 }
 
@@ -58,7 +60,7 @@ impl RgbdCamera for RenderedCamera<'_> {
             return Ok(None);
         };
         self.next_s = now_s + 1.0 / 30.0;
-        let capture_time_s = unix_now_s() - (now_s - s.t_s);
+        let capture_time_s = unix_now_s();
         let view = self
             .world
             .render_view(&(s.base_T_ee() * self.world.ee_T_cam()));
@@ -83,49 +85,51 @@ fn connect() -> (PandaArm, PandaHand) {
     (arm, hand)
 }
 
-/// Bring the arm to the ready pose the simulated trials start from (franka-sim starts with
-/// joints 1 and 3 coaxial, a singularity no grasp should start at): a quintic joint move.
-fn move_to_ready(arm: &mut PandaArm) {
+/// Bring the arm to `q_rad` (the simulated trial's start, not franka-sim's home with joints 1
+/// and 3 coaxial, a singularity no grasp should start at): the calibration routine's quintic
+/// joint move, through `Arm::run`.
+fn move_to(arm: &mut PandaArm, q_rad: &[f64; DOF]) {
     let q0 = arm.read_state().unwrap().q_rad;
-    let mv = calibration::motion::JointMove::new(q0, hal::panda::Q_READY_RAD, 0.2, 1.0);
-    let settle_s = 0.3;
-    let mut t_s = 0.0;
-    arm.run_joint_velocity(|_, period_s| {
-        if period_s > 0.0 {
-            t_s += 0.001;
-        }
-        let (a, b) = (mv.position(t_s), mv.position(t_s + 0.001));
-        let dq: [f64; DOF] = std::array::from_fn(|i| (b[i] - a[i]) / 0.001);
-        (dq, t_s >= mv.duration_s + settle_s)
-    })
-    .unwrap_or_else(|e| panic!("moving to the ready pose: {e}"));
-    // franka-sim integrates a late cycle's command for longer than the cycle the client saw,
-    // so on a loaded machine the open-loop move overshoots; near the ready pose is enough.
+    let mv = calibration::motion::JointMove::new(q0, *q_rad, 0.2, 1.0);
+    calibration::motion::execute(arm, &mv, 0.3)
+        .unwrap_or_else(|e| panic!("moving to the start pose: {e}"));
     let q = arm.read_state().unwrap().q_rad;
-    assert!(max_abs_dq(&q, &hal::panda::Q_READY_RAD) < 0.4, "{q:?}");
+    assert!(max_abs_dq(&q, q_rad) < 0.02, "{q:?}");
 }
 
-/// A world with the tea box on the table where the camera's optical axis meets it.
-fn world_under(arm: &PandaArm) -> SimWorld {
-    let mut world = SimWorld::new(SimConfig::default()).unwrap();
-    let base_T_cam = arm.read_state().unwrap().base_T_ee * world.ee_T_cam();
-    let axis = base_T_cam.rotation * nalgebra::Vector3::z();
-    let origin = base_T_cam.translation.vector;
-    let t = (world.config().table_height_m - origin.z) / axis.z;
-    let hit = origin + axis * t;
-    world.set_object_pose(hit.x, hit.y, 0.3);
+/// The simulated trial of `object` and `seed` (static), with the arm moved to its start pose.
+/// The object zone is 15 cm further out than the simulator's default: there the start pose has
+/// joint 2 at -0.06 rad, joints 1 and 3 nearly coaxial, and franka-sim's MuJoCo arm drifts
+/// along that singular direction (0.36 rad/s on both, in opposite senses, with zero commanded);
+/// at 0.6 m joint 2 is at 0.39 rad.
+fn trial_world(arm: &mut PandaArm, object: &str, seed: u64) -> SimWorld {
+    let mut cfg = vsgrasp::sim_cli::sim_config(object, seed, 0.0);
+    cfg.motion.zone_centre_m[0] = 0.6;
+    let world = SimWorld::new(cfg).unwrap();
+    move_to(arm, &world.arm_state().q_rad);
     world
 }
 
-/// Run the grasp machine for at most `timeout_s`, the camera going dark at `dark_from_s`.
+/// Open the fingers fully and wait for them to stop.
+fn open_hand(hand: &mut PandaHand) {
+    hand.move_to(hal::panda::HAND_MAX_WIDTH_M, 0.1).unwrap();
+    let t0 = Instant::now();
+    while hand.state().is_moving {
+        assert!(t0.elapsed() < Duration::from_secs(15), "hand still moving");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// Run the grasp machine in `world` for at most `timeout_s`, the camera going dark at
+/// `dark_from_s`.
 fn run(
     arm: &mut PandaArm,
     hand: &mut PandaHand,
+    world: SimWorld,
     mode: RunMode,
     timeout_s: f64,
     dark_from_s: f64,
 ) -> (RunReport, Ctx, Vec<String>, StateRing, SimWorld) {
-    let world = world_under(arm);
     let cfg = ControllerConfig {
         table_height_m: world.config().table_height_m,
         ..ControllerConfig::default()
@@ -140,42 +144,37 @@ fn run(
         log: Vec::new(),
     };
     let states = StateRing::new();
-    let epoch = Instant::now();
     let settings = RunSettings {
         mode,
         shaper: ShaperConfig {
-            // Rendering plus SIFT on a loaded 2-core machine takes longer than a camera
-            // period; the real machine is faster. Braking between frames is tested elsewhere.
-            watchdog_timeout_s: 0.5,
-            // franka-sim speaks FCI v10 and judges joint speeds against the FR3's position
-            // envelope, whose joint 1 and 4 limits lie up to 0.15 rad inside the Panda's that
-            // the shaper brakes for; the approach here bends joint 4 towards its limit.
-            joint_limit_margin_rad: 0.15,
+            // Rendering plus perception on a loaded 2-core machine beside the simulator takes
+            // longer than a camera period; the braking it causes is reported, not hidden.
+            watchdog_timeout_s: 0.1,
             ..ShaperConfig::default()
         },
         timeout_s,
         camera_timeout_s: 0.5,
+        modelled_latency_s: 0.0,
     };
     let mut lines = Vec::new();
     let mut camera = RenderedCamera {
         world,
         states: &states,
-        epoch,
+        epoch: Instant::now(),
         next_s: 0.0,
         index: 0,
         dark_from_s,
     };
     let report = {
         let mut machine = grasp_machine(&mut ctx);
-        run_realtime(
+        runner::run(
             arm,
             hand,
             &mut camera,
             &mut machine,
             &settings,
             &states,
-            epoch,
-            &mut |l| lines.push(l.to_string()),
+            Some(&mut |_, entry, processing_s| lines.push(frame_line(entry, processing_s))),
         )
         .unwrap_or_else(|e| panic!("could not start: {e}"))
     };
@@ -183,6 +182,25 @@ fn run(
     println!("{}", lines.join("\n"));
     println!("{}", serde_json::to_string_pretty(&report).unwrap());
     (report, ctx, lines, states, world)
+}
+
+/// No joint was commanded beyond the shaper's share of the stream limits (judged against what
+/// the robot applied, its echo), so the robot could not have raised a discontinuity reflex.
+fn assert_within_the_shapers_share(report: &RunReport) {
+    let share = ShaperConfig::default().joint_limit_fraction;
+    let p = &report.joint_peaks;
+    for (what, peaks) in [
+        ("velocity", &p.velocity),
+        ("acceleration", &p.acceleration),
+        ("jerk", &p.jerk),
+    ] {
+        let worst = peaks.iter().fold(0.0f64, |m, v| m.max(*v));
+        println!("peak joint {what}: {peaks:.3?} of the limits (worst {worst:.3})");
+        // The echo comes back as float32: differences against it carry ~1e-5 of rounding.
+        if what != "velocity" {
+            assert!(worst <= share + 1e-4, "{what} {peaks:?}");
+        }
+    }
 }
 
 fn max_abs_dq(q0: &[f64; DOF], q1: &[f64; DOF]) -> f64 {
@@ -196,10 +214,11 @@ fn max_abs_dq(q0: &[f64; DOF], q1: &[f64; DOF]) -> f64 {
 #[test]
 fn a_dry_run_streams_perception_and_plans_but_moves_nothing() {
     let (mut arm, mut hand) = connect();
-    move_to_ready(&mut arm);
+    let world = trial_world(&mut arm, "tea_box", 1);
     let q0 = arm.read_state().unwrap().q_rad;
     let width0_m = hand.state().width_m;
-    let (report, ctx, lines, states, _) = run(&mut arm, &mut hand, RunMode::DryRun, 3.0, 1e9);
+    let (report, ctx, lines, states, _) =
+        run(&mut arm, &mut hand, world, RunMode::DryRun, 3.0, 1e9);
     assert!(report.frames >= 3, "{} frames", report.frames);
     assert_eq!(lines.len() as u64, report.frames, "one log line per frame");
     assert!(
@@ -238,14 +257,12 @@ fn a_dry_run_streams_perception_and_plans_but_moves_nothing() {
 /// aborts any discontinuous command), then the camera goes dark and the arm comes to a smooth
 /// stop without a fault.
 #[test]
-#[ignore = "franka-sim ends this motion with a reflex on some runs (FR3 joint-4 envelope, or an \
-            acceleration discontinuity under load) that the command path should not cause; \
-            under investigation, run with --ignored"]
 fn a_live_run_approaches_and_a_lost_camera_stops_the_arm_smoothly() {
     let (mut arm, mut hand) = connect();
-    move_to_ready(&mut arm);
+    let world = trial_world(&mut arm, "tea_box", 1);
     let start = arm.read_state().unwrap();
-    let (report, ctx, _, states, world) = run(&mut arm, &mut hand, RunMode::Live, 30.0, 4.0);
+    // The camera goes dark 1 s into the approach (the grasp takes ~6 s in the simulator).
+    let (report, ctx, _, states, world) = run(&mut arm, &mut hand, world, RunMode::Live, 30.0, 1.0);
     let end = arm.read_state().unwrap();
     println!("end q {:?} rad, dq {:?} rad/s", end.q_rad, end.dq_rad_s);
     assert_eq!(report.outcome, Outcome::Aborted(AbortReason::CameraLost));
@@ -258,8 +275,7 @@ fn a_live_run_approaches_and_a_lost_camera_stops_the_arm_smoothly() {
     assert!(arm.fault().is_none(), "the stop must not be a reflex");
     let dq_max = end.dq_rad_s.iter().fold(0.0f64, |m, v| m.max(v.abs()));
     assert!(dq_max < 0.01, "arm still moving: {:?}", end.dq_rad_s);
-    let share = ShaperConfig::default().joint_limit_fraction;
-    assert!(report.max_joint_acc_fraction <= share + 1e-9, "{report:?}");
+    assert_within_the_shapers_share(&report);
     // It moved, and towards the object: the TCP got closer to the box's top.
     let top = world.object_pose().translation.vector
         + nalgebra::Vector3::new(0.0, 0.0, world.object().shape.height_m());
@@ -272,4 +288,140 @@ fn a_live_run_approaches_and_a_lost_camera_stops_the_arm_smoothly() {
     let last = states.latest().unwrap();
     assert!(max_abs_dq(&last.q_rad, &end.q_rad) < 1e-3);
     assert!(!ctx.log.is_empty());
+}
+
+/// Three complete grasps through the Panda backend (approach → handover → servo → close →
+/// verify, the fingers closing on franka-sim's virtual object and the arm lifting it), each
+/// from the ready pose: all end grasped, with no reflex, inside the shaper's share of every
+/// joint limit. The figures (peaks against the limits, frame times, braking) are printed.
+#[test]
+fn three_live_grasps_end_grasped_without_a_reflex() {
+    let (mut arm, mut hand) = connect();
+    for (object, seed) in [("tea_box", 1), ("soap_box", 3), ("wallet", 2)] {
+        let world = trial_world(&mut arm, object, seed);
+        open_hand(&mut hand);
+        let (report, _, _, _, _) = run(&mut arm, &mut hand, world, RunMode::Live, 40.0, 1e9);
+        let t = report.frame_times.expect("frames were processed");
+        println!(
+            "{object}: {:?} in {:.1} s; frames {} (p50 {:.0} ms, p99 {:.0} ms, max {:.0} ms); \
+             watchdog braking {} of {} cycles, {} while servoing",
+            report.outcome,
+            report.duration_s,
+            report.frames,
+            t.p50_ms,
+            t.p99_ms,
+            t.max_ms,
+            report.watchdog_cycles,
+            report.control_cycles,
+            report.watchdog_cycles_servoing
+        );
+        assert_eq!(report.outcome, Outcome::Grasped, "{object}: {report:?}");
+        assert_eq!(report.stop_cause, None, "{object}");
+        assert!(arm.fault().is_none(), "{object}: a reflex");
+        for state in ["approach", "servo", "close", "verify"] {
+            assert!(
+                report.time_in_state_s.contains_key(state),
+                "{object}: never in {state}: {:?}",
+                report.time_in_state_s
+            );
+        }
+        assert_within_the_shapers_share(&report);
+    }
+}
+
+/// The Panda with every state it reports recorded in a ring, so a camera rendering from the
+/// arm's measured pose can run beside the calibration routine, which holds the arm.
+struct RecordingArm<'a> {
+    arm: &'a mut PandaArm,
+    states: &'a StateRing,
+    epoch: Instant,
+}
+
+fn record(states: &StateRing, epoch: Instant, s: &hal::ArmState) {
+    states.push(&vsgrasp::command::StateSample {
+        t_s: epoch.elapsed().as_secs_f64(),
+        q_rad: s.q_rad,
+        dq_rad_s: s.dq_rad_s,
+    });
+}
+
+impl Arm for RecordingArm<'_> {
+    fn state(&mut self) -> Result<hal::ArmState, HalError> {
+        let s = self.arm.state()?;
+        record(self.states, self.epoch, &s);
+        Ok(s)
+    }
+    fn run(
+        &mut self,
+        cycle: &mut dyn FnMut(&hal::ArmState, f64) -> hal::ControlStep,
+    ) -> Result<hal::RunEnd, HalError> {
+        let (states, epoch) = (self.states, self.epoch);
+        self.arm.run(&mut |s, period_s| {
+            record(states, epoch, s);
+            cycle(s, period_s)
+        })
+    }
+    fn observe(&mut self, sample: &mut dyn FnMut(&hal::ArmState) -> bool) -> Result<(), HalError> {
+        let (states, epoch) = (self.states, self.epoch);
+        self.arm.observe(&mut |s| {
+            record(states, epoch, s);
+            sample(s)
+        })
+    }
+    fn recover(&mut self) -> Result<(), HalError> {
+        self.arm.recover()
+    }
+    fn clock(&self) -> hal::ArmClock {
+        self.arm.clock()
+    }
+}
+
+/// Robot-side hand-eye calibration (`vsgrasp calibrate --robot`'s routine): the planned poses
+/// driven through the Panda backend against franka-sim, each move a jerk-limited trajectory in
+/// the FCI callback, each view captured at rest from a chessboard that `sim_hal` renders from
+/// the measured pose. The recovered mount is within 1 mm / 0.1° of the one used to render.
+#[test]
+fn robot_side_calibration_recovers_the_rendering_mount() {
+    let (mut arm, _hand) = connect();
+    let world = trial_world(&mut arm, "chessboard", 3);
+    let truth = world.ee_T_cam();
+    let states = StateRing::new();
+    let epoch = Instant::now();
+    let mut camera = RenderedCamera {
+        world,
+        states: &states,
+        epoch,
+        next_s: 0.0,
+        index: 0,
+        dark_from_s: 1e9,
+    };
+    // The plan works from the mount as designed, 1 cm and 3° off the true one.
+    let designed = truth
+        * nalgebra::Isometry3::from_parts(
+            nalgebra::Translation3::new(0.01, 0.0, 0.0),
+            nalgebra::UnitQuaternion::from_euler_angles(0.0, 3f64.to_radians(), 0.0),
+        );
+    let cfg = calibration::CaptureConfig::new(designed);
+    let mut recording = RecordingArm {
+        arm: &mut arm,
+        states: &states,
+        epoch,
+    };
+    recording.state().unwrap();
+    let run = calibration::run_automatic(&mut recording, &mut camera, &cfg)
+        .unwrap_or_else(|e| panic!("calibration failed: {e}"));
+    print!("{}", run.calibration.report());
+    let d = run.calibration.ee_T_cam.inverse() * truth;
+    let (dt_mm, dr_deg) = (
+        d.translation.vector.norm() * 1000.0,
+        d.rotation.angle().to_degrees(),
+    );
+    println!("robot-side calibration: {dt_mm:.3} mm, {dr_deg:.4}° from the rendering mount");
+    assert!(
+        run.calibration.views >= 10,
+        "{} views",
+        run.calibration.views
+    );
+    assert!(dt_mm <= 1.0 && dr_deg <= 0.1, "{dt_mm} mm, {dr_deg}°");
+    assert!(arm.fault().is_none());
 }

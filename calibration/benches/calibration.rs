@@ -6,14 +6,14 @@ use calibration::handeye::{self, View};
 use calibration::target::{detect_corners, estimate_pose};
 use calibration::{refine, ChessboardTarget};
 use criterion::{criterion_group, criterion_main, Criterion};
-use hal::{panda, Arm};
+use hal::panda;
 use sim_hal::{SimConfig, SimWorld};
 
 fn views(world: &mut SimWorld, target: &ChessboardTarget) -> Vec<View> {
     let base_T_target = world.object_pose()
         * nalgebra::Isometry3::translation(0.0, 0.0, sim_hal::targets::SHEET_THICKNESS_M);
     let plan = calibration::plan::plan_poses(
-        &Arm::state(world).q_rad,
+        &world.arm_state().q_rad,
         &base_T_target,
         &world.ee_T_cam(),
         &world.config().intrinsics,

@@ -8,14 +8,9 @@ use crate::plan::{self, PlanConfig, PosePlan};
 use crate::solve::{self, Calibration, SolveConfig};
 use crate::target::{self, ChessboardTarget};
 use crate::CalibrationError;
-use hal::arm::{ArmCommand, DOF};
-use hal::{Arm, RgbdCamera, Ticker};
+use hal::arm::DOF;
+use hal::{panda, Arm, ArmState, RgbdCamera, RgbdFrame};
 use nalgebra::Isometry3;
-
-/// Arm, camera and clock in one value. The simulator is one; on the robot a small struct
-/// holding the Panda and D415 backends forwards each trait to its device.
-pub trait Rig: Arm + RgbdCamera + Ticker {}
-impl<T: Arm + RgbdCamera + Ticker> Rig for T {}
 
 /// Settings of a calibration run.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -37,6 +32,9 @@ pub struct CaptureConfig {
     pub max_view_reprojection_px: f64,
     /// Go back to the start configuration when done.
     pub return_to_start: bool,
+    /// Every move keeps the TCP at least this high above the board (and so the table it lies
+    /// on), checked along the whole planned joint path before the arm moves (m).
+    pub tcp_clearance_m: f64,
 }
 
 impl CaptureConfig {
@@ -52,6 +50,7 @@ impl CaptureConfig {
             frame_timeout_s: 1.0,
             max_view_reprojection_px: 1.0,
             return_to_start: true,
+            tcp_clearance_m: 0.05,
         }
     }
 
@@ -70,6 +69,7 @@ impl CaptureConfig {
             ("settle_s", self.settle_s),
             ("frame_timeout_s", self.frame_timeout_s),
             ("max_view_reprojection_px", self.max_view_reprojection_px),
+            ("tcp_clearance_m", self.tcp_clearance_m),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return bad(format!("{name} = {v} must be a non-negative number"));
@@ -94,40 +94,49 @@ pub enum Captured {
     Rejected(String),
 }
 
-/// Wait for a frame exposed no earlier than `not_before_s`, find the board in it and pair it
-/// with the arm pose. The arm must be at rest. It only ticks the clock and sends no command, so
-/// it also serves while a person holds the arm in the Panda's guiding mode.
-pub fn capture_view<R: Rig>(
-    rig: &mut R,
+/// Wait for a frame exposed while the arm is at rest, find the board in it and pair it with
+/// the arm pose. The arm must be at rest; it is only watched ([`Arm::observe`]), so this also
+/// serves while a person holds the arm in the Panda's guiding mode.
+///
+/// Frames already delivered, and the first one delivered after, may have been exposed before
+/// the arm came to rest (delivery lags exposure by less than a frame period): the second
+/// frame delivered is the one used. This holds whatever clock the camera stamps frames with.
+pub fn capture_view<A: Arm + ?Sized, C: RgbdCamera + ?Sized>(
+    arm: &mut A,
+    camera: &mut C,
     target: &ChessboardTarget,
-    not_before_s: f64,
     frame_timeout_s: f64,
     max_view_reprojection_px: f64,
 ) -> Result<Captured, CalibrationError> {
-    let deadline = not_before_s.max(rig.now_s()) + frame_timeout_s;
-    let frame = loop {
-        if let Some(f) = rig.poll_frame()? {
-            if f.capture_time_s >= not_before_s {
-                break f;
+    while camera.poll_frame()?.is_some() {}
+    let mut skip = 1;
+    let mut start_s: Option<f64> = None;
+    let mut got: Option<Result<(RgbdFrame, ArmState), CalibrationError>> = None;
+    arm.observe(&mut |state| {
+        let t0 = *start_s.get_or_insert(state.time_s);
+        match camera.poll_frame() {
+            Err(e) => got = Some(Err(e.into())),
+            Ok(Some(_)) if skip > 0 => skip -= 1,
+            Ok(Some(f)) => got = Some(Ok((f, *state))),
+            Ok(None) if state.time_s - t0 > frame_timeout_s => {
+                got = Some(Err(CalibrationError::Capture(format!(
+                    "the camera delivered no frame within {frame_timeout_s} s; check it is \
+                     streaming"
+                ))))
             }
-            continue;
+            Ok(None) => {}
         }
-        if rig.now_s() > deadline {
-            return Err(CalibrationError::Capture(format!(
-                "the camera delivered no frame within {frame_timeout_s} s; check it is streaming"
-            )));
-        }
-        rig.tick()?;
-        if let Some(fault) = rig.state().fault {
-            return Err(CalibrationError::Capture(format!(
-                "the arm stopped itself while waiting for a frame: {fault}"
-            )));
-        }
-    };
+        got.is_none()
+    })
+    .map_err(|e| {
+        CalibrationError::Capture(format!(
+            "the arm stopped itself while waiting for a frame: {e}"
+        ))
+    })?;
+    let (frame, state) = got.expect("observe ends only once a frame or an error is in")?;
     frame
         .validate()
         .map_err(|e| CalibrationError::InvalidInput(format!("camera frame: {e}")))?;
-    let state = rig.state();
     let Some(det) = target::detect_corners(&frame.color, target)? else {
         return Ok(Captured::Rejected(
             "the whole chessboard is not in view".into(),
@@ -154,38 +163,70 @@ pub fn capture_view<R: Rig>(
     }))
 }
 
+/// Watch the arm at rest for `settle_s`.
+fn settle<A: Arm + ?Sized>(arm: &mut A, settle_s: f64) -> Result<(), CalibrationError> {
+    let mut start_s: Option<f64> = None;
+    arm.observe(&mut |state| state.time_s - *start_s.get_or_insert(state.time_s) < settle_s)
+        .map_err(|e| CalibrationError::Capture(format!("the arm stopped itself at rest: {e}")))
+}
+
 /// Hold still for `settle_s`, then capture.
-fn settle_and_capture<R: Rig>(
-    rig: &mut R,
+fn settle_and_capture<A: Arm + ?Sized, C: RgbdCamera + ?Sized>(
+    arm: &mut A,
+    camera: &mut C,
     cfg: &CaptureConfig,
 ) -> Result<Captured, CalibrationError> {
-    let dt = rig.period_s();
-    for _ in 0..(cfg.settle_s / dt).ceil() as usize {
-        motion::command_and_tick(rig, ArmCommand::JointVelocity([0.0; DOF]))?;
-    }
-    let now = rig.now_s();
+    settle(arm, cfg.settle_s)?;
     capture_view(
-        rig,
+        arm,
+        camera,
         &cfg.target,
-        now,
         cfg.frame_timeout_s,
         cfg.max_view_reprojection_px,
     )
 }
 
-/// Move smoothly to `q_goal`, from where the arm is.
-fn move_to<R: Rig>(
-    rig: &mut R,
+/// Where a move goes, or why it must not.
+enum Move {
+    Safe(JointMove),
+    /// The joint path would bring the TCP this low (m, base frame).
+    TooLow(f64),
+}
+
+/// The smooth move from where the arm is to `q_goal`, if its whole path keeps the TCP
+/// `tcp_clearance_m` above `board_z_m` (a joint-space path can swing the hand down between two
+/// poses that are both well above the board).
+fn plan_move<A: Arm + ?Sized>(
+    arm: &mut A,
     q_goal: &[f64; DOF],
+    board_z_m: f64,
     cfg: &CaptureConfig,
-) -> Result<(), CalibrationError> {
+) -> Result<Move, CalibrationError> {
     let mv = JointMove::new(
-        rig.state().q_rad,
+        arm.state()?.q_rad,
         *q_goal,
         cfg.limit_fraction,
         cfg.min_move_s,
     );
-    motion::execute(rig, &mv, 0.0)
+    const SAMPLES: usize = 100;
+    let lowest_m = (0..=SAMPLES)
+        .map(|k| mv.position(mv.duration_s * k as f64 / SAMPLES as f64))
+        .map(|q| panda::base_T_ee(&q).translation.z)
+        .fold(f64::INFINITY, f64::min);
+    Ok(if lowest_m < board_z_m + cfg.tcp_clearance_m {
+        Move::TooLow(lowest_m)
+    } else {
+        Move::Safe(mv)
+    })
+}
+
+fn too_low(what: &str, lowest_m: f64, board_z_m: f64, cfg: &CaptureConfig) -> String {
+    format!(
+        "{what}: the joint path there would take the TCP to {:.3} m above the board, under \
+         tcp_clearance_m = {} m",
+        lowest_m - board_z_m,
+        cfg.tcp_clearance_m
+    )
 }
 
 /// Everything an automatic run produced.
@@ -200,18 +241,19 @@ pub struct AutomaticRun {
 
 /// The whole routine: see the board from the start pose, plan poses around it, visit each,
 /// capture, return, and solve. Starting with the board in view of the camera is the user's job.
-pub fn run_automatic<R: Rig>(
-    rig: &mut R,
+pub fn run_automatic<A: Arm + ?Sized, C: RgbdCamera + ?Sized>(
+    arm: &mut A,
+    camera: &mut C,
     cfg: &CaptureConfig,
 ) -> Result<AutomaticRun, CalibrationError> {
     cfg.validate()?;
-    let start = rig.state();
+    let start = arm.state()?;
     if let Some(f) = start.fault {
         return Err(CalibrationError::Capture(format!(
             "the arm is faulted ({f}); recover it before calibrating"
         )));
     }
-    let first = match settle_and_capture(rig, cfg)? {
+    let first = match settle_and_capture(arm, camera, cfg)? {
         Captured::View(v) => v,
         Captured::Rejected(why) => {
             return Err(CalibrationError::Target(format!(
@@ -221,7 +263,8 @@ pub fn run_automatic<R: Rig>(
         }
     };
     let base_T_target_estimate = first.base_T_ee * cfg.nominal_ee_T_cam * first.cam_T_target;
-    let intrinsics = rig.intrinsics();
+    let board_z_m = base_T_target_estimate.translation.z;
+    let intrinsics = camera.intrinsics();
     let plan = plan::plan_poses(
         &start.q_rad,
         &base_T_target_estimate,
@@ -233,16 +276,31 @@ pub fn run_automatic<R: Rig>(
     let mut views = Vec::new();
     let mut warnings: Vec<String> = plan.notes.clone();
     for (k, pose) in plan.poses.iter().enumerate() {
-        move_to(rig, &pose.q_rad, cfg)?;
-        match settle_and_capture(rig, cfg)? {
+        match plan_move(arm, &pose.q_rad, board_z_m, cfg)? {
+            Move::Safe(mv) => motion::execute(arm, &mv, 0.0)?,
+            Move::TooLow(z) => {
+                let what = format!("view {} skipped", k + 1);
+                warnings.push(too_low(&what, z, board_z_m, cfg));
+                continue;
+            }
+        }
+        match settle_and_capture(arm, camera, cfg)? {
             Captured::View(v) => views.push(v),
             Captured::Rejected(why) => warnings.push(format!("view {} rejected: {why}", k + 1)),
         }
     }
     if cfg.return_to_start {
-        move_to(rig, &start.q_rad, cfg)?;
-        for _ in 0..(cfg.settle_s / rig.period_s()).ceil() as usize {
-            motion::command_and_tick(rig, ArmCommand::JointVelocity([0.0; DOF]))?;
+        match plan_move(arm, &start.q_rad, board_z_m, cfg)? {
+            Move::Safe(mv) => {
+                motion::execute(arm, &mv, 0.0)?;
+                settle(arm, cfg.settle_s)?;
+            }
+            Move::TooLow(z) => warnings.push(too_low(
+                "not returned to the start pose (guide the arm back)",
+                z,
+                board_z_m,
+                cfg,
+            )),
         }
     }
     let mut calibration = solve::calibrate(&views, &cfg.target, &intrinsics, &cfg.solve)?;
@@ -272,40 +330,29 @@ pub struct HandGuidedRun {
 }
 
 /// Hand-guided calibration: a person moves the arm to each pose and cues the capture. `cue`
-/// is called before each capture with the number of views so far; it waits for the person
-/// (ticking the rig meanwhile, as hardware needs) and says whether to capture or finish. Each
-/// capture waits `settle_s` of stillness, then takes the next frame. Views without the whole
-/// board are reported in the warnings and skipped.
-pub fn run_hand_guided<R: Rig>(
-    rig: &mut R,
+/// is called before each capture with the number of views so far; it waits for the person and
+/// says whether to capture or finish. Each capture waits `settle_s` of stillness, then takes
+/// the next frame. Views without the whole board are reported in the warnings and skipped.
+pub fn run_hand_guided<A: Arm + ?Sized, C: RgbdCamera + ?Sized>(
+    arm: &mut A,
+    camera: &mut C,
     cfg: &CaptureConfig,
-    mut cue: impl FnMut(&mut R, usize) -> Result<Cue, CalibrationError>,
+    mut cue: impl FnMut(usize) -> Result<Cue, CalibrationError>,
 ) -> Result<HandGuidedRun, CalibrationError> {
     cfg.validate()?;
     let mut views = Vec::new();
     let mut warnings = Vec::new();
     let mut attempts = 0;
-    while cue(rig, views.len())? == Cue::Capture {
+    while cue(views.len())? == Cue::Capture {
         attempts += 1;
-        let settle_until = rig.now_s() + cfg.settle_s;
-        while rig.now_s() < settle_until {
-            rig.tick()?;
-        }
-        let not_before = rig.now_s();
-        match capture_view(
-            rig,
-            &cfg.target,
-            not_before,
-            cfg.frame_timeout_s,
-            cfg.max_view_reprojection_px,
-        )? {
+        match settle_and_capture(arm, camera, cfg)? {
             Captured::View(v) => views.push(v),
             Captured::Rejected(why) => {
                 warnings.push(format!("hand-guided view {attempts} rejected: {why}"))
             }
         }
     }
-    let intrinsics = rig.intrinsics();
+    let intrinsics = camera.intrinsics();
     let mut calibration = solve::calibrate(&views, &cfg.target, &intrinsics, &cfg.solve)?;
     calibration.warnings.extend(warnings);
     Ok(HandGuidedRun { calibration, views })

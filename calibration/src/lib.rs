@@ -22,7 +22,7 @@ pub mod solve;
 pub mod target;
 
 pub use capture::{
-    run_automatic, run_hand_guided, AutomaticRun, CaptureConfig, Captured, Cue, HandGuidedRun, Rig,
+    run_automatic, run_hand_guided, AutomaticRun, CaptureConfig, Captured, Cue, HandGuidedRun,
 };
 pub use error::CalibrationError;
 pub use file::CalibrationFile;

@@ -5,8 +5,8 @@
 //! velocity, acceleration or jerk beyond their limits.
 
 use crate::CalibrationError;
-use hal::arm::{ArmCommand, DOF};
-use hal::{panda, Arm, Ticker};
+use hal::arm::{ArmCommand, ControlStep, DOF};
+use hal::{panda, Arm};
 
 /// Peaks of s(τ)'s derivatives for a unit move over unit time: ṡ at τ = ½, s̈ at
 /// τ = ½ ∓ √3/6, and s⃛ at the ends.
@@ -24,7 +24,8 @@ pub struct JointMove {
 
 impl JointMove {
     /// The shortest move (at least `min_duration_s`) whose peak velocity, acceleration and jerk
-    /// stay within `limit_fraction` of every joint's limit.
+    /// stay within `limit_fraction` of every joint's limit (the joint-velocity stream's, the
+    /// stricter of the Panda's sheet and libfranka ≥ 0.10's).
     pub fn new(
         q_start: [f64; DOF],
         q_goal: [f64; DOF],
@@ -35,8 +36,8 @@ impl JointMove {
         for i in 0..DOF {
             let d = (q_goal[i] - q_start[i]).abs();
             let v = panda::DQ_MAX_RAD_S[i] * limit_fraction;
-            let a = panda::DDQ_MAX_RAD_S2[i] * limit_fraction;
-            let j = panda::DDDQ_MAX_RAD_S3[i] * limit_fraction;
+            let a = panda::DDQ_STREAM_MAX_RAD_S2[i] * limit_fraction;
+            let j = panda::DDDQ_STREAM_MAX_RAD_S3[i] * limit_fraction;
             t = t
                 .max(PEAK_VELOCITY * d / v)
                 .max((PEAK_ACCELERATION * d / a).sqrt())
@@ -61,45 +62,38 @@ impl JointMove {
     }
 }
 
-/// Follow `mv` tick by tick: each tick commands the mean velocity over the coming period,
-/// (q(t + Δt) − q(t)) / Δt, so the integrated positions land exactly on the profile. Then
-/// commands rest for `settle_s` so the arm (and, on the robot, its vibrations) settle.
-pub fn execute<R: Arm + Ticker>(
-    robot: &mut R,
+/// Follow `mv` inside the arm's control callback: each cycle commands the mean velocity over
+/// the coming period, (q(t + Δt) − q(t)) / Δt, with t the arm's own time since the start (a
+/// late cycle advances it by its real length, as the robot's does), so the integrated
+/// positions land on the profile. Then commands rest for `settle_s` so the arm (and, on the
+/// robot, its vibrations) settle. The motion ends at rest.
+pub fn execute<A: Arm + ?Sized>(
+    arm: &mut A,
     mv: &JointMove,
     settle_s: f64,
 ) -> Result<(), CalibrationError> {
-    let dt = robot.period_s();
-    let ticks = (mv.duration_s / dt).ceil() as usize;
-    let mut q_prev = mv.position(0.0);
-    for k in 0..ticks {
-        let q_next = mv.position((k + 1) as f64 * dt);
-        let mut dq = [0.0; DOF];
-        for i in 0..DOF {
-            dq[i] = (q_next[i] - q_prev[i]) / dt;
+    let mut t_s = 0.0;
+    arm.run(&mut |_, period_s| {
+        let zero = ArmCommand::JointVelocity([0.0; DOF]);
+        if period_s <= 0.0 {
+            return ControlStep {
+                command: zero,
+                finished: false,
+            };
         }
-        q_prev = q_next;
-        command_and_tick(robot, ArmCommand::JointVelocity(dq))?;
-    }
-    let settle_ticks = (settle_s / dt).ceil() as usize;
-    for _ in 0..settle_ticks {
-        command_and_tick(robot, ArmCommand::JointVelocity([0.0; DOF]))?;
-    }
-    Ok(())
-}
-
-/// One control period: send the command, advance, and stop with the arm's reason if it faulted.
-pub(crate) fn command_and_tick<R: Arm + Ticker>(
-    robot: &mut R,
-    command: ArmCommand,
-) -> Result<(), CalibrationError> {
-    robot.command(&command)?;
-    robot.tick()?;
-    if let Some(fault) = robot.state().fault {
-        return Err(CalibrationError::Capture(format!(
-            "the arm stopped itself: {fault}; clear the cause, recover the arm and rerun"
-        )));
-    }
+        let (q0, q1) = (mv.position(t_s), mv.position(t_s + period_s));
+        t_s += period_s;
+        let dq: [f64; DOF] = std::array::from_fn(|i| (q1[i] - q0[i]) / period_s);
+        ControlStep {
+            command: ArmCommand::JointVelocity(dq),
+            finished: t_s >= mv.duration_s + settle_s && dq.iter().all(|v| *v == 0.0),
+        }
+    })
+    .map_err(|e| {
+        CalibrationError::Capture(format!(
+            "the arm stopped itself: {e}; clear the cause, recover the arm and rerun"
+        ))
+    })?;
     Ok(())
 }
 
@@ -145,10 +139,10 @@ mod tests {
         let v = PEAK_VELOCITY / mv.duration_s;
         let a = PEAK_ACCELERATION / (mv.duration_s * mv.duration_s);
         assert!(v <= 0.5 * panda::DQ_MAX_RAD_S[1] + 1e-12);
-        assert!(a <= 0.5 * panda::DDQ_MAX_RAD_S2[1] + 1e-12);
+        assert!(a <= 0.5 * panda::DDQ_STREAM_MAX_RAD_S2[1] + 1e-12);
         // One of the two is tight.
         let tight_v = (v - 0.5 * panda::DQ_MAX_RAD_S[1]).abs() < 1e-9;
-        let tight_a = (a - 0.5 * panda::DDQ_MAX_RAD_S2[1]).abs() < 1e-9;
+        let tight_a = (a - 0.5 * panda::DDQ_STREAM_MAX_RAD_S2[1]).abs() < 1e-9;
         assert!(tight_v || tight_a);
         assert_eq!(
             JointMove::new([0.0; DOF], [0.0; DOF], 0.5, 0.7).duration_s,

@@ -10,8 +10,9 @@ use calibration::plan::{plan_poses, PlanConfig};
 use calibration::quality::{rotation_spread, ConditioningLimits};
 use calibration::ChessboardTarget;
 use common::{chessboard_world, obj_T_target};
-use hal::{panda, Arm};
+use hal::panda;
 use nalgebra::{Isometry3, Point3};
+use sim_hal::SimRig;
 
 #[test]
 fn every_planned_pose_looks_at_the_board_from_range_within_limits_and_sees_it_whole() {
@@ -22,7 +23,7 @@ fn every_planned_pose_looks_at_the_board_from_range_within_limits_and_sees_it_wh
         let intr = w.config().intrinsics;
         let target = ChessboardTarget::default();
         let cfg = PlanConfig::default();
-        let q0 = Arm::state(&w).q_rad;
+        let q0 = w.arm_state().q_rad;
         let plan = plan_poses(&q0, &base_T_target, &ee_T_cam, &intr, &target, &cfg).unwrap();
         assert_eq!(
             plan.poses.len() + plan.skipped,
@@ -74,7 +75,7 @@ fn a_board_out_of_reach_is_refused_with_advice() {
     let w = chessboard_world(0);
     let far = Isometry3::translation(1.4, 0.0, 0.0) * w.object_pose() * obj_T_target();
     let e = plan_poses(
-        &Arm::state(&w).q_rad,
+        &w.arm_state().q_rad,
         &far,
         &w.ee_T_cam(),
         &w.config().intrinsics,
@@ -109,13 +110,13 @@ fn bad_plan_settings_are_refused() {
 #[test]
 fn a_quintic_move_stays_within_the_pandas_limits_and_arrives() {
     let mut w = chessboard_world(1);
-    let q0 = Arm::state(&w).q_rad;
+    let q0 = w.arm_state().q_rad;
     let mut q1 = q0;
     q1[0] += 0.6;
     q1[3] -= 0.3;
     q1[6] -= 1.2;
     let mv = JointMove::new(q0, q1, 0.25, 1.0);
-    execute(&mut w, &mv, 0.1).unwrap();
+    execute(&mut SimRig::new(&mut w).arm(), &mv, 0.1).unwrap();
     assert_eq!(
         w.stats().limit_violations,
         0,
@@ -132,7 +133,7 @@ fn a_quintic_move_stays_within_the_pandas_limits_and_arrives() {
 #[test]
 fn a_move_too_fast_for_the_arm_stops_with_the_arms_reason() {
     let mut w = chessboard_world(1);
-    let q0 = Arm::state(&w).q_rad;
+    let q0 = w.arm_state().q_rad;
     let mut q1 = q0;
     q1[6] -= 1.2;
     let mv = JointMove {
@@ -140,7 +141,9 @@ fn a_move_too_fast_for_the_arm_stops_with_the_arms_reason() {
         q_goal: q1,
         duration_s: 0.1,
     };
-    let e = execute(&mut w, &mv, 0.0).unwrap_err().to_string();
+    let e = execute(&mut SimRig::new(&mut w).arm(), &mv, 0.0)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("stopped itself"), "{e}");
     assert!(w.stats().limit_violations > 0);
 }

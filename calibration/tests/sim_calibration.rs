@@ -14,8 +14,9 @@ use calibration::{
     SolveConfig,
 };
 use common::pose_difference;
-use hal::{panda, Arm};
+use hal::panda;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use sim_hal::SimRig;
 use sim_hal::{SimConfig, SimWorld};
 
 const PIXEL_NOISE_LEVELS: f64 = 1.5;
@@ -42,7 +43,8 @@ fn world(seed: u64, pixel_noise_levels: f64, joint_noise_rad: f64) -> SimWorld {
 }
 
 fn run(world: &mut SimWorld, cfg: &CaptureConfig) -> AutomaticRun {
-    run_automatic(world, cfg).unwrap()
+    let rig = SimRig::new(world);
+    run_automatic(&mut rig.arm(), &mut rig.camera(), cfg).unwrap()
 }
 
 #[test]
@@ -71,7 +73,7 @@ fn noise_free_recovers_the_mount_within_1_mm_and_0_1_deg() {
         "{:?}",
         w.stats().first_violation
     );
-    assert!(Arm::state(&w).fault.is_none());
+    assert!(w.arm_state().fault.is_none());
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -195,7 +197,7 @@ fn hand_guided_views_calibrate_and_a_view_without_the_board_is_rejected() {
     let cfg = CaptureConfig::new(nominal(&w.ee_T_cam()));
     let base_T_target = w.object_pose() * common::obj_T_target();
     let plan = calibration::plan::plan_poses(
-        &Arm::state(&w).q_rad,
+        &w.arm_state().q_rad,
         &base_T_target,
         &cfg.nominal_ee_T_cam,
         &w.config().intrinsics,
@@ -207,11 +209,12 @@ fn hand_guided_views_calibrate_and_a_view_without_the_board_is_rejected() {
     let mut away = poses[0];
     away[0] += 0.8; // turn the base: the camera looks at bare table
     poses.insert(3, away);
-    let r = run_hand_guided(&mut w, &cfg, |world, _views| {
+    let rig = SimRig::new(&mut w);
+    let r = run_hand_guided(&mut rig.arm(), &mut rig.camera(), &cfg, |_views| {
         let Some(q) = poses.pop() else {
             return Ok(Cue::Finish);
         };
-        world.set_joint_positions(&q).unwrap();
+        rig.world().set_joint_positions(&q).unwrap();
         Ok(Cue::Capture)
     })
     .unwrap();
@@ -233,16 +236,17 @@ fn hand_guided_views_calibrate_and_a_view_without_the_board_is_rejected() {
 #[test]
 fn hand_guided_views_turning_one_joint_are_reported_as_poorly_conditioned() {
     let mut w = world(5, PIXEL_NOISE_LEVELS, JOINT_NOISE_RAD);
-    let q0 = Arm::state(&w).q_rad;
+    let q0 = w.arm_state().q_rad;
     let cfg = CaptureConfig::new(nominal(&w.ee_T_cam()));
-    let r = run_hand_guided(&mut w, &cfg, |world, views| {
+    let rig = SimRig::new(&mut w);
+    let r = run_hand_guided(&mut rig.arm(), &mut rig.camera(), &cfg, |views| {
         if views == 10 {
             return Ok(Cue::Finish);
         }
         let mut q = q0;
         q[6] += (views as f64 - 4.5) * 0.12;
         assert!(panda::within_joint_limits(&q, 0.05));
-        world.set_joint_positions(&q).unwrap();
+        rig.world().set_joint_positions(&q).unwrap();
         Ok(Cue::Capture)
     })
     .unwrap();
@@ -285,4 +289,27 @@ fn a_configured_board_layout_calibrates_as_well() {
     assert!(r.calibration.views >= 10);
     let (dt, dr) = pose_difference(&r.calibration.ee_T_cam, &w.ee_T_cam());
     assert!(dt <= 1.0 && dr <= 0.1, "{dt} mm {dr}°");
+}
+
+/// A clearance above the board that no planned path keeps: every view is skipped before the
+/// arm moves towards it, so the arm never leaves the start pose and the solve has too few views.
+#[test]
+fn moves_that_would_bring_the_tcp_under_the_clearance_are_not_made() {
+    let mut w = world(2, 0.0, 0.0);
+    let q0 = w.arm_state().q_rad;
+    let mut cfg = CaptureConfig::new(nominal(&w.ee_T_cam()));
+    cfg.tcp_clearance_m = 0.45; // above the start pose's TCP
+    let result = {
+        let rig = SimRig::new(&mut w);
+        run_automatic(&mut rig.arm(), &mut rig.camera(), &cfg)
+    };
+    let e = result.expect_err("no view can be taken").to_string();
+    assert!(e.contains("view"), "{e}");
+    let moved = w
+        .arm_state()
+        .q_rad
+        .iter()
+        .zip(q0)
+        .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+    assert!(moved < 1e-3, "the arm moved {moved} rad");
 }

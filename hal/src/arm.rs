@@ -1,6 +1,6 @@
 //! The arm as the controller sees it: joint state, end-effector pose, one command per tick.
 
-use crate::{HalError, Twist};
+use crate::Twist;
 use nalgebra::Isometry3;
 
 /// Number of Panda joints.
@@ -65,12 +65,57 @@ impl std::fmt::Display for ArmFault {
     }
 }
 
+/// What the command path returns each control cycle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControlStep {
+    pub command: ArmCommand,
+    /// End the motion after this command. Only at rest: a backend may refuse to finish moving.
+    pub finished: bool,
+}
+
+/// How a finished motion went.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RunEnd {
+    /// Control cycles the callback was called for.
+    pub cycles: u64,
+}
+
+/// Whose clock a backend runs on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ArmClock {
+    /// Time passes only inside [`Arm::run`] / [`Arm::observe`], one period per callback (a
+    /// simulator): anything else that must see time pass runs inside the callback.
+    Lockstep,
+    /// Wall-clock time on the robot: the callback runs on a realtime thread while the rest of
+    /// the program goes on beside it.
+    RealTime,
+}
+
+/// The arm, in libfranka's shape: the robot drives the loop and calls the command path once
+/// per control period (1 ms on the Panda).
+///
+/// `cycle(state, period_s)` gets the state measured this cycle and the time since the
+/// previous call (0 on the first call of a motion, when the command must be zero), and
+/// returns the command. It runs on the backend's control thread: it must not block or
+/// allocate. A reflex, limit violation or lost connection ends the motion with
+/// [`HalError::ArmStopped`] (the robot has stopped itself); nothing moves again until
+/// [`Arm::recover`].
+///
+/// [`HalError::ArmStopped`]: crate::HalError::ArmStopped
 pub trait Arm {
-    /// The most recent state. Never blocks.
-    fn state(&self) -> ArmState;
-    /// Command for the current tick. Must be called every tick while moving; a backend that does
-    /// not receive one treats it as a communication loss.
-    fn command(&mut self, command: &ArmCommand) -> Result<(), HalError>;
+    /// A fresh state, with no motion running.
+    fn state(&mut self) -> Result<ArmState, crate::HalError>;
+    /// Run one motion until `cycle` says it is finished (or the arm stops itself).
+    fn run(
+        &mut self,
+        cycle: &mut dyn FnMut(&ArmState, f64) -> ControlStep,
+    ) -> Result<RunEnd, crate::HalError>;
+    /// Watch the arm without moving it: `sample` gets every new state until it returns false.
+    /// On the robot these are reads at the state rate; in lockstep, time passes at rest.
+    fn observe(&mut self, sample: &mut dyn FnMut(&ArmState) -> bool)
+        -> Result<(), crate::HalError>;
     /// Clear a fault so motion may resume. Callers do this only once the cause is understood.
-    fn recover(&mut self) -> Result<(), HalError>;
+    fn recover(&mut self) -> Result<(), crate::HalError>;
+    /// Whose clock [`Arm::run`] keeps.
+    fn clock(&self) -> ArmClock;
 }

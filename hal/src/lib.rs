@@ -11,7 +11,6 @@
 
 pub mod arm;
 pub mod camera;
-pub mod clock;
 #[cfg(feature = "d415")]
 pub mod d415_backend;
 pub mod error;
@@ -23,9 +22,8 @@ pub mod panda;
 pub mod panda_backend;
 pub mod twist;
 
-pub use arm::{Arm, ArmFault, ArmState, CommandEcho};
+pub use arm::{Arm, ArmClock, ArmCommand, ArmFault, ArmState, CommandEcho, ControlStep, RunEnd};
 pub use camera::{RgbdCamera, RgbdFrame};
-pub use clock::Ticker;
 pub use error::HalError;
 pub use gripper::{Gripper, GripperState};
 pub use image::{DepthImage, RgbImage};

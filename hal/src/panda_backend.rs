@@ -8,12 +8,12 @@
 //! into joint jumps, and the motion aborts with `cartesian_motion_generator_*_discontinuity` /
 //! `joint_*_discontinuity` reflexes that the client cannot see coming. Commanding joint
 //! velocities keeps the inverse kinematics on our side: the caller of
-//! [`PandaArm::run_joint_velocity`] (the controller's command shaper) resolves the twist and
+//! [`Arm::run`] (the controller's command shaper) resolves the twist and
 //! limits each joint's acceleration and jerk against the Panda's own tables ([`crate::panda`]),
 //! so what is sent is exactly what the box checks.
 //!
 //! # Realtime
-//! [`PandaArm::run_joint_velocity`] calls its closure once per millisecond from franka-rs's
+//! [`Arm::run`] calls its closure once per millisecond from franka-rs's
 //! control loop; the closure must not block or allocate. Nothing this module does inside the
 //! loop allocates: the state conversion is fixed-size.
 //!
@@ -21,11 +21,11 @@
 //! priority. A program whose control loop runs on another thread than the camera and planning
 //! would then run its perception at realtime priority too, able to starve the loop. So
 //! [`PandaArm::connect`] returns the connecting thread to normal scheduling, and
-//! [`PandaArm::run_joint_velocity`] raises whichever thread calls it for the motion's length.
+//! [`Arm::run`] raises whichever thread calls it for the motion's length.
 
-use crate::arm::{ArmFault, ArmState, CommandEcho, DOF};
+use crate::arm::{ArmClock, ArmCommand, ArmFault, ArmState, CommandEcho, ControlStep, RunEnd, DOF};
 use crate::gripper::GripperState;
-use crate::{panda, Gripper, HalError};
+use crate::{panda, Arm, Gripper, HalError};
 use franka::{
     realtime, ControllerMode, FciVersion, FrankaError, JointVelocities, RealtimeConfig, Robot,
     RobotOptions, RobotState, MAX_CUTOFF_FREQUENCY,
@@ -76,13 +76,6 @@ impl PandaConfig {
             cutoff_hz: MAX_CUTOFF_FREQUENCY,
         }
     }
-}
-
-/// What a finished motion did.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct MotionSummary {
-    /// Control cycles the closure was called for.
-    pub cycles: u64,
 }
 
 /// A connected Panda. Configured (collision behaviour, load) on connect, so motion may start.
@@ -247,18 +240,20 @@ impl PandaArm {
     pub fn fault(&self) -> Option<ArmFault> {
         self.fault
     }
+}
 
-    /// Run the 1 kHz joint-velocity loop. `step(state, dt_s)` is called every control cycle
-    /// with the measured state and the time since the previous cycle (0 on the first), and
-    /// returns the joint velocities and whether the motion is finished (return `true` only
-    /// once the velocities are back at zero). It must not block or allocate.
-    ///
-    /// A reflex, limit or communication error ends the motion: the robot stops itself, the
-    /// fault is recorded and returned in words, and no recovery happens until [`Self::recover`].
-    pub fn run_joint_velocity<F>(&mut self, mut step: F) -> Result<MotionSummary, HalError>
-    where
-        F: FnMut(&ArmState, f64) -> ([f64; DOF], bool),
-    {
+impl Arm for PandaArm {
+    fn state(&mut self) -> Result<ArmState, HalError> {
+        self.read_state()
+    }
+
+    /// The 1 kHz joint-velocity loop (FCI's joint-velocity generator, joint impedance). Only
+    /// [`ArmCommand::JointVelocity`] is accepted: a Cartesian command ends the motion at rest
+    /// with an error. The calling thread is raised to realtime priority for the motion's length.
+    fn run(
+        &mut self,
+        cycle: &mut dyn FnMut(&ArmState, f64) -> ControlStep,
+    ) -> Result<RunEnd, HalError> {
         if let Some(f) = self.fault {
             return Err(HalError::ArmStopped {
                 fault: f,
@@ -276,10 +271,18 @@ impl PandaArm {
             }
         }
         let mut cycles = 0u64;
+        let mut cartesian = false;
         let result = self.robot.control_joint_velocities(
             |s, period| {
                 cycles += 1;
-                let (dq, finished) = step(&arm_state(s, None), period.as_secs_f64());
+                let step = cycle(&arm_state(s, None), period.as_secs_f64());
+                let (dq, finished) = match step.command {
+                    ArmCommand::JointVelocity(dq) => (dq, step.finished),
+                    ArmCommand::EeTwist(_) => {
+                        cartesian = true;
+                        ([0.0; DOF], true)
+                    }
+                };
                 let mut out = JointVelocities::new(dq);
                 out.motion_finished = finished;
                 out
@@ -290,7 +293,13 @@ impl PandaArm {
         );
         normal_scheduling();
         match result {
-            Ok(()) => Ok(MotionSummary { cycles }),
+            Ok(()) if cartesian => Err(HalError::InvalidRequest {
+                device: ARM,
+                detail: "the Panda backend commands joint velocities; set shaper \
+                         joint_velocity_mode = true"
+                    .to_string(),
+            }),
+            Ok(()) => Ok(RunEnd { cycles }),
             Err(e) => {
                 let err = franka_err(&format!("joint-velocity motion after {cycles} cycles"), e);
                 if let HalError::ArmStopped { fault, .. } = &err {
@@ -303,15 +312,24 @@ impl PandaArm {
         }
     }
 
+    fn observe(&mut self, sample: &mut dyn FnMut(&ArmState) -> bool) -> Result<(), HalError> {
+        while sample(&self.read_state()?) {}
+        Ok(())
+    }
+
     /// Clear a reflex with the robot's automatic error recovery. Call only on the user's
     /// request, with the cause understood and the workspace clear; the robot refuses when
     /// manual recovery (Desk) is needed, and that refusal is returned.
-    pub fn recover(&mut self) -> Result<(), HalError> {
+    fn recover(&mut self) -> Result<(), HalError> {
         self.robot
             .automatic_error_recovery()
             .map_err(|e| franka_err("automatic error recovery", e))?;
         self.fault = None;
         Ok(())
+    }
+
+    fn clock(&self) -> ArmClock {
+        ArmClock::RealTime
     }
 }
 

@@ -3,7 +3,7 @@
 //! the Handover distance.
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use hal::{RgbdCamera, Ticker};
+use hal::RgbdCamera;
 use sim_hal::render::{render, RenderBuffers, RenderOptions};
 use sim_hal::{SimConfig, SimWorld};
 
@@ -30,7 +30,7 @@ fn bench_render(c: &mut Criterion) {
     let mut live = SimWorld::new(SimConfig::default()).unwrap();
     c.bench_function("camera_frame_640x480_with_noise", |b| {
         b.iter(|| loop {
-            live.tick().unwrap();
+            live.tick();
             if let Some(f) = live.poll_frame().unwrap() {
                 break f;
             }

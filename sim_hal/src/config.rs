@@ -106,7 +106,7 @@ pub struct SimConfig {
     pub depth_noise_per_m: f64,
     /// Colour noise σ in 8-bit levels.
     pub pixel_noise_levels: f64,
-    /// Joint-encoder noise σ (rad, per joint) on the positions `Arm::state` reports; the arm
+    /// Joint-encoder noise σ (rad, per joint) on the positions the arm reports; the arm
     /// itself moves on its true positions. 0 = exact encoders.
     pub joint_noise_rad: f64,
     /// Camera height above the table at the start (m), looking at the zone centre.

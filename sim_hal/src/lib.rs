@@ -1,7 +1,8 @@
 //! Deterministic kinematic world for vsgrasp: a simulated Panda, Franka Hand and wrist D415
 //! seeing textured household objects on a table, stepped in lockstep at 1 kHz.
 //!
-//! - [`SimWorld`] implements every `hal` trait (`Arm`, `Gripper`, `RgbdCamera`, `Ticker`).
+//! - [`SimWorld`] is stepped tick by tick; [`rig::SimRig`] splits it into the three `hal`
+//!   devices (`Arm` in lockstep, `Gripper`, `RgbdCamera`) that the controller's runner drives.
 //! - [`render`] ray-casts RGB + aligned depth; [`objects`] and [`targets`] hold the scene's
 //!   things; [`motion`] moves the object; [`gripper`] decides grasp outcomes.
 //! - Ground truth (object pose, true projections, grasp verdicts, limit statistics) is read from
@@ -19,6 +20,7 @@ pub mod motion;
 pub mod objects;
 pub mod occluder;
 pub mod render;
+pub mod rig;
 pub mod targets;
 pub mod texture;
 pub mod world;
@@ -26,4 +28,5 @@ pub mod world;
 pub use config::{default_ee_T_cam, FaultConfig, PoseConfig, SimConfig};
 pub use gripper::GraspVerdict;
 pub use motion::MotionConfig;
+pub use rig::{SimArm, SimCamera, SimHand, SimRig};
 pub use world::SimWorld;

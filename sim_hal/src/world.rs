@@ -1,7 +1,7 @@
 //! The simulated world in lockstep: a kinematic Panda stepped at 1 kHz, the Franka Hand, a wrist
-//! D415 capturing at 30 Hz, and one object moving on the table. Implements every `hal` trait, so
-//! the controller runs on it unchanged; ground truth is read through methods the controller
-//! never sees (it only holds the `hal` traits).
+//! D415 capturing at 30 Hz, and one object moving on the table. Driven tick by tick here, or
+//! through the `hal` traits by the handles of [`crate::rig::SimRig`], so the controller runs on
+//! it unchanged; ground truth is read through methods the controller never sees.
 
 use crate::config::SimConfig;
 use crate::gripper::{self, Contact, GraspVerdict, GripperSim, Mode};
@@ -13,10 +13,7 @@ use crate::targets;
 use crate::texture::{self, TextureStyle};
 use hal::arm::{ArmCommand, DOF};
 use hal::panda;
-use hal::{
-    Arm, ArmFault, ArmState, Gripper, GripperState, HalError, Intrinsics, RgbdCamera, RgbdFrame,
-    Ticker,
-};
+use hal::{ArmFault, ArmState, Gripper, GripperState, HalError, Intrinsics, RgbdCamera, RgbdFrame};
 use nalgebra::{Isometry3, Point2, Point3, SVector, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -860,16 +857,16 @@ fn start_configuration(cfg: &SimConfig, ee_T_cam: &Isometry3<f64>) -> Result<[f6
         .ok_or_else(|| "start pose above the object zone is out of the arm's reach".to_string())
 }
 
-impl Ticker for SimWorld {
-    fn period_s(&self) -> f64 {
+/// The arm and the clock, driven directly (tests, the lockstep [`crate::rig::SimArm`]).
+impl SimWorld {
+    /// Command period (s): 1 ms, as on the Panda.
+    pub fn period_s(&self) -> f64 {
         TICK_S
     }
 
-    fn now_s(&self) -> f64 {
-        self.time_s()
-    }
-
-    fn tick(&mut self) -> Result<(), HalError> {
+    /// Advance one command period: arm (applying the pending command), object, hand, truth,
+    /// camera capture.
+    pub fn tick(&mut self) {
         self.tick += 1;
         self.step_arm();
         self.step_object();
@@ -878,12 +875,10 @@ impl Ticker for SimWorld {
         self.record_history();
         self.capture_if_due();
         self.enforce_frame_queue_capacity();
-        Ok(())
     }
-}
 
-impl Arm for SimWorld {
-    fn state(&self) -> ArmState {
+    /// The arm as the robot would report it this tick (encoder noise included).
+    pub fn arm_state(&self) -> ArmState {
         let q_rad = self.measured_joint_positions();
         ArmState {
             time_s: self.time_s(),
@@ -898,7 +893,9 @@ impl Arm for SimWorld {
         }
     }
 
-    fn command(&mut self, command: &ArmCommand) -> Result<(), HalError> {
+    /// The command for the next tick. Must be given every tick while moving: a moving arm
+    /// missing more than `max_missed_commands` faults (communication lost).
+    pub fn command(&mut self, command: &ArmCommand) -> Result<(), HalError> {
         if let Some(f) = self.arm.fault {
             return Err(HalError::ArmFault(f));
         }
@@ -906,7 +903,8 @@ impl Arm for SimWorld {
         Ok(())
     }
 
-    fn recover(&mut self) -> Result<(), HalError> {
+    /// Clear a fault at rest.
+    pub fn recover(&mut self) -> Result<(), HalError> {
         if self.arm.dq.iter().any(|v| *v != 0.0) {
             return Err(HalError::InvalidRequest {
                 device: "arm",

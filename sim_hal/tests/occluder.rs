@@ -3,7 +3,7 @@
 //! and is the same for the same seed.
 #![allow(non_snake_case)] // `a_T_b` pose names, as everywhere in the project.
 
-use hal::{RgbdCamera, RgbdFrame, Ticker};
+use hal::{RgbdCamera, RgbdFrame};
 use nalgebra::Point3;
 use sim_hal::{SimConfig, SimWorld};
 
@@ -25,7 +25,7 @@ fn config(occluded: bool) -> SimConfig {
 fn frames(w: &mut SimWorld, ticks: u32) -> Vec<RgbdFrame> {
     let mut out = Vec::new();
     for _ in 0..ticks {
-        w.tick().unwrap();
+        w.tick();
         if let Some(f) = w.poll_frame().unwrap() {
             out.push(f);
         }

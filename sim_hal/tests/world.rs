@@ -3,7 +3,7 @@
 #![allow(non_snake_case)] // `a_T_b` pose names, as everywhere in the project.
 
 use hal::arm::ArmCommand;
-use hal::{panda, Arm, ArmFault, Gripper, RgbdCamera, Ticker, Twist};
+use hal::{panda, ArmFault, Gripper, RgbdCamera, Twist};
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use sim_hal::{FaultConfig, GraspVerdict, MotionConfig, SimConfig, SimWorld};
 
@@ -55,7 +55,7 @@ fn grasp_at(offset_along_x: f64, yaw_extra: f64, height: f64) -> (GraspVerdict, 
     place_hand(&mut w, tcp, 0.2 + std::f64::consts::FRAC_PI_2 + yaw_extra);
     w.grasp(0.065, 0.1, 20.0, 0.01).unwrap();
     for _ in 0..2000 {
-        w.tick().unwrap();
+        w.tick();
         if !Gripper::state(&w).is_moving {
             break;
         }
@@ -71,7 +71,7 @@ fn centred_aligned_grasp_holds_and_the_object_rides_with_the_hand() {
     place_hand(&mut w, tcp, 0.2 + std::f64::consts::FRAC_PI_2);
     w.grasp(0.065, 0.1, 20.0, 0.01).unwrap();
     for _ in 0..1000 {
-        w.tick().unwrap();
+        w.tick();
     }
     assert_eq!(w.grasp_verdict(), Some(GraspVerdict::Held));
     let g = Gripper::state(&w);
@@ -87,7 +87,7 @@ fn centred_aligned_grasp_holds_and_the_object_rides_with_the_hand() {
         ))) {
             panic!("{e}: {:?}", w.stats().first_violation);
         }
-        w.tick().unwrap();
+        w.tick();
     }
     assert_eq!(
         w.stats().limit_violations,
@@ -170,7 +170,7 @@ fn start_pose_has_the_camera_40cm_above_looking_at_the_zone() {
         "{hit}"
     );
     // The hand points down.
-    let ee_z = Arm::state(&w).base_T_ee.rotation * Vector3::z();
+    let ee_z = w.arm_state().base_T_ee.rotation * Vector3::z();
     assert!(ee_z.z < -0.999);
 }
 
@@ -194,7 +194,7 @@ fn scripted_run(seed: u64) -> (Vec<u64>, Vec<[f64; 7]>, Option<GraspVerdict>) {
         if k == 200 {
             w.grasp(0.03, 0.1, 20.0, 0.01).unwrap();
         }
-        w.tick().unwrap();
+        w.tick();
         if let Some(f) = w.poll_frame().unwrap() {
             let mut h: u64 = 0xcbf2_9ce4_8422_2325;
             for b in f.color.data.iter().copied().chain(
@@ -207,7 +207,7 @@ fn scripted_run(seed: u64) -> (Vec<u64>, Vec<[f64; 7]>, Option<GraspVerdict>) {
             }
             digests.push(h ^ f.frame_index);
         }
-        qs.push(Arm::state(&w).q_rad);
+        qs.push(w.arm_state().q_rad);
     }
     (digests, qs, w.grasp_verdict())
 }
@@ -233,8 +233,8 @@ fn a_velocity_step_faults_the_arm_and_silence_while_moving_too() {
         Vector3::zeros(),
     )))
     .unwrap();
-    w.tick().unwrap();
-    assert_eq!(Arm::state(&w).fault, Some(ArmFault::MotionLimit));
+    w.tick();
+    assert_eq!(w.arm_state().fault, Some(ArmFault::MotionLimit));
     assert!(w
         .stats()
         .first_violation
@@ -251,18 +251,13 @@ fn a_velocity_step_faults_the_arm_and_silence_while_moving_too() {
             Vector3::zeros(),
         )))
         .unwrap();
-        w.tick().unwrap();
+        w.tick();
     }
-    assert_eq!(
-        Arm::state(&w).fault,
-        None,
-        "{:?}",
-        w.stats().first_violation
-    );
+    assert_eq!(w.arm_state().fault, None, "{:?}", w.stats().first_violation);
     for _ in 0..25 {
-        w.tick().unwrap();
+        w.tick();
     }
-    assert_eq!(Arm::state(&w).fault, Some(ArmFault::CommunicationLost));
+    assert_eq!(w.arm_state().fault, Some(ArmFault::CommunicationLost));
 }
 
 #[test]
@@ -273,7 +268,7 @@ fn fault_hooks_drop_delay_stop_and_break() {
         let mut w = SimWorld::new(cfg).unwrap();
         let mut got = Vec::new();
         for _ in 0..ticks {
-            w.tick().unwrap();
+            w.tick();
             if let Some(f) = w.poll_frame().unwrap() {
                 got.push((f.frame_index, f.capture_time_s, w.time_s(), f.color));
             }
@@ -329,13 +324,13 @@ fn fault_hooks_drop_delay_stop_and_break() {
         },
         300,
     );
-    assert_eq!(Arm::state(&w).fault, Some(ArmFault::Reflex));
+    assert_eq!(w.arm_state().fault, Some(ArmFault::Reflex));
     let mut cfg = config("cube", 3);
     cfg.faults.gripper_stuck = true;
     let mut w = SimWorld::new(cfg).unwrap();
     w.grasp(0.05, 0.1, 20.0, 0.01).unwrap();
     for _ in 0..500 {
-        w.tick().unwrap();
+        w.tick();
     }
     assert_eq!(Gripper::state(&w).width_m, panda::HAND_MAX_WIDTH_M);
 }
@@ -348,8 +343,8 @@ fn joint_encoder_noise_has_the_configured_sigma_and_is_repeatable_within_a_tick(
     let q_true = [0.1, -0.6, 0.05, -2.3, 0.02, 1.7, 0.8];
     let mut exact = SimWorld::new(config("cube", 5)).unwrap();
     exact.set_joint_positions(&q_true).unwrap();
-    exact.tick().unwrap();
-    assert_eq!(Arm::state(&exact).q_rad, q_true);
+    exact.tick();
+    assert_eq!(exact.arm_state().q_rad, q_true);
 
     let sigma = 1e-4;
     let mut cfg = config("cube", 5);
@@ -357,11 +352,11 @@ fn joint_encoder_noise_has_the_configured_sigma_and_is_repeatable_within_a_tick(
     let mut w = SimWorld::new(cfg).unwrap();
     w.set_joint_positions(&q_true).unwrap();
     let (mut sum, mut sum_sq, mut n) = (0.0, 0.0, 0.0);
-    let mut previous = Arm::state(&w).q_rad;
+    let mut previous = w.arm_state().q_rad;
     for _ in 0..2000 {
-        w.tick().unwrap();
-        let s = Arm::state(&w);
-        assert_eq!(s.q_rad, Arm::state(&w).q_rad, "same tick, same reading");
+        w.tick();
+        let s = w.arm_state();
+        assert_eq!(s.q_rad, w.arm_state().q_rad, "same tick, same reading");
         assert_ne!(s.q_rad, previous, "a new tick draws new noise");
         previous = s.q_rad;
         let fk = panda::base_T_ee(&s.q_rad);
@@ -390,7 +385,7 @@ fn bounded_frame_queue_delivers_the_newest_frame_and_drops_the_rest() {
     let mut all = SimWorld::new(config("chessboard", 2)).unwrap();
     let mut delivered = Vec::new();
     for _ in 0..1000 {
-        all.tick().unwrap();
+        all.tick();
         while let Some(f) = all.poll_frame().unwrap() {
             delivered.push(f);
         }
@@ -399,7 +394,7 @@ fn bounded_frame_queue_delivers_the_newest_frame_and_drops_the_rest() {
     cfg.frame_queue_capacity = Some(1);
     let mut latest = SimWorld::new(cfg).unwrap();
     for _ in 0..1000 {
-        latest.tick().unwrap();
+        latest.tick();
     }
     let f = latest
         .poll_frame()
@@ -450,7 +445,7 @@ fn hand_reports_grasped_by_its_width_band_not_by_the_truth() {
         place_hand(&mut w, tcp, 0.2 + std::f64::consts::FRAC_PI_2);
         w.grasp(0.0, 0.1, 20.0, 0.08).unwrap();
         for _ in 0..2000 {
-            w.tick().unwrap();
+            w.tick();
             if !Gripper::state(&w).is_moving {
                 break;
             }

@@ -6,8 +6,6 @@
 //! limits, and produces the arm command. Nothing on this path allocates or blocks.
 
 pub mod mailbox;
-#[cfg(feature = "panda")]
-pub mod panda_loop;
 pub mod shaper;
 pub mod state_ring;
 

@@ -6,6 +6,7 @@
 //! moves in a random translational motion meanwhile.
 
 use super::{out_dir, write, CommonArgs};
+use crate::command::StateRing;
 use crate::config::ControllerConfig;
 use crate::control::ibvs::{cam_twist_to_base_ee_twist, ibvs_velocity, FeaturePair};
 use crate::control::pbvs::grasp_pose;
@@ -13,7 +14,8 @@ use crate::control::predict_goal_features;
 use crate::machine::{twist_array, AbortReason, Decision, FrameInput, FrameLog, Outcome};
 use crate::perception::blobs::{correspond_blobs, detect_blobs, Blob, BlobConfig, BlobMatchConfig};
 use crate::plot::{image_plane_chart, line_chart, ImagePlaneChart, LineChart, Series};
-use crate::trial::{run_lockstep, FrameController, TrialSummary, TrialTiming};
+use crate::runner::{self, RunReport, RunSettings};
+use crate::trial::FrameController;
 use hal::{DepthImage, Intrinsics, Twist};
 use nalgebra::{Isometry3, Matrix2, Point2, Point3, Unit, Vector3};
 use rayon::prelude::*;
@@ -327,7 +329,7 @@ pub struct Experiment1Trial {
     pub seed: u64,
     pub speed_m_s: f64,
     #[serde(flatten)]
-    pub summary: TrialSummary,
+    pub summary: RunReport,
     pub n_blobs: usize,
     pub n_goals: usize,
     pub initial_error_px: Option<f64>,
@@ -369,16 +371,18 @@ pub fn run_trial(
         goals_px: Vec::new(),
         blobs: BlobConfig::default(),
     };
-    let timing = TrialTiming {
-        latency_s,
-        ..TrialTiming::default()
+    let settings = RunSettings {
+        modelled_latency_s: latency_s,
+        ..RunSettings::live(cfg.shaper, duration_s + 2.0)
     };
-    let summary = run_lockstep(
-        &mut world,
+    let rig = sim_hal::SimRig::new(&mut world);
+    let summary = runner::run(
+        &mut rig.arm(),
+        &mut rig.hand(),
+        &mut rig.camera(),
         &mut ctl,
-        cfg.shaper,
-        duration_s + 2.0,
-        &timing,
+        &settings,
+        &StateRing::new(),
         None,
     )
     .map_err(|e| e.to_string())?;

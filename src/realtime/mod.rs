@@ -1,68 +1,11 @@
-//! Running one grasp on the real arm in real time: the same [`FrameController`] as the
-//! simulator's lockstep loop ([`crate::trial`]) on the camera thread, the 1 kHz FCI loop
-//! ([`crate::command::panda_loop`]) on its own thread, joined by the lock-free mailbox (targets
-//! down) and the [`StateRing`](crate::command::StateRing) (measured states up).
-//!
-//! This module holds the parts that need no robot (settings, the report, the camera clock,
-//! the pre-flight check), so they are tested in every build; the runner itself is
-//! [`runner`] (feature `panda`).
-//!
-//! [`FrameController`]: crate::trial::FrameController
-
-#[cfg(feature = "panda")]
-pub mod runner;
+//! What a run on the real arm needs besides the [`runner`](crate::runner): the camera clock
+//! mapping, the pre-flight check and the live log line. No robot needed, so tested in every
+//! build.
 
 use crate::command::ShaperConfig;
-use crate::machine::{FrameLog, Outcome};
+use crate::machine::FrameLog;
 use hal::arm::ArmState;
 use hal::panda;
-use serde::Serialize;
-use std::collections::BTreeMap;
-
-/// Whether the run may move the arm.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum RunMode {
-    /// Targets go to the 1 kHz loop and the gripper is commanded.
-    Live,
-    /// Perception and planning only: the arm's state is read, nothing is commanded.
-    DryRun,
-}
-
-/// How one real-time run is bounded.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct RunSettings {
-    pub mode: RunMode,
-    pub shaper: ShaperConfig,
-    /// The controller gets this long to reach an outcome (s).
-    pub timeout_s: f64,
-    /// No camera frame for this long ⇒ abort and stop (s).
-    pub camera_timeout_s: f64,
-}
-
-/// What a real-time run did.
-#[derive(Debug, Clone, Serialize)]
-pub struct RunReport {
-    pub outcome: Outcome,
-    pub terminal_state: &'static str,
-    pub time_in_state_s: BTreeMap<&'static str, f64>,
-    pub duration_s: f64,
-    /// Frames the controller processed, and gaps in the device's frame counter (dropped frames).
-    pub frames: u64,
-    pub dropped_frames: u64,
-    /// Longest time one frame spent in the controller (s): above the shaper's watchdog timeout
-    /// the arm brakes between frames.
-    pub max_frame_processing_s: f64,
-    /// Sensed object distance on the last frame before Handover (m).
-    pub handover_distance_m: Option<f64>,
-    pub final_feature_error_px: Option<f64>,
-    /// 1 kHz cycles run (0 in a dry run), and those in which the watchdog found no fresh target.
-    pub control_cycles: u64,
-    pub watchdog_cycles: u64,
-    /// Largest commanded joint acceleration as a fraction of the Panda's limit.
-    pub max_joint_acc_fraction: f64,
-    /// Why the run stopped early, in words (camera or arm error), if it did.
-    pub stop_cause: Option<String>,
-}
 
 /// One line of the live log for a processed frame: what was seen and what was planned.
 pub fn frame_line(entry: &FrameLog, processing_s: f64) -> String {
