@@ -26,9 +26,14 @@ def build_model(out: Path) -> None:
             for e in link.findall(tag):
                 link.remove(e)
     spec = mujoco.MjSpec.from_string(ET.tostring(root, encoding="unicode"))
-    # Without armature and damping the mesh-less arm drifts under the sim's servo.
+    # The sim's joint servo is explicit (torque = gain · velocity error, 450/350/200 N m s/rad on
+    # joints 1-2/3-4/5-7, stepped at 1 ms): it is stable only while gain · dt / inertia < 2.
+    # The mesh-less links alone leave some modes lighter than that (joints 1 and 3 turning
+    # against each other), which then oscillate at the torque limit. Motor armature (reflected
+    # rotor inertia, as a real arm has) of 0.5 / 0.25 kg m² keeps every mode stable.
     for joint in spec.joints:
-        joint.armature = 0.1
+        is_wrist = joint.name.endswith(("joint5", "joint6", "joint7"))
+        joint.armature = 0.25 if is_wrist else 0.5
         joint.damping = 1.0
     # The robot's joint controller compensates gravity (franka-sim's own model builder sets
     # the same): without it the velocity servo alone holds the arm, which then sags by

@@ -11,7 +11,7 @@ set -euo pipefail
 ROOT="$(cd "$(dirname "$0")/.." && pwd)"
 CACHE="$ROOT/.cache/peers"
 VENV="$CACHE/franka-sim-venv"
-MODEL="$CACHE/fr3_nomesh_gravcomp.xml"
+MODEL="$CACHE/fr3_nomesh_v2.xml"
 FRANKA_SIM_VERSION=1.1.7
 FEATURES="${VSGRASP_FEATURES:-panda}"
 TESTS=()
