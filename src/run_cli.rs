@@ -76,7 +76,7 @@ impl Plan<'_> {
              camera     D415 {serial}\n\
              mount      ee_T_cam from {cal}: [{:.1}, {:.1}, {:.1}] mm, rpy [{:.2}, {:.2}, {:.2}]°\n\
              limits     {:.2} m/s, {:.1} m/s², {:.0} m/s³; {:.2} rad/s, {:.1} rad/s²; joints at {:.0}% \
-             of the Panda's acceleration/jerk\n\
+             of the {} acceleration/jerk table\n\
              workspace  x [{:.2}, {:.2}] y [{:.2}, {:.2}] z [{:.2}, {:.2}] m, floor {:.3} m, \
              table at {:.3} m\n\
              stops      no target for {:.0} ms or no frame ⇒ smooth stop; whole grasp within {:.0} s\n\
@@ -96,6 +96,10 @@ impl Plan<'_> {
             s.angular_vel_max_rad_s,
             s.angular_acc_max_rad_s2,
             s.joint_limit_fraction * 100.0,
+            match s.joint_stream_limits {
+                crate::command::JointStreamLimits::Panda => "Panda's",
+                crate::command::JointStreamLimits::Fci10 => "FCI v10",
+            },
             w.min_m[0],
             w.max_m[0],
             w.min_m[1],
@@ -158,7 +162,7 @@ pub fn run(args: &RunArgs) -> Result<(), String> {
 #[cfg(all(feature = "panda", feature = "d415"))]
 mod hardware {
     use super::{confirm, Plan, RunArgs};
-    use crate::command::StateRing;
+    use crate::command::{JointStreamLimits, StateRing};
     use crate::config::ControllerConfig;
     use crate::machine::{Ctx, Outcome};
     use crate::perception::features::make_detector;
@@ -202,6 +206,12 @@ mod hardware {
             .map_err(|e| format!("cannot use the Panda at {}: {e}", args.robot))?;
         let start = arm.read_state().map_err(|e| e.to_string())?;
         preflight(&start, &cfg.shaper)?;
+        // Shape inside the joint table the connected robot checks the stream with.
+        let mut cfg = cfg;
+        let robot_limits = JointStreamLimits::for_protocol(arm.protocol_version());
+        if robot_limits == JointStreamLimits::Fci10 {
+            cfg.shaper.joint_stream_limits = robot_limits;
+        }
         let mut hand = PandaHand::connect(&args.robot)
             .map_err(|e| format!("cannot use the Franka Hand at {}: {e}", args.robot))?;
         let mut camera = D415Camera::open(args.camera.as_deref())

@@ -14,7 +14,9 @@ use std::cell::Cell;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 use vsgrasp::command::mailbox::{split, Receiver};
-use vsgrasp::command::{CommandShaper, Mailbox, ShaperConfig, StateRing, TimedTwist};
+use vsgrasp::command::{
+    CommandShaper, JointStreamLimits, Mailbox, ShaperConfig, StateRing, TimedTwist,
+};
 use vsgrasp::runner::cycle::{CommandCycle, CommandStats, Signals};
 
 /// Counts allocations made on threads that opted in (the thread running the control loop).
@@ -44,6 +46,15 @@ unsafe impl GlobalAlloc for Counting {
 
 #[global_allocator]
 static GLOBAL: Counting = Counting;
+
+/// The default shaper inside the limits franka-sim judges a velocity stream by (libfranka
+/// ≥ 0.10's, whatever the protocol).
+fn franka_sim_shaper() -> ShaperConfig {
+    ShaperConfig {
+        joint_stream_limits: JointStreamLimits::Fci10,
+        ..ShaperConfig::default()
+    }
+}
 
 fn host() -> String {
     std::env::var("VSGRASP_PANDA_SIM").unwrap_or_else(|_| "127.0.0.1".to_string())
@@ -108,7 +119,7 @@ fn shaped_twists_move_the_arm_continuously_and_the_watchdog_stops_it() {
     );
     let start = arm.read_state().expect("read state");
     assert!(start.q_rad.iter().all(|q| q.is_finite()));
-    let shaper = CommandShaper::new(ShaperConfig::default()).unwrap();
+    let shaper = CommandShaper::new(franka_sim_shaper()).unwrap();
     let share = shaper.config().joint_limit_fraction;
     let mut mailbox = Mailbox::new();
     let (mut tx, rx) = split(&mut mailbox);
@@ -270,7 +281,7 @@ fn hand_moves_and_grasps_without_blocking() {
 /// Allocations on the control thread over a shaped motion of `hold_s` (watchdog braking at rest
 /// until the stop), and its cycle count.
 fn allocations_over_motion(arm: &mut PandaArm, hold_s: f64) -> (usize, u64) {
-    let shaper = CommandShaper::new(ShaperConfig::default()).unwrap();
+    let shaper = CommandShaper::new(franka_sim_shaper()).unwrap();
     let mut mailbox = Mailbox::new();
     let (mut tx, rx) = split(&mut mailbox);
     let signals = Signals::default();

@@ -265,8 +265,8 @@ proptest! {
                             let a = (dq[i] - dq_prev[i]) / dt;
                             let j = (a - ddq_prev[i]) / dt;
                             prop_assert!(dq[i].is_finite() && dq[i].abs() <= panda::DQ_MAX_RAD_S[i]);
-                            prop_assert!(a.abs() <= panda::DDQ_STREAM_MAX_RAD_S2[i] * cfg.joint_limit_fraction + 1e-9);
-                            prop_assert!(j.abs() <= panda::DDDQ_STREAM_MAX_RAD_S3[i] * cfg.joint_limit_fraction + 1e-6);
+                            prop_assert!(a.abs() <= cfg.joint_stream_limits.acceleration_rad_s2()[i] * cfg.joint_limit_fraction + 1e-9);
+                            prop_assert!(j.abs() <= cfg.joint_stream_limits.jerk_rad_s3()[i] * cfg.joint_limit_fraction + 1e-6);
                             ddq_prev[i] = a;
                         }
                         dq_prev = dq;

@@ -12,7 +12,7 @@ use hal::panda_backend::{PandaArm, PandaConfig, PandaHand};
 use hal::{Arm, Gripper, HalError, Intrinsics, RgbdCamera, RgbdFrame};
 use sim_hal::SimWorld;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
-use vsgrasp::command::{ShaperConfig, StateRing};
+use vsgrasp::command::{JointStreamLimits, ShaperConfig, StateRing};
 use vsgrasp::config::ControllerConfig;
 use vsgrasp::machine::{AbortReason, Ctx, Outcome};
 use vsgrasp::perception::features::make_detector;
@@ -150,6 +150,9 @@ fn run(
             // Rendering plus perception on a loaded 2-core machine beside the simulator takes
             // longer than a camera period; the braking it causes is reported, not hidden.
             watchdog_timeout_s: 0.1,
+            // franka-sim judges a velocity stream by libfranka ≥ 0.10's limits whatever the
+            // protocol: the Panda sheet's wrist joints would be shaped right on them.
+            joint_stream_limits: JointStreamLimits::Fci10,
             ..ShaperConfig::default()
         },
         timeout_s,

@@ -16,10 +16,10 @@ pub const DQ_MAX_RAD_S: [f64; DOF] = [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.
 pub const DDQ_MAX_RAD_S2: [f64; DOF] = [15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0];
 /// Joint jerk limits (rad/s³).
 pub const DDDQ_MAX_RAD_S3: [f64; DOF] = [7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0];
-/// What a joint-velocity stream is judged against: the stricter of the Panda's sheet above and
-/// libfranka ≥ 0.10's uniform `kMaxJointAcceleration` (10 rad/s²) / `kMaxJointJerk`
-/// (5000 rad/s³), which a v10 control box (and franka-sim) checks `dq_c` with. A command
-/// shaped inside these passes either robot generation.
+/// The stricter of the Panda's sheet above and libfranka ≥ 0.10's uniform
+/// `kMaxJointAcceleration` (10 rad/s²) / `kMaxJointJerk` (5000 rad/s³), which an FCI v10
+/// control box (and franka-sim, whatever protocol it speaks) checks a joint-velocity stream
+/// `dq_c` with. A command shaped inside these passes either robot generation.
 pub const DDQ_STREAM_MAX_RAD_S2: [f64; DOF] = [10.0, 7.5, 10.0, 10.0, 10.0, 10.0, 10.0];
 pub const DDDQ_STREAM_MAX_RAD_S3: [f64; DOF] =
     [5000.0, 3750.0, 5000.0, 5000.0, 5000.0, 5000.0, 5000.0];

@@ -10,5 +10,5 @@ pub mod shaper;
 pub mod state_ring;
 
 pub use mailbox::{Mailbox, TimedTwist};
-pub use shaper::{CommandShaper, ShaperConfig, ShaperStatus, Workspace};
+pub use shaper::{CommandShaper, JointStreamLimits, ShaperConfig, ShaperStatus, Workspace};
 pub use state_ring::{StateRing, StateSample};

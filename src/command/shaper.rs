@@ -33,6 +33,44 @@ impl Default for Workspace {
     }
 }
 
+/// Which joint acceleration/jerk table a joint-velocity stream is shaped inside (each joint is
+/// held to `joint_limit_fraction` of it).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum JointStreamLimits {
+    /// The Panda's (FER) limit sheet, which a Panda on FCI v5 checks the stream with.
+    #[default]
+    Panda,
+    /// The stricter of the sheet and libfranka ≥ 0.10's uniform 10 rad/s² / 5000 rad/s³, which an
+    /// FCI v10 control box (FR3) checks with, and franka-sim whatever protocol it speaks.
+    Fci10,
+}
+
+impl JointStreamLimits {
+    /// The table a robot speaking FCI `protocol` checks a joint-velocity stream with.
+    pub fn for_protocol(protocol: u16) -> Self {
+        if protocol >= 10 {
+            Self::Fci10
+        } else {
+            Self::Panda
+        }
+    }
+
+    pub fn acceleration_rad_s2(self) -> &'static [f64; DOF] {
+        match self {
+            Self::Panda => &panda::DDQ_MAX_RAD_S2,
+            Self::Fci10 => &panda::DDQ_STREAM_MAX_RAD_S2,
+        }
+    }
+
+    pub fn jerk_rad_s3(self) -> &'static [f64; DOF] {
+        match self {
+            Self::Panda => &panda::DDDQ_MAX_RAD_S3,
+            Self::Fci10 => &panda::DDDQ_STREAM_MAX_RAD_S3,
+        }
+    }
+}
+
 /// Limits and filter settings. Every limit must be at or below the Panda's own.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -54,6 +92,9 @@ pub struct ShaperConfig {
     /// configuration (near a singularity, say) can turn a smooth twist into a joint reflex.
     pub joint_velocity_mode: bool,
     pub joint_limit_fraction: f64,
+    /// The joint table that fraction is of: the connected robot's (`vsgrasp run` picks it
+    /// from the FCI protocol).
+    pub joint_stream_limits: JointStreamLimits,
     /// Joints brake so as to stop this far inside their limits (rad).
     pub joint_limit_margin_rad: f64,
     /// Deceleration used for joint-limit braking (rad/s²).
@@ -76,6 +117,7 @@ impl Default for ShaperConfig {
             workspace: Workspace::default(),
             joint_velocity_mode: true,
             joint_limit_fraction: 0.5,
+            joint_stream_limits: JointStreamLimits::Panda,
             joint_limit_margin_rad: 0.05,
             joint_brake_acc_rad_s2: 2.0,
         }
@@ -384,13 +426,17 @@ impl CommandShaper {
     /// from the last one by at most `jerk · dt`, and stays within the acceleration limit.
     fn limit_joint_rates(&mut self, dq_des: [f64; DOF], dt: f64) -> [f64; DOF] {
         let f = self.cfg.joint_limit_fraction;
+        let (acc, jerk) = (
+            self.cfg.joint_stream_limits.acceleration_rad_s2(),
+            self.cfg.joint_stream_limits.jerk_rad_s3(),
+        );
         for (i, &want) in dq_des.iter().enumerate() {
-            let a_max = panda::DDQ_STREAM_MAX_RAD_S2[i] * f;
-            let j_step = panda::DDDQ_STREAM_MAX_RAD_S3[i] * f * dt;
+            let a_max = acc[i] * f;
+            let j_step = jerk[i] * f * dt;
             // Track the resolved velocity within a few ticks, braking early enough that the
             // jerk limit can bring the acceleration back to zero on arrival (no overshoot).
             let err = want - self.dq[i];
-            let brake = (2.0 * panda::DDDQ_STREAM_MAX_RAD_S3[i] * f * err.abs()).sqrt();
+            let brake = (2.0 * jerk[i] * f * err.abs()).sqrt();
             let a_des = (err / JOINT_TRACKING_S).clamp(-brake, brake);
             let a = a_des
                 .clamp(self.ddq[i] - j_step, self.ddq[i] + j_step)
@@ -635,11 +681,11 @@ mod tests {
                     dq[i]
                 );
                 assert!(
-                    a.abs() <= panda::DDQ_STREAM_MAX_RAD_S2[i] * 0.5 + 1e-9,
+                    a.abs() <= panda::DDQ_MAX_RAD_S2[i] * 0.5 + 1e-9,
                     "joint {i} acceleration {a}"
                 );
                 assert!(
-                    j.abs() <= panda::DDDQ_STREAM_MAX_RAD_S3[i] * 0.5 + 1e-6,
+                    j.abs() <= panda::DDDQ_MAX_RAD_S3[i] * 0.5 + 1e-6,
                     "joint {i} jerk {j}"
                 );
                 ddq_prev[i] = a;
@@ -654,8 +700,12 @@ mod tests {
     /// limits; stepping on from the shaper's own output would not.
     #[test]
     fn after_a_lost_packet_the_next_command_continues_from_the_robots_extrapolation() {
+        let cfg = ShaperConfig {
+            joint_stream_limits: JointStreamLimits::Fci10,
+            ..ShaperConfig::default()
+        };
         let run = |anchor: bool| -> f64 {
-            let mut s = CommandShaper::new(ShaperConfig::default()).unwrap();
+            let mut s = CommandShaper::new(cfg).unwrap();
             let mut arm = arm_at(0.45, 0.0, 0.4);
             let mut mb = Mailbox::new();
             let (mut tx, mut rx) = split(&mut mb);

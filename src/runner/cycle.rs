@@ -36,9 +36,11 @@ pub struct Signals {
     pub servoing: AtomicBool,
 }
 
-/// Peaks of one joint's commanded motion, each as a fraction of the limit the stream is judged
-/// against ([`panda::DQ_MAX_RAD_S`], [`panda::DDQ_STREAM_MAX_RAD_S2`],
-/// [`panda::DDDQ_STREAM_MAX_RAD_S3`]); below 1 is the margin.
+/// Peaks of each joint's commanded motion, as fractions of the limits the stream is shaped
+/// inside ([`panda::DQ_MAX_RAD_S`] and the shaper's [`JointStreamLimits`]); below 1 is the
+/// margin.
+///
+/// [`JointStreamLimits`]: crate::command::JointStreamLimits
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct JointPeaks {
     pub velocity: [f64; DOF],
@@ -204,13 +206,15 @@ impl<'a> CommandCycle<'a> {
         let (prev, prev_acc) = state.commanded.map_or((self.last_dq, self.last_ddq), |e| {
             (e.dq_rad_s, e.ddq_rad_s2)
         });
+        let table = self.shaper.config().joint_stream_limits;
+        let (acc_max, jerk_max) = (table.acceleration_rad_s2(), table.jerk_rad_s3());
         let p = &mut self.stats.joints;
         for i in 0..DOF {
             let acc = (dq[i] - prev[i]) / FCI_CYCLE_S;
             let jerk = (acc - prev_acc[i]) / FCI_CYCLE_S;
             p.velocity[i] = p.velocity[i].max(dq[i].abs() / panda::DQ_MAX_RAD_S[i]);
-            p.acceleration[i] = p.acceleration[i].max(acc.abs() / panda::DDQ_STREAM_MAX_RAD_S2[i]);
-            p.jerk[i] = p.jerk[i].max(jerk.abs() / panda::DDDQ_STREAM_MAX_RAD_S3[i]);
+            p.acceleration[i] = p.acceleration[i].max(acc.abs() / acc_max[i]);
+            p.jerk[i] = p.jerk[i].max(jerk.abs() / jerk_max[i]);
             self.last_ddq[i] = acc;
         }
         self.last_dq = *dq;
