@@ -1,6 +1,6 @@
-//! `vsgrasp run` as a user meets it: without the backends it says how to build them; with
-//! them, an unreachable robot or a missing camera is one clear message, a non-zero exit, and
-//! no motion. The hardware cases run inside `scripts/franka_sim_peer.sh test` (franka-sim in a
+//! `vsgrasp run` and `vsgrasp calibrate --robot` as a user meets them: without the backends
+//! they say how to build them; with them, an unreachable robot or a missing camera is one clear
+//! message, a non-zero exit, and no motion. The hardware cases run inside `scripts/franka_sim_peer.sh test` (franka-sim in a
 //! private network namespace, no camera attached).
 
 mod common;
@@ -110,5 +110,49 @@ mod hardware {
             .zip(&q1)
             .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
         assert!(moved < 1e-3, "{q0:?} -> {q1:?}");
+    }
+
+    /// `vsgrasp calibrate --robot` connects to the arm, then fails on the missing camera with
+    /// one message, before anything moves.
+    #[test]
+    fn robot_calibration_without_a_camera_is_one_clear_message_and_nothing_moves() {
+        let host = std::env::var("VSGRASP_PANDA_SIM").unwrap_or_else(|_| "127.0.0.1".into());
+        let q = || {
+            let mut cfg = PandaConfig::new(&host);
+            cfg.realtime = false;
+            PandaArm::connect(&cfg)
+                .unwrap_or_else(|e| panic!("{e}"))
+                .read_state()
+                .unwrap()
+                .q_rad
+        };
+        let q0 = q();
+        let out_file =
+            std::env::temp_dir().join(format!("vsgrasp-cal-{}.toml", std::process::id()));
+        let out = Command::new(env!("CARGO_BIN_EXE_vsgrasp"))
+            .args([
+                "calibrate",
+                "--robot",
+                &host,
+                "--camera",
+                "000000000000",
+                "--out",
+            ])
+            .arg(&out_file)
+            .args(["--yes", "--allow-non-realtime"])
+            .stdin(std::process::Stdio::null())
+            .output()
+            .expect("vsgrasp runs");
+        let err = stderr(&out);
+        println!("{err}");
+        assert!(!out.status.success());
+        assert!(err.contains("cannot use the wrist camera"), "{err}");
+        one_error_line(&err);
+        assert!(!out_file.exists(), "no file may be written");
+        let moved = q0
+            .iter()
+            .zip(&q())
+            .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+        assert!(moved < 1e-3, "the arm moved {moved} rad");
     }
 }
