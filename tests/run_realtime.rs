@@ -146,10 +146,9 @@ fn run(
     let states = StateRing::new();
     let settings = RunSettings {
         mode,
+        // The default watchdog (50 ms): rendering plus perception on a loaded 2-core machine
+        // beside the simulator sometimes take longer, and the braking that causes is reported.
         shaper: ShaperConfig {
-            // Rendering plus perception on a loaded 2-core machine beside the simulator takes
-            // longer than a camera period; the braking it causes is reported, not hidden.
-            watchdog_timeout_s: 0.1,
             // franka-sim judges a velocity stream by libfranka ≥ 0.10's limits whatever the
             // protocol: the Panda sheet's wrist joints would be shaped right on them.
             joint_stream_limits: JointStreamLimits::Fci10,
@@ -295,8 +294,9 @@ fn a_live_run_approaches_and_a_lost_camera_stops_the_arm_smoothly() {
 
 /// Three complete grasps through the Panda backend (approach → handover → servo → close →
 /// verify, the fingers closing on franka-sim's virtual object and the arm lifting it), each
-/// from the ready pose: all end grasped, with no reflex, inside the shaper's share of every
-/// joint limit. The figures (peaks against the limits, frame times, braking) are printed.
+/// from its simulated trial's start pose: all end grasped, with no reflex, inside the shaper's
+/// share of every joint limit. The figures (peaks against the limits, frame times, braking)
+/// are printed.
 #[test]
 fn three_live_grasps_end_grasped_without_a_reflex() {
     let (mut arm, mut hand) = connect();
