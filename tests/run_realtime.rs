@@ -11,6 +11,8 @@ use hal::arm::DOF;
 use hal::panda_backend::{PandaArm, PandaConfig, PandaHand};
 use hal::{Arm, Gripper, HalError, Intrinsics, RgbdCamera, RgbdFrame};
 use sim_hal::SimWorld;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{mpsc, Arc};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use vsgrasp::command::{JointStreamLimits, ShaperConfig, StateRing};
 use vsgrasp::config::ControllerConfig;
@@ -32,46 +34,94 @@ fn unix_now_s() -> f64 {
         .as_secs_f64()
 }
 
-/// A wrist camera looking at the simulated scene from wherever the real (simulated) arm is:
-/// at 30 Hz at most it renders the view from the newest measured state (at most a cycle or two
-/// old) and stamps the frame with the wall clock, as librealsense stamps a D415's frames.
-struct RenderedCamera<'a> {
-    world: SimWorld,
-    states: &'a StateRing,
-    /// The camera's own clock, for its frame rate and `dark_from_s`.
-    epoch: Instant,
-    next_s: f64,
-    index: u64,
-    /// From this time on the camera delivers nothing (a pulled cable).
-    dark_from_s: f64,
+/// A wrist camera looking at the simulated scene from wherever the real (simulated) arm is.
+/// Like a D415, it works on its own (a thread here): at 30 Hz it renders the view from the
+/// newest measured state (at most a cycle or two old), stamps the frame with the wall clock as
+/// librealsense does, and queues it; a frame the host has not taken when the next is ready is
+/// dropped.
+struct RenderedCamera {
+    frames: mpsc::Receiver<RgbdFrame>,
+    intrinsics: Intrinsics,
+    stop: Arc<AtomicBool>,
+    worker: Option<std::thread::JoinHandle<SimWorld>>,
 }
 
-impl RgbdCamera for RenderedCamera<'_> {
+impl RenderedCamera {
+    /// Start streaming; from `dark_from_s` after the start on, nothing is delivered (a pulled
+    /// cable).
+    fn start(world: SimWorld, states: Arc<StateRing>, dark_from_s: f64) -> Self {
+        let (tx, frames) = mpsc::sync_channel(1);
+        let stop = Arc::new(AtomicBool::new(false));
+        let intrinsics = world.config().intrinsics;
+        let worker = {
+            let stop = Arc::clone(&stop);
+            std::thread::spawn(move || {
+                let epoch = Instant::now();
+                let (mut next_s, mut index) = (0.0, 0u64);
+                while !stop.load(Ordering::Relaxed) {
+                    let now_s = epoch.elapsed().as_secs_f64();
+                    let latest = states.latest();
+                    let (Some(s), true) = (latest, now_s >= next_s && now_s < dark_from_s) else {
+                        std::thread::sleep(Duration::from_millis(1));
+                        continue;
+                    };
+                    next_s = now_s + 1.0 / 30.0;
+                    let capture_time_s = unix_now_s();
+                    let view = world.render_view(&(s.base_T_ee() * world.ee_T_cam()));
+                    index += 1;
+                    let frame = RgbdFrame {
+                        color: view.color,
+                        depth: view.depth,
+                        intrinsics,
+                        capture_time_s,
+                        frame_index: index,
+                    };
+                    if let Err(mpsc::TrySendError::Disconnected(_)) = tx.try_send(frame) {
+                        break;
+                    }
+                }
+                world
+            })
+        };
+        Self {
+            frames,
+            intrinsics,
+            stop,
+            worker: Some(worker),
+        }
+    }
+
+    /// Stop streaming and hand the world back.
+    fn finish(mut self) -> SimWorld {
+        self.stop.store(true, Ordering::Relaxed);
+        let worker = self.worker.take().expect("running");
+        worker.join().expect("the camera thread panicked")
+    }
+}
+
+impl Drop for RenderedCamera {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(w) = self.worker.take() {
+            let _ = w.join();
+        }
+    }
+}
+
+impl RgbdCamera for RenderedCamera {
     fn intrinsics(&self) -> Intrinsics {
-        self.world.config().intrinsics
+        self.intrinsics
     }
 
     fn poll_frame(&mut self) -> Result<Option<RgbdFrame>, HalError> {
-        let now_s = self.epoch.elapsed().as_secs_f64();
-        if now_s < self.next_s || now_s >= self.dark_from_s {
-            return Ok(None);
+        match self.frames.try_recv() {
+            Ok(f) => Ok(Some(f)),
+            Err(mpsc::TryRecvError::Empty) => Ok(None),
+            Err(mpsc::TryRecvError::Disconnected) => Err(HalError::Communication {
+                device: "rendered camera",
+                detail: "the camera thread has stopped".into(),
+            }),
         }
-        let Some(s) = self.states.latest() else {
-            return Ok(None);
-        };
-        self.next_s = now_s + 1.0 / 30.0;
-        let capture_time_s = unix_now_s();
-        let view = self
-            .world
-            .render_view(&(s.base_T_ee() * self.world.ee_T_cam()));
-        self.index += 1;
-        Ok(Some(RgbdFrame {
-            color: view.color,
-            depth: view.depth,
-            intrinsics: self.intrinsics(),
-            capture_time_s,
-            frame_index: self.index,
-        }))
     }
 }
 
@@ -129,7 +179,7 @@ fn run(
     mode: RunMode,
     timeout_s: f64,
     dark_from_s: f64,
-) -> (RunReport, Ctx, Vec<String>, StateRing, SimWorld) {
+) -> (RunReport, Ctx, Vec<String>, Arc<StateRing>, SimWorld) {
     let cfg = ControllerConfig {
         table_height_m: world.config().table_height_m,
         ..ControllerConfig::default()
@@ -143,7 +193,7 @@ fn run(
         cfg,
         log: Vec::new(),
     };
-    let states = StateRing::new();
+    let states = Arc::new(StateRing::new());
     let settings = RunSettings {
         mode,
         // The default watchdog (50 ms): rendering plus perception on a loaded 2-core machine
@@ -159,14 +209,7 @@ fn run(
         modelled_latency_s: 0.0,
     };
     let mut lines = Vec::new();
-    let mut camera = RenderedCamera {
-        world,
-        states: &states,
-        epoch: Instant::now(),
-        next_s: 0.0,
-        index: 0,
-        dark_from_s,
-    };
+    let mut camera = RenderedCamera::start(world, Arc::clone(&states), dark_from_s);
     let report = {
         let mut machine = grasp_machine(&mut ctx);
         runner::run(
@@ -180,7 +223,7 @@ fn run(
         )
         .unwrap_or_else(|e| panic!("could not start: {e}"))
     };
-    let world = camera.world;
+    let world = camera.finish();
     println!("{}", lines.join("\n"));
     println!("{}", serde_json::to_string_pretty(&report).unwrap());
     (report, ctx, lines, states, world)
@@ -388,16 +431,9 @@ fn robot_side_calibration_recovers_the_rendering_mount() {
     let (mut arm, _hand) = connect();
     let world = trial_world(&mut arm, "chessboard", 3);
     let truth = world.ee_T_cam();
-    let states = StateRing::new();
+    let states = Arc::new(StateRing::new());
     let epoch = Instant::now();
-    let mut camera = RenderedCamera {
-        world,
-        states: &states,
-        epoch,
-        next_s: 0.0,
-        index: 0,
-        dark_from_s: 1e9,
-    };
+    let mut camera = RenderedCamera::start(world, Arc::clone(&states), 1e9);
     // The plan works from the mount as designed, 1 cm and 3° off the true one.
     let designed = truth
         * nalgebra::Isometry3::from_parts(
@@ -407,7 +443,7 @@ fn robot_side_calibration_recovers_the_rendering_mount() {
     let cfg = calibration::CaptureConfig::new(designed);
     let mut recording = RecordingArm {
         arm: &mut arm,
-        states: &states,
+        states: &*states,
         epoch,
     };
     recording.state().unwrap();
