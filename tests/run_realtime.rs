@@ -443,7 +443,7 @@ fn robot_side_calibration_recovers_the_rendering_mount() {
     let cfg = calibration::CaptureConfig::new(designed);
     let mut recording = RecordingArm {
         arm: &mut arm,
-        states: &*states,
+        states: &states,
         epoch,
     };
     recording.state().unwrap();
