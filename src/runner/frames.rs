@@ -32,7 +32,7 @@ pub struct FrameStats {
     pub frames: u64,
     /// Gaps in the device's frame counter.
     pub dropped_frames: u64,
-    /// Wall-clock time each frame spent in the controller (s).
+    /// Wall-clock time each frame spent in the controller (s), on a real-time arm.
     pub frame_times_s: Vec<f64>,
     /// Why the run stopped early, in words (camera, hand or arm error), if it did.
     pub stop_cause: Option<String>,
@@ -188,10 +188,6 @@ impl<'a, 'o> FrameSide<'a, 'o> {
             .unwrap_or(Outcome::Aborted(AbortReason::Timeout))
     }
 
-    pub fn clock(&self) -> ArmClock {
-        self.clock
-    }
-
     pub fn controller(&self) -> &dyn FrameController {
         &*self.controller
     }
@@ -224,7 +220,10 @@ impl<'a, 'o> FrameSide<'a, 'o> {
         let decision = self.controller.on_frame(&input);
         let processing_s = started.elapsed().as_secs_f64();
         self.stats.frames += 1;
-        self.stats.frame_times_s.push(processing_s);
+        // Wall-clock time is no part of a lockstep run (and would make reruns differ).
+        if self.clock == ArmClock::RealTime {
+            self.stats.frame_times_s.push(processing_s);
+        }
         if let (Some(obs), Some(entry)) = (
             self.observer.as_mut(),
             self.controller.log().get(logged..).and_then(|l| l.last()),

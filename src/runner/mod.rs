@@ -252,7 +252,6 @@ fn report(frames: FrameSide<'_, '_>, c: CommandStats) -> RunReport {
     let log = frames.controller().log();
     let (handover_distance_m, final_feature_error_px) = log_figures(log);
     let open_loop_reason = log.iter().find_map(|l| l.open_loop_reason);
-    let lockstep = frames.clock() == ArmClock::Lockstep;
     let f = frames.into_stats();
     RunReport {
         outcome,
@@ -261,11 +260,7 @@ fn report(frames: FrameSide<'_, '_>, c: CommandStats) -> RunReport {
         duration_s: f.ended_s - f.started_s,
         frames: f.frames,
         dropped_frames: f.dropped_frames,
-        frame_times: if lockstep {
-            None
-        } else {
-            FrameTimes::of(&f.frame_times_s)
-        },
+        frame_times: FrameTimes::of(&f.frame_times_s),
         handover_distance_m,
         final_feature_error_px,
         max_ee_speed_m_s: c.max_ee_speed_m_s,
