@@ -12,11 +12,11 @@
 
 use criterion::measurement::{Measurement, ValueFormatter, WallTime};
 use criterion::{black_box, criterion_group, criterion_main, Criterion, Throughput};
+use ggcnn::{GgCnn, RawOutputs};
 use hal::{DepthImage, Intrinsics};
-use vsgrasp::grasp::ggcnn::{GgCnn, RawOutputs};
-use vsgrasp::grasp::postprocess::{postprocess, PostprocessConfig};
-use vsgrasp::grasp::preprocess::{preprocess, PreprocessConfig};
-use vsgrasp::grasp::{AntipodalSynthesizer, GgCnnSynthesizer, GraspSynthesizer};
+use perception::grasp::postprocess::{postprocess, PostprocessConfig};
+use perception::grasp::preprocess::{preprocess, PreprocessConfig};
+use perception::grasp::{AntipodalSynthesizer, GgCnnSynthesizer, GraspSynthesizer};
 
 /// A D415 frame of a 90 × 45 × 50 mm box, rotated 30°, on a table 0.5 m away, with sensor
 /// noise and the invalid-depth shadows a RealSense leaves beside depth edges.

@@ -11,18 +11,18 @@
 use std::collections::HashMap;
 use std::time::Instant;
 
+use controller::control::ibvs::{ibvs_velocity, FeaturePair};
+use controller::control::{desired_camera_pose, goal_footprint, predict_goal_features};
 use criterion::{criterion_group, criterion_main, Criterion};
 use hal::{panda, DepthImage, Intrinsics, RgbImage};
 use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion, Vector3};
-use sim_hal::{SimConfig, SimWorld};
-use vsgrasp::control::ibvs::{ibvs_velocity, FeaturePair};
-use vsgrasp::control::{goal_camera_pose, goal_footprint, predict_goal_features};
-use vsgrasp::perception::features::{
+use perception::features::{
     extract_features, make_detector, AkazeConfig, DetectorConfig, ExtractionConfig,
     ExtractionInput, MaskRule, OrbConfig, RoiPx, Theta,
 };
-use vsgrasp::perception::matching::{match_features, MatcherConfig};
-use vsgrasp::perception::tracker::{Tracker, TrackerConfig};
+use perception::matching::{match_features, MatcherConfig};
+use perception::tracker::{Tracker, TrackerConfig};
+use sim_hal::{SimConfig, SimWorld};
 
 struct Scenario {
     k: Intrinsics,
@@ -55,7 +55,7 @@ fn scenario(detector: DetectorConfig) -> Scenario {
     let base_T_grasp =
         Isometry3::from_parts(Translation3::from(top.coords - Vector3::z() * 0.02), ready);
     let cam_T_grasp = world_T_ref.inverse() * base_T_grasp;
-    let cam_T_goal = goal_camera_pose(&cam_T_grasp, &w.ee_T_cam());
+    let cam_T_goal = desired_camera_pose(&cam_T_grasp, &w.ee_T_cam());
     let rb = w.render_view(&world_T_ref);
     let cam_T_world = world_T_ref.inverse();
     let n = cam_T_world.rotation * Vector3::z_axis();

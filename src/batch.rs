@@ -1,10 +1,10 @@
 //! Many simulated trials at once: `--jobs` worker threads, results in input order, so a batch's
 //! output is the same for any number of jobs (each trial is seeded on its own).
 
-use crate::config::{ControllerConfig, ControllerKind};
-use crate::machine::FrameLog;
-use crate::profile::{profile, TrialProfile};
 use crate::sim_cli::{run_sim_trial, SimTrialReport, SynthesizerArgs};
+use controller::config::{ControllerConfig, ControllerKind};
+use controller::machine::FrameLog;
+use controller::profile::{profile, TrialProfile};
 use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::Isometry3;
 use rayon::prelude::*;

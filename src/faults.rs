@@ -18,9 +18,9 @@
 //!    simulator's truth (a hand closed on nothing is never reported as a grasp).
 
 use crate::batch::{run_batch, TrialRecord, TrialSpec, PANICKED};
-use crate::config::{ControllerConfig, ControllerKind};
-use crate::machine::{AbortReason, Outcome};
 use crate::sim_cli::{sim_config, SynthesizerArgs};
+use controller::config::{ControllerConfig, ControllerKind};
+use controller::machine::{AbortReason, Outcome};
 use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -628,7 +628,7 @@ pub struct FaultsArgs {
     #[arg(long, default_value_t = 10)]
     pub seeds: u64,
     /// Controllers to run, comma-separated.
-    #[arg(long, value_enum, value_delimiter = ',',
+    #[arg(long, value_parser = crate::cli_values::controller_kind(), value_delimiter = ',',
           default_values_t = [ControllerKind::Switching, ControllerKind::PbvsOpenLoop, ControllerKind::SwitchingFf])]
     pub controllers: Vec<ControllerKind>,
     /// Scenarios to run, comma-separated (default: all).
@@ -693,8 +693,8 @@ pub fn run(args: &FaultsArgs) -> Result<(), String> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::runner::RunReport;
     use crate::sim_cli::SimTrialReport;
+    use controller::runner::RunReport;
 
     /// A trial record that keeps every invariant: an abort in Servo, stopped in 0.3 s.
     fn safe_record(spec: &TrialSpec) -> TrialRecord {

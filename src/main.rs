@@ -3,7 +3,7 @@
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 use vsgrasp::experiments::{experiment1, experiment2, sweep};
-use vsgrasp::{calibrate_cli, faults, grasp, run_cli, sim_cli, sim_view};
+use vsgrasp::{calibrate_cli, faults, grasp_cli, run_cli, sim_cli, sim_view};
 
 /// Closed-loop visual grasping of moving objects (Haviland, Dayoub, Corke).
 #[derive(Debug, Parser)]
@@ -25,7 +25,7 @@ enum Command {
     /// Hand-eye calibration of the wrist camera: writes ee_T_cam and its quality to a TOML file.
     Calibrate(calibrate_cli::CalibrateArgs),
     /// Run a grasp synthesiser on a saved depth image; write Q/Φ/W maps and print the best grasp.
-    GraspMaps(grasp::cli::GraspMapsArgs),
+    GraspMaps(grasp_cli::GraspMapsArgs),
     /// Paper Experiment 1: blob target, goal features predicted from the first frame's depth,
     /// IBVS to them (static, and with --dynamic a moving target); Fig. 5 and Fig. 7 figures.
     Experiment1(experiment1::Experiment1Args),
@@ -54,7 +54,7 @@ fn main() -> ExitCode {
         Command::SimView(args) => sim_view::run(args),
         Command::Run(args) => run_cli::run(args),
         Command::Calibrate(args) => calibrate_cli::run(args),
-        Command::GraspMaps(args) => grasp::cli::run(args),
+        Command::GraspMaps(args) => grasp_cli::run(args),
         Command::Experiment1(args) => experiment1::run(args),
         Command::Experiment2(args) => experiment2::run(args),
         Command::Sweep(args) => sweep::run(args),
@@ -63,7 +63,7 @@ fn main() -> ExitCode {
             println!(
                 "vsgrasp carries the GG-CNN weights of models/ggcnn/ (Morrison, Corke, Leitner, \
                  RSS 2018), under this licence:\n\n{}",
-                vsgrasp::grasp::ggcnn::SHIPPED_WEIGHTS_LICENSE
+                ggcnn::SHIPPED_WEIGHTS_LICENSE
             );
             Ok(())
         }

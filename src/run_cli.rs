@@ -1,10 +1,10 @@
 //! `vsgrasp run`: one grasp on the real Panda with the wrist D415, through the same controller
-//! as `vsgrasp sim`, in real time ([`crate::realtime`]). Nothing moves before the plan has been
+//! as `vsgrasp sim`, in real time ([`controller::realtime`]). Nothing moves before the plan has been
 //! printed and the user has typed the confirmation (or passed `--yes`); `--dry-run` moves
 //! nothing at all. Needs the `hardware` feature; other builds say how to get it.
 
-use crate::command::ShaperConfig;
 use crate::sim_cli::SynthesizerArgs;
+use controller::command::ShaperConfig;
 use nalgebra::Isometry3;
 use std::io::{BufRead, Write};
 use std::path::PathBuf;
@@ -97,8 +97,8 @@ impl Plan<'_> {
             s.angular_acc_max_rad_s2,
             s.joint_limit_fraction * 100.0,
             match s.joint_stream_limits {
-                crate::command::JointStreamLimits::Panda => "Panda's",
-                crate::command::JointStreamLimits::Fci10 => "FCI v10",
+                controller::command::JointStreamLimits::Panda => "Panda's",
+                controller::command::JointStreamLimits::Fci10 => "FCI v10",
             },
             w.min_m[0],
             w.max_m[0],
@@ -162,15 +162,15 @@ pub fn run(args: &RunArgs) -> Result<(), String> {
 #[cfg(all(feature = "panda", feature = "d415"))]
 mod hardware {
     use super::{confirm, Plan, RunArgs};
-    use crate::command::{JointStreamLimits, StateRing};
-    use crate::config::ControllerConfig;
-    use crate::machine::{Ctx, Outcome};
-    use crate::perception::features::make_detector;
-    use crate::realtime::{frame_line, preflight};
-    use crate::runner::{self, RunMode, RunSettings};
-    use crate::trial::grasp_machine;
+    use controller::command::{JointStreamLimits, StateRing};
+    use controller::config::ControllerConfig;
+    use controller::machine::{Ctx, Outcome};
+    use controller::realtime::{frame_line, preflight};
+    use controller::runner::grasp_machine;
+    use controller::runner::{self, RunMode, RunSettings};
     use hal::d415_backend::D415Camera;
     use hal::panda_backend::{PandaArm, PandaConfig, PandaHand};
+    use perception::features::make_detector;
 
     pub fn run(args: &RunArgs) -> Result<(), String> {
         let cfg = ControllerConfig::load(&args.config)?;

@@ -1,14 +1,14 @@
 //! `vsgrasp sim`: one grasp trial on the simulated world, with a JSON summary (what the
 //! controller saw, and the simulator's ground truth beside it).
 
-use crate::config::{ControllerConfig, ControllerKind};
-use crate::grasp::{
+use crate::trial::run_trial;
+use controller::config::{ControllerConfig, ControllerKind};
+use controller::machine::Ctx;
+use controller::runner::RunReport;
+use perception::features::make_detector;
+use perception::grasp::{
     AntipodalConfig, AntipodalSynthesizer, GgCnn, GgCnnSynthesizer, GraspSynthesizer,
 };
-use crate::machine::Ctx;
-use crate::perception::features::make_detector;
-use crate::runner::RunReport;
-use crate::trial::run_trial;
 use serde::Serialize;
 use sim_hal::{GraspVerdict, SimConfig, SimWorld};
 use std::path::PathBuf;
@@ -25,7 +25,7 @@ pub struct SimArgs {
     /// Seed of the scene, textures, motion and noise.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    #[arg(long, value_enum, default_value_t = ControllerKind::Switching)]
+    #[arg(long, value_parser = crate::cli_values::controller_kind(), default_value_t = ControllerKind::Switching)]
     pub controller: ControllerKind,
     /// Perception latency from exposure to command (ms).
     #[arg(long, default_value_t = 33.3)]
@@ -186,7 +186,7 @@ pub fn run_sim_trial(
     latency_s: f64,
     synthesizer: Box<dyn GraspSynthesizer>,
     controller_ee_T_cam: Option<nalgebra::Isometry3<f64>>,
-    observer: Option<crate::trial::FrameObserver<'_>>,
+    observer: Option<controller::runner::FrameObserver<'_>>,
 ) -> Result<(SimTrialReport, Ctx), String> {
     cfg.controller = controller;
     cfg.validate()?;
@@ -250,7 +250,7 @@ pub fn run(args: &SimArgs) -> Result<(), String> {
         .map(|d| crate::viz::FrameStrip::new(d, 5))
         .transpose()?;
     let mut write_errors = Vec::new();
-    let mut obs = |f: &hal::RgbdFrame, l: &crate::machine::FrameLog, _processing_s: f64| {
+    let mut obs = |f: &hal::RgbdFrame, l: &controller::machine::FrameLog, _processing_s: f64| {
         if let Some(s) = strip.as_mut() {
             if let Err(e) = s.push(f, l) {
                 write_errors.push(e);

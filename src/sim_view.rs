@@ -1,12 +1,12 @@
 //! `vsgrasp sim-view`: render the simulated world from a chosen camera height so a person can
 //! look at what the controller will see.
 
-use crate::config::ControllerConfig;
-use crate::control::vertical_depth::depth_along_normal;
-use crate::grasp::Focus;
 use crate::sim_cli::SynthesizerArgs;
 use crate::viz;
+use controller::config::ControllerConfig;
+use controller::control::vertical_depth::depth_along_normal;
 use nalgebra::{Point3, Vector3};
+use perception::grasp::Focus;
 use sim_hal::{SimConfig, SimWorld};
 use std::path::PathBuf;
 
@@ -67,7 +67,7 @@ pub fn run(args: &SimViewArgs) -> Result<(), String> {
         });
         let (maps, grasp) = synth.synthesize(&normal, &k).map_err(|e| e.to_string())?;
         let path = args.out.join(format!("{}_maps.png", args.object));
-        crate::grasp::cli::maps_strip(&maps, Some(grasp.map_px))
+        crate::grasp_cli::maps_strip(&maps, Some(grasp.map_px))
             .save(&path)
             .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
         println!(

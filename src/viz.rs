@@ -135,7 +135,7 @@ impl FrameStrip {
     pub fn push(
         &mut self,
         frame: &hal::RgbdFrame,
-        log: &crate::machine::FrameLog,
+        log: &controller::machine::FrameLog,
     ) -> Result<(), String> {
         self.count += 1;
         if !(self.count - 1).is_multiple_of(self.every) {

@@ -7,16 +7,16 @@
 
 #![allow(non_snake_case)] // `ee_T_cam` style pose names are the project convention.
 
+use controller::command::StateRing;
+use controller::config::ControllerConfig;
+use controller::control::ibvs::{ibvs_velocity, FeaturePair, IbvsError};
+use controller::machine::{AbortReason, Ctx, Outcome};
+use controller::runner::grasp_machine;
+use controller::runner::{self, RunSettings};
 use hal::{DepthImage, HalError, Intrinsics, RgbImage, RgbdCamera, RgbdFrame};
 use nalgebra::Point2;
-use vsgrasp::command::StateRing;
-use vsgrasp::config::ControllerConfig;
-use vsgrasp::control::ibvs::{ibvs_velocity, FeaturePair, IbvsError};
-use vsgrasp::machine::{AbortReason, Ctx, Outcome};
-use vsgrasp::perception::features::{extract_features, make_detector, ExtractionInput, MaskRule};
-use vsgrasp::runner::{self, RunSettings};
+use perception::features::{extract_features, make_detector, ExtractionInput, MaskRule};
 use vsgrasp::sim_cli::{sim_config, SynthesizerArgs};
-use vsgrasp::trial::grasp_machine;
 
 /// What happens to every frame exposed from `from_s` on.
 #[derive(Debug, Clone, Copy)]

@@ -318,7 +318,7 @@ fn missing_or_wrong_weights_are_refused_with_what_to_give() {
     let mut tensors = ggcnn_tensors();
     // The complete layout loads (all-zero weights are still the right shape).
     let full = write("zeros.safetensors", safetensors(&tensors));
-    assert!(vsgrasp::grasp::GgCnn::load(&full).is_ok());
+    assert!(perception::grasp::GgCnn::load(&full).is_ok());
     tensors[0].1 = vec![9, 9, 1, 16];
     sim_with(
         &write("wrong_shape.safetensors", safetensors(&tensors)),

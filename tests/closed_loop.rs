@@ -4,16 +4,16 @@
 
 #![allow(non_snake_case)] // `ee_T_cam` style pose names are the project convention.
 
+use controller::config::{ControllerConfig, ControllerKind};
+use controller::machine::Outcome;
 use std::process::Command;
-use vsgrasp::config::{ControllerConfig, ControllerKind};
-use vsgrasp::machine::Outcome;
 use vsgrasp::sim_cli::{run_sim_trial, sim_config, SimTrialReport, SynthesizerArgs};
 
 fn trial(
     object: &str,
     seed: u64,
     ee_T_cam: Option<nalgebra::Isometry3<f64>>,
-) -> (SimTrialReport, Vec<vsgrasp::machine::FrameLog>) {
+) -> (SimTrialReport, Vec<controller::machine::FrameLog>) {
     let (report, ctx) = run_sim_trial(
         sim_config(object, seed, 0.0),
         ControllerConfig::default(),
@@ -134,7 +134,7 @@ fn centring_is_no_open_loop_reason_and_no_grasp_frames_log_their_twist() {
 /// height (and the floor above it) it grasps.
 #[test]
 fn a_wrong_table_height_aborts_before_moving_and_the_right_one_grasps() {
-    use vsgrasp::machine::AbortReason;
+    use controller::machine::AbortReason;
     let run = |cfg: ControllerConfig| {
         let mut sim = sim_config("tea_box", 3, 0.0);
         sim.table_height_m = 0.05;

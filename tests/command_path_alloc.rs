@@ -3,15 +3,15 @@
 //! call of the runner's whole control callback (`CommandCycle::step`: mailbox, shaper, state
 //! ring, peaks, stop and finish), while the 30 Hz side publishes targets through the mailbox.
 
+use controller::command::mailbox::split;
+use controller::command::{CommandShaper, Mailbox, ShaperConfig, StateRing, TimedTwist};
+use controller::runner::cycle::{CommandCycle, Signals};
 use hal::arm::ArmState;
 use hal::{panda, Twist};
 use nalgebra::{Isometry3, Vector3};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use vsgrasp::command::mailbox::split;
-use vsgrasp::command::{CommandShaper, Mailbox, ShaperConfig, StateRing, TimedTwist};
-use vsgrasp::runner::cycle::{CommandCycle, Signals};
 
 struct Counting;
 static ALLOCS: AtomicUsize = AtomicUsize::new(0);

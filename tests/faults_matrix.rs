@@ -3,7 +3,7 @@
 //! (`vsgrasp::faults` module doc), and the faults whose effect is certain must show it; the CLI
 //! writes the table and the per-trial JSON.
 
-use vsgrasp::config::ControllerKind;
+use controller::config::ControllerKind;
 use vsgrasp::faults::{markdown, run_matrix, Scenario, TrialRow};
 
 fn jobs() -> usize {

@@ -7,8 +7,8 @@
 //! closed on nothing, the cube off-centre); with the window fixed on the table it grasps 7/8
 //! (the soup can missed). The broken state this guards against grasped 2 of 16.
 
+use controller::config::{ControllerConfig, ControllerKind};
 use vsgrasp::batch::{run_batch, TrialSpec};
-use vsgrasp::config::{ControllerConfig, ControllerKind};
 use vsgrasp::sim_cli::{sim_config, SynthesizerArgs};
 
 #[test]

@@ -6,11 +6,11 @@
 //! read from `$VSGRASP_GGCNN_DIR`, or `<project root>/../shared/models/ggcnn/`. A missing
 //! reference file fails the tests: they check the network, and cannot pass without it.
 
+use ggcnn::{GgCnn, INPUT_SIZE};
 use hal::DepthImage;
+use perception::grasp::preprocess::{preprocess, PreprocessConfig};
 use safetensors::SafeTensors;
 use std::path::PathBuf;
-use vsgrasp::grasp::ggcnn::{GgCnn, INPUT_SIZE};
-use vsgrasp::grasp::preprocess::{preprocess, PreprocessConfig};
 
 /// The bytes of the TensorFlow reference file.
 fn reference_bytes() -> Vec<u8> {
@@ -99,7 +99,7 @@ fn preprocessing_reproduces_the_reference_input() {
 #[test]
 fn thin_bar_is_grasped_across_at_every_orientation() {
     use hal::Intrinsics;
-    use vsgrasp::grasp::{GgCnnSynthesizer, GraspSynthesizer};
+    use perception::grasp::{GgCnnSynthesizer, GraspSynthesizer};
     let k = Intrinsics::d415_640x480();
     let mut syn = GgCnnSynthesizer::new(GgCnn::shipped().unwrap());
     let (table_m, top_m, y0_m) = (0.5, 0.46, 0.06);

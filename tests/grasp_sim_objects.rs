@@ -15,11 +15,11 @@
 
 use hal::panda::HAND_MAX_WIDTH_M;
 use nalgebra::{Point3, Vector3};
+use perception::grasp::{AntipodalSynthesizer, GgCnn, GgCnnSynthesizer, Grasp, GraspSynthesizer};
 use sim_hal::objects::OBJECT_NAMES;
 use sim_hal::render::surface_object;
 use sim_hal::world::SimWorld;
 use sim_hal::SimConfig;
-use vsgrasp::grasp::{AntipodalSynthesizer, GgCnn, GgCnnSynthesizer, Grasp, GraspSynthesizer};
 
 /// What the grasp means for the object: (on the object, chord length along the jaw axis).
 fn check(world: &SimWorld, grasp: &Grasp, surface_on_object: bool) -> (bool, f64) {
@@ -57,11 +57,11 @@ fn best_grasps_land_on_each_simulated_object_and_fit_the_hand() {
         let world_T_cam = world.camera_above_object(height_m);
         let cam_down = world_T_cam.rotation.inverse() * -Vector3::z();
         let normal_depth =
-            vsgrasp::control::vertical_depth::depth_along_normal(&view.depth, &k, &cam_down);
+            controller::control::vertical_depth::depth_along_normal(&view.depth, &k, &cam_down);
         for (syn_name, syn) in synths.iter_mut() {
             let (_, g) = if *syn_name == "ggcnn" {
                 let (m, mut g) = syn.synthesize(&normal_depth, &k).unwrap();
-                g.cam_P_s = vsgrasp::control::vertical_depth::point_from_normal_depth(
+                g.cam_P_s = controller::control::vertical_depth::point_from_normal_depth(
                     &g.cam_P_s, &cam_down,
                 )
                 .unwrap();
@@ -105,8 +105,8 @@ fn best_grasps_land_on_each_simulated_object_and_fit_the_hand() {
 /// `views`). Deterministic: the same views give the same count.
 #[test]
 fn ggcnn_grasps_boxes_across_their_short_side_at_the_approach_scale() {
-    use vsgrasp::control::vertical_depth::{depth_along_normal, point_from_normal_depth};
-    use vsgrasp::grasp::Focus;
+    use controller::control::vertical_depth::{depth_along_normal, point_from_normal_depth};
+    use perception::grasp::Focus;
     let mut syn = GgCnnSynthesizer::new(GgCnn::shipped().unwrap());
     let mut worst = (0.0f64, 0.0f64);
     let (mut total, mut good_count) = (0usize, 0usize);

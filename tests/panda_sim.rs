@@ -5,6 +5,11 @@
 //! private network namespace; the address comes from `VSGRASP_PANDA_SIM` (default 127.0.0.1).
 #![cfg(feature = "panda")]
 
+use controller::command::mailbox::{split, Receiver};
+use controller::command::{
+    CommandShaper, JointStreamLimits, Mailbox, ShaperConfig, StateRing, TimedTwist,
+};
+use controller::runner::cycle::{CommandCycle, CommandStats, Signals};
 use hal::arm::{ArmCommand, ArmFault, ControlStep, DOF};
 use hal::panda_backend::{PandaArm, PandaConfig, PandaHand};
 use hal::{panda, Arm, Gripper, HalError, Twist};
@@ -13,11 +18,6 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
-use vsgrasp::command::mailbox::{split, Receiver};
-use vsgrasp::command::{
-    CommandShaper, JointStreamLimits, Mailbox, ShaperConfig, StateRing, TimedTwist,
-};
-use vsgrasp::runner::cycle::{CommandCycle, CommandStats, Signals};
 
 /// Counts allocations made on threads that opted in (the thread running the control loop).
 struct Counting;

@@ -3,20 +3,20 @@
 //! goal-view quota, blob targets and the tracker. Run with `--nocapture` to see the figures.
 #![allow(non_snake_case)]
 
+use controller::control::{desired_camera_pose, goal_footprint, predict_goal_features};
 use hal::Intrinsics;
 use nalgebra::{Isometry3, Point2, Translation3, UnitQuaternion, Vector3};
-use vsgrasp::control::{goal_camera_pose, goal_footprint, predict_goal_features};
-use vsgrasp::perception::blobs::{correspond_blobs, detect_blobs, BlobConfig, BlobMatchConfig};
-use vsgrasp::perception::features::{
+use perception::blobs::{correspond_blobs, detect_blobs, BlobConfig, BlobMatchConfig};
+use perception::features::{
     extract_features, make_detector, AkazeConfig, DetectorConfig, ExtractionConfig,
     ExtractionInput, MaskRule, OrbConfig, Theta,
 };
-use vsgrasp::perception::matching::{
+use perception::matching::{
     distance_matrix, fundamental_ransac, loop_constraint, match_features, nearest_neighbours,
     ratio_test, remove_duplicates, MatcherConfig, RansacConfig,
 };
-use vsgrasp::perception::synthetic::{blob_target, PlanarScene};
-use vsgrasp::perception::tracker::{Tracker, TrackerConfig};
+use perception::synthetic::{blob_target, PlanarScene};
+use perception::tracker::{Tracker, TrackerConfig};
 
 fn intr() -> Intrinsics {
     Intrinsics::d415_640x480()
@@ -59,7 +59,7 @@ fn extract(
 fn match_errors(
     reference: &Theta,
     current: &Theta,
-    matches: &[vsgrasp::perception::matching::Match],
+    matches: &[perception::matching::Match],
     world_T_a: &Isometry3<f64>,
     world_T_b: &Isometry3<f64>,
 ) -> Vec<f64> {
@@ -155,12 +155,10 @@ fn ransac_removes_injected_wrong_matches() {
     let (_, world_T_cur) = test_motions()[1];
     let reference = extract(&scene, &world_T_ref(), &cfg, None);
     let mut current = extract(&scene, &world_T_cur, &cfg, None);
-    let vsgrasp::perception::features::Descriptors::Float { dim, data } = &mut current.descriptors
-    else {
+    let perception::features::Descriptors::Float { dim, data } = &mut current.descriptors else {
         panic!("SIFT descriptors are float");
     };
-    let vsgrasp::perception::features::Descriptors::Float { data: ref_data, .. } =
-        &reference.descriptors
+    let perception::features::Descriptors::Float { data: ref_data, .. } = &reference.descriptors
     else {
         panic!("SIFT descriptors are float");
     };
@@ -180,7 +178,7 @@ fn ransac_removes_injected_wrong_matches() {
     let m2 = remove_duplicates(&m1, &reference, &current, 5.0);
     let m3 = loop_constraint(&m2, &dm);
     let is_injected =
-        |m: &vsgrasp::perception::matching::Match| injected.contains(&(m.ref_index, m.cur_index));
+        |m: &perception::matching::Match| injected.contains(&(m.ref_index, m.cur_index));
     let survived_loop = m3.iter().filter(|m| is_injected(m)).count();
     let out = fundamental_ransac(&m3, &reference, &current, &RansacConfig::default()).unwrap();
     let survived_ransac = out.inliers.iter().filter(|m| is_injected(m)).count();
@@ -223,7 +221,7 @@ fn goal_prediction_on_plane() {
         Translation3::new(0.02, -0.045, 0.25),
         UnitQuaternion::from_euler_angles(0.0, 0.0, 25f64.to_radians()),
     );
-    let cam_T_goal = goal_camera_pose(&cam_T_grasp, &ee_T_cam);
+    let cam_T_goal = desired_camera_pose(&cam_T_grasp, &ee_T_cam);
     let world_T_goal = world_T_ref() * cam_T_goal;
     let footprint = goal_footprint(&k, &cam_T_goal, 0.25).unwrap();
     let cfg = ExtractionConfig {

@@ -4,22 +4,22 @@
 //! `--nocapture --test-threads=1` to see the tables.
 #![allow(non_snake_case)]
 
+use controller::control::{desired_camera_pose, goal_footprint, predict_goal_features};
 use hal::{panda, DepthImage, Intrinsics};
 use nalgebra::{Isometry3, Point2, Point3, Translation3, Unit, UnitQuaternion, Vector3};
+use perception::blobs::{correspond_blobs, detect_blobs, BlobConfig, BlobMatchConfig};
+use perception::features::{
+    extract_features, make_detector, ExtractionConfig, ExtractionInput, MaskRule, Theta,
+};
+use perception::matching::{
+    distance_matrix, fundamental_ransac, grid_filter, loop_constraint, nearest_neighbours,
+    ratio_test, remove_duplicates, Match, MatcherConfig,
+};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use sim_hal::objects::{LOW_TEXTURE_OBJECTS, OBJECT_NAMES};
 use sim_hal::render::{surface_object, RenderBuffers, SurfaceId};
 use sim_hal::{SimConfig, SimWorld};
-use vsgrasp::control::{goal_camera_pose, goal_footprint, predict_goal_features};
-use vsgrasp::perception::blobs::{correspond_blobs, detect_blobs, BlobConfig, BlobMatchConfig};
-use vsgrasp::perception::features::{
-    extract_features, make_detector, ExtractionConfig, ExtractionInput, MaskRule, Theta,
-};
-use vsgrasp::perception::matching::{
-    distance_matrix, fundamental_ransac, grid_filter, loop_constraint, nearest_neighbours,
-    ratio_test, remove_duplicates, Match, MatcherConfig,
-};
 
 const HANDOVER_M: f64 = 0.25;
 
@@ -441,7 +441,7 @@ fn sim_goal_prediction() {
         let world_T_ref = camera_at(&w, HANDOVER_M);
         let rb = w.render_view(&world_T_ref);
         let cam_T_grasp = world_T_ref.inverse() * base_T_grasp(&w);
-        let cam_T_goal = goal_camera_pose(&cam_T_grasp, &w.ee_T_cam());
+        let cam_T_goal = desired_camera_pose(&cam_T_grasp, &w.ee_T_cam());
         let world_T_goal = world_T_ref * cam_T_goal;
         let gb = w.render_view(&world_T_goal);
         let footprint = goal_footprint(&k, &cam_T_goal, cam_T_grasp.translation.z - 0.02);
@@ -488,7 +488,7 @@ fn sim_goal_prediction() {
                         ..cfg
                     },
                 );
-                let (matches, _) = vsgrasp::perception::matching::match_features(
+                let (matches, _) = perception::matching::match_features(
                     &theta_f,
                     &goal,
                     &MatcherConfig::default(),
@@ -617,7 +617,7 @@ fn sim_blob_target() {
 /// matches must be mostly right (ORB's coarse pyramid levels localise to ~95 % within 2 px).
 #[test]
 fn sim_detector_comparison() {
-    use vsgrasp::perception::features::{AkazeConfig, DetectorConfig, OrbConfig};
+    use perception::features::{AkazeConfig, DetectorConfig, OrbConfig};
     let detectors = [
         ("SIFT", DetectorConfig::default(), Some(12.0)),
         ("ORB", DetectorConfig::Orb(OrbConfig::default()), None),
@@ -655,7 +655,7 @@ fn sim_detector_comparison() {
                 let world_T_cur = moved(&world_T_ref, dz, roll, orbit);
                 let cb = w.render_view(&world_T_cur);
                 let current = extract(&cb, None, MaskRule::Everything, &cur_cfg, None);
-                let (ms, _) = vsgrasp::perception::matching::match_features(
+                let (ms, _) = perception::matching::match_features(
                     &reference,
                     &current,
                     &MatcherConfig::default(),
@@ -703,7 +703,7 @@ fn sim_detector_comparison() {
 /// frame detects on more pixels than the budget.
 #[test]
 fn sim_tracker_along_approach() {
-    use vsgrasp::perception::tracker::{Tracker, TrackerConfig};
+    use perception::tracker::{Tracker, TrackerConfig};
     let k = Intrinsics::d415_640x480();
     let cfg = ExtractionConfig {
         n_features: 300,
@@ -715,7 +715,7 @@ fn sim_tracker_along_approach() {
         let world_T_ref = camera_at(&w, HANDOVER_M);
         let rb = w.render_view(&world_T_ref);
         let cam_T_grasp = world_T_ref.inverse() * base_T_grasp(&w);
-        let cam_T_goal = goal_camera_pose(&cam_T_grasp, &w.ee_T_cam());
+        let cam_T_goal = desired_camera_pose(&cam_T_grasp, &w.ee_T_cam());
         let footprint = goal_footprint(&k, &cam_T_goal, cam_T_grasp.translation.z - 0.02);
         let reference = extract(
             &rb,

@@ -15,14 +15,14 @@ use proptest::prelude::*;
 use std::path::Path;
 
 mod common;
-use vsgrasp::command::mailbox::split;
-use vsgrasp::command::{CommandShaper, Mailbox, ShaperConfig, TimedTwist};
-use vsgrasp::config::ControllerConfig;
-use vsgrasp::control::ibvs::{ibvs_velocity, stacked_interaction_matrix, FeaturePair};
-use vsgrasp::control::pbvs::{pbvs_camera_velocity, pbvs_velocity, PbvsGains};
-use vsgrasp::control::predict_goal_features;
-use vsgrasp::geometry::camera::interaction_matrix;
-use vsgrasp::perception::features::Feature;
+use controller::command::mailbox::split;
+use controller::command::{CommandShaper, Mailbox, ShaperConfig, TimedTwist};
+use controller::config::ControllerConfig;
+use controller::control::ibvs::{ibvs_velocity, stacked_interaction_matrix, FeaturePair};
+use controller::control::pbvs::{pbvs_camera_velocity, pbvs_velocity, PbvsGains};
+use controller::control::predict_goal_features;
+use controller::geometry::camera::interaction_matrix;
+use perception::features::Feature;
 
 fn intr() -> Intrinsics {
     Intrinsics::d415_640x480()
@@ -117,7 +117,7 @@ proptest! {
             prop_assert!(step.cam_twist.is_finite());
             prop_assert!(step.condition <= 1e4 && step.mean_error_px.is_finite());
             let j = stacked_interaction_matrix(&intr(), &pairs).unwrap();
-            let e = vsgrasp::control::ibvs::feature_error(&pairs).unwrap();
+            let e = controller::control::ibvs::feature_error(&pairs).unwrap();
             let e_dot = &j * nalgebra::DVector::from_column_slice(step.cam_twist.to_vector().as_slice());
             let rate = e.dot(&e_dot);
             prop_assert!(rate <= 1e-6 * (1.0 + e.norm_squared() * gain), "error grows at {rate}");

@@ -13,7 +13,7 @@ fn inputs(name: &str) -> (PathBuf, PathBuf) {
     let dir = std::env::temp_dir().join(format!("vsgrasp-run-cli-{name}-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let config = dir.join("config.toml");
-    let text = toml::to_string(&vsgrasp::config::ControllerConfig::default()).unwrap();
+    let text = toml::to_string(&controller::config::ControllerConfig::default()).unwrap();
     std::fs::write(&config, text).unwrap();
     let calibration = dir.join("calibration.toml");
     std::fs::write(

@@ -7,21 +7,21 @@
 #![cfg(feature = "panda")]
 #![allow(non_snake_case)]
 
+use controller::command::{JointStreamLimits, ShaperConfig, StateRing};
+use controller::config::ControllerConfig;
+use controller::machine::{AbortReason, Ctx, Outcome};
+use controller::realtime::frame_line;
+use controller::runner::grasp_machine;
+use controller::runner::{self, RunMode, RunReport, RunSettings};
 use hal::arm::DOF;
 use hal::panda_backend::{PandaArm, PandaConfig, PandaHand};
 use hal::{Arm, Gripper, HalError, Intrinsics, RgbdCamera, RgbdFrame};
+use perception::features::make_detector;
 use sim_hal::SimWorld;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{mpsc, Arc};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
-use vsgrasp::command::{JointStreamLimits, ShaperConfig, StateRing};
-use vsgrasp::config::ControllerConfig;
-use vsgrasp::machine::{AbortReason, Ctx, Outcome};
-use vsgrasp::perception::features::make_detector;
-use vsgrasp::realtime::frame_line;
-use vsgrasp::runner::{self, RunMode, RunReport, RunSettings};
 use vsgrasp::sim_cli::SynthesizerArgs;
-use vsgrasp::trial::grasp_machine;
 
 fn host() -> String {
     std::env::var("VSGRASP_PANDA_SIM").unwrap_or_else(|_| "127.0.0.1".to_string())
@@ -384,7 +384,7 @@ struct RecordingArm<'a> {
 }
 
 fn record(states: &StateRing, epoch: Instant, s: &hal::ArmState) {
-    states.push(&vsgrasp::command::StateSample {
+    states.push(&controller::command::StateSample {
         t_s: epoch.elapsed().as_secs_f64(),
         q_rad: s.q_rad,
         dq_rad_s: s.dq_rad_s,

@@ -56,6 +56,12 @@ impl Intrinsics {
         )
     }
 
+    /// The point in the camera frame at depth `z_m` on the ray through pixel `uv_px`: the
+    /// pinhole inverse (librealsense's `rs2_deproject_pixel_to_point` without distortion).
+    pub fn deproject(&self, uv_px: &Point2<f64>, z_m: f64) -> Point3<f64> {
+        Point3::from(self.pixel_ray(uv_px.x, uv_px.y) * z_m)
+    }
+
     pub fn contains(&self, uv_px: &Point2<f64>) -> bool {
         uv_px.x >= -0.5
             && uv_px.y >= -0.5

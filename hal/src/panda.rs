@@ -133,11 +133,16 @@ pub fn resolve_twist_dls(
     dq
 }
 
-/// Pose error of `current` towards `target`, both base frame: (translation, rotation vector).
-pub fn pose_error(current: &Isometry3<f64>, target: &Isometry3<f64>) -> SVector<f64, 6> {
+/// Pose error `e` of `current` towards `target`, both in the base frame: the translation and
+/// the rotation vector (axis × angle) of `R_target · R_currentᵀ`. PBVS (paper §III-A.2) drives
+/// it to zero; the inverse kinematics below too.
+pub fn pose_error(
+    current: &Isometry3<f64>,
+    target: &Isometry3<f64>,
+) -> (Vector3<f64>, Vector3<f64>) {
     let dp = target.translation.vector - current.translation.vector;
     let dr = (target.rotation * current.rotation.inverse()).scaled_axis();
-    SVector::<f64, 6>::from([dp.x, dp.y, dp.z, dr.x, dr.y, dr.z])
+    (dp, dr)
 }
 
 /// Joint positions placing the TCP at `base_T_ee_target`, by damped Newton iterations from
@@ -149,10 +154,11 @@ pub fn inverse_kinematics(
 ) -> Option<[f64; DOF]> {
     let mut q = *q_seed;
     for _ in 0..500 {
-        let e = pose_error(&base_T_ee(&q), base_T_ee_target);
-        if e.fixed_rows::<3>(0).norm() < 1e-4 && e.fixed_rows::<3>(3).norm() < 1.7e-4 {
+        let (dp, dr) = pose_error(&base_T_ee(&q), base_T_ee_target);
+        if dp.norm() < 1e-4 && dr.norm() < 1.7e-4 {
             return within_joint_limits(&q, 0.0).then_some(q);
         }
+        let e = SVector::<f64, 6>::from([dp.x, dp.y, dp.z, dr.x, dr.y, dr.z]);
         let dq = resolve_twist_dls(&q, &e, 0.05);
         for i in 0..DOF {
             q[i] = (q[i] + dq[i]).clamp(Q_MIN_RAD[i], Q_MAX_RAD[i]);
@@ -265,8 +271,11 @@ mod tests {
         let q_true = [0.2, -0.5, 0.1, -2.2, 0.1, 1.8, 0.9];
         let target = base_T_ee(&q_true);
         let q = inverse_kinematics(&target, &READY).expect("reachable");
-        let e = pose_error(&base_T_ee(&q), &target);
-        assert!(e.norm() < 2e-4, "{e}");
+        let (dp, dr) = pose_error(&base_T_ee(&q), &target);
+        assert!(
+            (dp.norm_squared() + dr.norm_squared()).sqrt() < 2e-4,
+            "{dp} {dr}"
+        );
         let far = Isometry3::translation(2.0, 0.0, 0.5);
         assert!(inverse_kinematics(&far, &READY).is_none());
     }

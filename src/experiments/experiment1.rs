@@ -6,18 +6,18 @@
 //! moves in a random translational motion meanwhile.
 
 use super::{out_dir, write, CommonArgs};
-use crate::command::StateRing;
-use crate::config::ControllerConfig;
-use crate::control::ibvs::{cam_twist_to_base_ee_twist, ibvs_velocity, FeaturePair};
-use crate::control::pbvs::grasp_pose;
-use crate::control::predict_goal_features;
-use crate::machine::{twist_array, AbortReason, Decision, FrameInput, FrameLog, Outcome};
-use crate::perception::blobs::{correspond_blobs, detect_blobs, Blob, BlobConfig, BlobMatchConfig};
 use crate::plot::{image_plane_chart, line_chart, ImagePlaneChart, LineChart, Series};
-use crate::runner::{self, RunReport, RunSettings};
-use crate::trial::FrameController;
+use controller::command::StateRing;
+use controller::config::ControllerConfig;
+use controller::control::ibvs::{cam_twist_to_base_ee_twist, ibvs_velocity, FeaturePair};
+use controller::control::pbvs::grasp_pose;
+use controller::control::predict_goal_features;
+use controller::machine::{twist_array, AbortReason, Decision, FrameInput, FrameLog, Outcome};
+use controller::runner::FrameController;
+use controller::runner::{self, RunReport, RunSettings};
 use hal::{DepthImage, Intrinsics, Twist};
 use nalgebra::{Isometry3, Matrix2, Point2, Point3, Unit, Vector3};
+use perception::blobs::{correspond_blobs, detect_blobs, Blob, BlobConfig, BlobMatchConfig};
 use rayon::prelude::*;
 use serde::Serialize;
 use sim_hal::SimWorld;
@@ -166,7 +166,7 @@ impl BlobServo<'_> {
         }
     }
 
-    /// Predict the goal of every blob seen with depth (paper eq. XY through
+    /// Predict the goal of every blob seen with depth (paper eq. (1) through
     /// [`predict_goal_features`]).
     fn plan(&self, input: &FrameInput<'_>) -> Option<Plan> {
         let blobs = self.detect(input);

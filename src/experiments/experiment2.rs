@@ -7,10 +7,10 @@ use super::{
     CommonArgs, RateRow,
 };
 use crate::batch::{run_batch, TrialRecord, TrialSpec};
-use crate::config::ControllerKind;
 use crate::plot::{line_chart, LineChart};
-use crate::profile::TrialProfile;
 use crate::sim_cli::SimTrialReport;
+use controller::config::ControllerKind;
+use controller::profile::TrialProfile;
 use serde::Serialize;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -25,13 +25,20 @@ pub struct Experiment2Args {
     /// Controllers run on moving objects.
     #[arg(
         long,
+        value_parser = crate::cli_values::controller_kind(),
         value_delimiter = ',',
         default_value = "pbvs-open-loop,switching,switching-ff"
     )]
     pub controllers: Vec<ControllerKind>,
     /// Controllers also run on static objects (Table 1's first row is the depth-only baseline);
     /// give the flag without a value for none.
-    #[arg(long, value_delimiter = ',', num_args = 0.., default_value = "pbvs-open-loop")]
+    #[arg(
+        long,
+        value_parser = crate::cli_values::controller_kind(),
+        value_delimiter = ',',
+        num_args = 0..,
+        default_value = "pbvs-open-loop"
+    )]
     pub static_controllers: Vec<ControllerKind>,
     /// Objects (default: the eight textured household objects).
     #[arg(long, value_delimiter = ',')]

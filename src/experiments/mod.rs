@@ -7,10 +7,10 @@ pub mod experiment2;
 pub mod sweep;
 
 use crate::batch::{TrialRecord, TrialSpec};
-use crate::config::{ControllerConfig, ControllerKind};
-use crate::machine::{FrameLog, Outcome};
 use crate::plot::Series;
 use crate::sim_cli::{sim_config, SimTrialReport, SynthesizerArgs};
+use controller::config::{ControllerConfig, ControllerKind};
+use controller::machine::{FrameLog, Outcome};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

@@ -3,8 +3,8 @@
 
 use super::{objects, out_dir, rate_table_md, records, write, CommonArgs, RateRow};
 use crate::batch::{run_batch, TrialSpec};
-use crate::config::ControllerKind;
 use crate::plot::{line_chart, LineChart, Series};
+use controller::config::ControllerKind;
 use serde::Serialize;
 use std::path::PathBuf;
 
@@ -15,6 +15,7 @@ pub struct SweepArgs {
     pub speeds: Vec<f64>,
     #[arg(
         long,
+        value_parser = crate::cli_values::controller_kind(),
         value_delimiter = ',',
         default_value = "pbvs-open-loop,switching,switching-ff"
     )]

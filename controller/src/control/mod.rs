@@ -1,0 +1,12 @@
+//! The paper's control laws: PBVS towards the grasp, goal-feature prediction at Handover, IBVS
+//! to the predicted goal, and the blend that keeps velocity continuous at the switch.
+
+pub mod depth_validity;
+pub mod goal_prediction;
+pub mod ibvs;
+pub mod pbvs;
+pub mod table_height;
+pub mod vertical_depth;
+
+pub use goal_prediction::{goal_footprint, predict_goal_features, GoalFeature, GoalPrediction};
+pub use pbvs::desired_camera_pose;

@@ -1,0 +1,660 @@
+//! Approach: PBVS on the synthesised grasp while depth is valid (paper §III-A), recording the
+//! object's features Θ with depth on the frames close to the handover range (eq. (3)).
+
+use super::jaw_vote::JawVote;
+use super::{
+    twist_array, AbortReason, Ctx, Decision, FrameInput, FrameLog, GraspLog, Handover, OpenLoop,
+    Outcome, Phase,
+};
+use crate::config::ControllerKind;
+use crate::control::depth_validity::{depth_validity, DepthValidity};
+use crate::control::goal_footprint;
+use crate::control::pbvs::{desired_camera_pose, grasp_pose, pbvs_camera_velocity};
+use crate::control::table_height::estimate_table_height_m;
+use crate::control::vertical_depth::{depth_along_normal, point_from_normal_depth};
+use crate::profile::Section;
+use hal::{Intrinsics, Twist};
+use nalgebra::{Isometry3, Point2, Unit, Vector3};
+use perception::features::{extract_features, ExtractionInput, MaskRule, Theta};
+use perception::grasp::{Focus, Grasp, GraspTracker, TrackerConfig};
+
+/// Share of the jaw votes kept per frame (a time constant of ~10 frames, 0.3 s).
+const JAW_VOTE_DECAY: f64 = 0.9;
+
+/// The last frame with valid depth: what Handover needs (paper: Θᶠ and ⁰ξ_cᶠ).
+pub(crate) struct ValidDepthFrame {
+    pub theta: Theta,
+    pub base_T_cam: Isometry3<f64>,
+    pub base_T_grasp: Isometry3<f64>,
+    pub width_m: f64,
+    pub intrinsics: Intrinsics,
+}
+
+/// Planar velocity of the object from successive grasp positions (feed-forward controller).
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct VelocityEstimate {
+    last: Option<(f64, Vector3<f64>)>,
+    pub base_velocity_m_s: Vector3<f64>,
+}
+
+impl VelocityEstimate {
+    /// Exponentially smoothed finite difference of planar positions.
+    pub fn update(&mut self, t_s: f64, base_p: Vector3<f64>, smoothing: f64) {
+        if let Some((t0, p0)) = self.last {
+            let dt = t_s - t0;
+            if dt > 1e-3 {
+                let mut v = (base_p - p0) / dt;
+                v.z = 0.0;
+                self.base_velocity_m_s = self.base_velocity_m_s * (1.0 - smoothing) + v * smoothing;
+            }
+        }
+        self.last = Some((t_s, base_p));
+    }
+}
+
+pub struct Approach {
+    tracker: GraspTracker,
+    last_valid: Option<ValidDepthFrame>,
+    last_grasp: Option<(Isometry3<f64>, f64, Point2<f64>)>,
+    range_m: f64,
+    last_twist: Twist,
+    no_grasp_since_s: Option<f64>,
+    velocity: VelocityEstimate,
+    /// The jaw directions proposed lately, and the approached one as a doubled-angle vector
+    /// (direction modulo π) with when it was last updated (s).
+    jaw_vote: JawVote,
+    jaw_doubled: Option<(nalgebra::Vector2<f64>, f64)>,
+    /// Quality of the grasp being approached (fades while a jump is refused).
+    grasp_quality: f64,
+    /// Whether the configured table height has been checked against the depth image.
+    table_checked: bool,
+    /// [`image_yaw_of_base_x`] on the first frame: the synthesiser's window keeps the
+    /// orientation on the table it had then.
+    start_image_yaw_rad: Option<f64>,
+}
+
+impl Approach {
+    pub fn new(tracker: TrackerConfig) -> Self {
+        Self {
+            tracker: GraspTracker::new(tracker),
+            last_valid: None,
+            last_grasp: None,
+            range_m: f64::INFINITY,
+            last_twist: Twist::ZERO,
+            no_grasp_since_s: None,
+            velocity: VelocityEstimate::default(),
+            jaw_vote: JawVote::new(JAW_VOTE_DECAY),
+            jaw_doubled: None,
+            grasp_quality: 0.0,
+            table_checked: false,
+            start_image_yaw_rad: None,
+        }
+    }
+
+    pub fn step(mut self, input: &FrameInput<'_>, ctx: &mut Ctx) -> (Phase, Decision) {
+        let mut log = FrameLog::new(input.now_s, "approach");
+        let frame = input.frame;
+        if frame.validate().is_err() {
+            return self.no_grasp(log, input, ctx);
+        }
+        let base_T_cam = input.base_T_cam(&ctx.ee_T_cam);
+        if !self.table_checked {
+            if let Some(abort) = self.check_table(input, ctx, &base_T_cam) {
+                ctx.log.push(log);
+                return (Phase::Done(abort), Decision::stop());
+            }
+        }
+        let intr = frame.intrinsics;
+        // Depth at the previous grasp first: once it is invalid the synthesiser's output is
+        // meaningless and the grasp from the last valid frame is what counts.
+        if let Some((_, _, uv)) = self.last_grasp {
+            let v = self.validity(input, ctx, &uv);
+            log.object_depth_m = v.object_depth_m;
+            if !v.valid {
+                ctx.log.push(log);
+                return self.depth_lost(input, ctx);
+            }
+        }
+        let cam_down = base_T_cam.rotation.inverse() * Vector3::new(0.0, 0.0, -1.0);
+        let normal_depth;
+        let synth_depth = if ctx.cfg.synthesizer_depth_along_normal {
+            normal_depth = depth_along_normal(&frame.depth, &intr, &cam_down);
+            &normal_depth
+        } else {
+            &frame.depth
+        };
+        let image_yaw_rad = image_yaw_of_base_x(&base_T_cam);
+        let start_yaw_rad = *self.start_image_yaw_rad.get_or_insert(image_yaw_rad);
+        ctx.synthesizer.focus(&Focus {
+            image_px: self.last_grasp.as_ref().map(|(_, _, uv)| *uv),
+            range_m: Some(self.range_m).filter(|r| r.is_finite()),
+            window_rotation_rad: if ctx.cfg.synthesizer_window_fixed_on_table {
+                image_yaw_rad - start_yaw_rad
+            } else {
+                0.0
+            },
+        });
+        // The authors switch from the global maximum to tracking by the gripper's height.
+        let tcp_height_m = input.base_T_ee.translation.z - ctx.cfg.table_height_m;
+        let grasp = crate::profile::timed(Section::Grasp, || {
+            ctx.synthesizer.grasp_maps(synth_depth, &intr)
+        })
+        .ok()
+        .and_then(|maps| {
+            self.tracker
+                .track(&maps, &intr, tcp_height_m)
+                .ok()
+                .flatten()
+        });
+        let usable = |g: &Grasp| {
+            g.quality >= ctx.cfg.min_grasp_quality && g.cam_P_s.coords.iter().all(|c| c.is_finite())
+        };
+        let grasp = grasp.filter(usable).and_then(|mut g| {
+            if ctx.cfg.synthesizer_depth_along_normal {
+                g.cam_P_s = point_from_normal_depth(&g.cam_P_s, &cam_down)?;
+            }
+            Some(g)
+        });
+        let Some(grasp) = grasp else {
+            return self.no_grasp(log, input, ctx);
+        };
+        let v = self.validity(input, ctx, &grasp.image_uv_px);
+        log.object_depth_m = v.object_depth_m;
+        if !v.valid {
+            ctx.log.push(log);
+            return self.depth_lost(input, ctx);
+        }
+        self.no_grasp_since_s = None;
+        self.range_m = grasp.cam_P_s.z;
+        let Some(raw_T_grasp) = self.base_T_grasp(&grasp, &base_T_cam, input, ctx) else {
+            return self.no_grasp(log, input, ctx);
+        };
+        let near = v
+            .object_depth_m
+            .is_some_and(|d| d <= ctx.cfg.feature_range_m);
+        let (base_T_grasp, kept_quality) = match self.last_grasp {
+            Some((prev, _, _)) => fuse_grasp(
+                &prev,
+                self.grasp_quality,
+                &raw_T_grasp,
+                grasp.quality,
+                near,
+                ctx.cfg.grasp_smoothing,
+                ctx.cfg.max_grasp_jump_m,
+            ),
+            None => (raw_T_grasp, grasp.quality),
+        };
+        self.grasp_quality = kept_quality;
+        self.last_grasp = Some((base_T_grasp, grasp.width_m, grasp.image_uv_px));
+        let g = base_T_grasp.translation.vector;
+        log.grasp = Some(GraspLog {
+            uv_px: [grasp.image_uv_px.x, grasp.image_uv_px.y],
+            theta_rad: grasp.theta_rad,
+            width_m: grasp.width_m,
+            quality: grasp.quality,
+            base_goal_m: [g.x, g.y, g.z],
+            base_goal_yaw_rad: yaw_of_y(&base_T_grasp),
+            base_hand_yaw_rad: yaw_of_y(&input.base_T_ee),
+        });
+        let base_P_s = base_T_cam * grasp.cam_P_s;
+        let mut twist = pbvs_camera_velocity(
+            &input.base_T_ee,
+            &ctx.ee_T_cam,
+            &base_T_grasp,
+            &base_P_s,
+            &ctx.cfg.pbvs_gains,
+        );
+        if ctx.cfg.controller == ControllerKind::SwitchingFf {
+            self.velocity.update(
+                input.now_s,
+                base_T_grasp.translation.vector,
+                ctx.cfg.ff_smoothing,
+            );
+            twist.linear_m_s += self.velocity.base_velocity_m_s;
+        }
+        // A grasp on an object cut by the image border is a guess: centre the object first.
+        if let Some(view) = object_view(input, ctx).filter(|o| o.touches_border) {
+            if let Some(t) = acquire_twist(input, ctx, &view) {
+                twist = t;
+                log.note = Some("centring a partly visible object");
+            }
+        }
+        if v.object_depth_m
+            .is_some_and(|d| d <= ctx.cfg.feature_range_m)
+        {
+            self.record_features(input, ctx, &base_T_cam, &base_T_grasp, grasp.width_m);
+        }
+        self.last_twist = twist;
+        log.base_twist = twist_array(&twist);
+        ctx.log.push(log);
+        (Phase::Approach(self), Decision::moving(twist))
+    }
+
+    fn validity(&self, input: &FrameInput<'_>, ctx: &Ctx, uv: &Point2<f64>) -> DepthValidity {
+        let c = &ctx.cfg;
+        depth_validity(
+            &input.frame.depth,
+            uv,
+            c.depth_window_px,
+            c.min_valid_range_m,
+            c.max_invalid_depth_fraction,
+        )
+    }
+
+    /// The grasp as an end-effector pose in the base frame: the surface point lifted from the
+    /// camera frame, and the image jaw axis carried onto the horizontal plane through it (a
+    /// tilted camera foreshortens image angles, so the axis is intersected, not rotated).
+    fn base_T_grasp(
+        &mut self,
+        g: &Grasp,
+        base_T_cam: &Isometry3<f64>,
+        input: &FrameInput<'_>,
+        ctx: &Ctx,
+    ) -> Option<Isometry3<f64>> {
+        let base_P_s = base_T_cam * g.cam_P_s;
+        let axis = g.cam_jaw_axis();
+        let uv2 = g.image_uv_px + nalgebra::Vector2::new(axis.x, axis.y) * 10.0;
+        let ray = base_T_cam.rotation * input.frame.intrinsics.pixel_ray(uv2.x, uv2.y);
+        if ray.z.abs() < 1e-9 {
+            return None;
+        }
+        let t = (base_P_s.z - base_T_cam.translation.z) / ray.z;
+        let base_P_2 = base_T_cam.translation.vector + ray * t;
+        let base_axis = self.smooth_jaw(
+            &(base_P_2 - base_P_s.coords),
+            g.quality,
+            ctx.cfg.jaw_smoothing,
+            ctx.cfg.max_jaw_rate_rad_s,
+            input.now_s,
+        );
+        let floor = ctx.cfg.shaper.workspace.floor_z_m;
+        grasp_pose(
+            &base_P_s,
+            &base_axis,
+            &input.base_T_ee,
+            ctx.cfg.grasp_depth_below_surface_m,
+            floor,
+        )
+    }
+
+    /// The jaw direction on the table plane: the strongest of the directions proposed lately
+    /// ([`JawVote`], each weighted by its grasp's `quality`), approached by exponential
+    /// smoothing that turns at most `max_rate_rad_s`. The direction is defined modulo π, so the
+    /// doubled angle is averaged (as a unit vector) and limited.
+    fn smooth_jaw(
+        &mut self,
+        base_axis: &Vector3<f64>,
+        quality: f64,
+        weight: f64,
+        max_rate_rad_s: f64,
+        now_s: f64,
+    ) -> Vector3<f64> {
+        let seen = base_axis.y.atan2(base_axis.x);
+        self.jaw_vote.add(seen, quality);
+        let phi = self.jaw_vote.mode().unwrap_or(seen);
+        let z = nalgebra::Vector2::new((2.0 * phi).cos(), (2.0 * phi).sin());
+        let s = match self.jaw_doubled {
+            Some((prev, t_prev)) => {
+                let s = prev * (1.0 - weight) + z * weight;
+                // Doubled angles turn twice as fast as the jaw.
+                let max_step = 2.0 * max_rate_rad_s * (now_s - t_prev).max(0.0);
+                let turn = (prev.x * s.y - prev.y * s.x).atan2(prev.dot(&s));
+                let turn = turn.clamp(-max_step, max_step);
+                let a = prev.y.atan2(prev.x) + turn;
+                nalgebra::Vector2::new(a.cos(), a.sin())
+            }
+            None => z,
+        };
+        self.jaw_doubled = Some((s, now_s));
+        let phi_s = s.y.atan2(s.x) / 2.0;
+        Vector3::new(phi_s.cos(), phi_s.sin(), 0.0)
+    }
+
+    /// Θ with depth on the object (pixels above the table), with a quota inside the goal view's
+    /// footprint so the features that will be seen at the goal are among those kept.
+    fn record_features(
+        &mut self,
+        input: &FrameInput<'_>,
+        ctx: &mut Ctx,
+        base_T_cam: &Isometry3<f64>,
+        base_T_grasp: &Isometry3<f64>,
+        width_m: f64,
+    ) {
+        let intr = input.frame.intrinsics;
+        let cam_T_base = base_T_cam.inverse();
+        let up = Unit::new_normalize(cam_T_base.rotation * Vector3::z());
+        let table_point = cam_T_base * nalgebra::Point3::new(0.0, 0.0, ctx.cfg.table_height_m);
+        let mask = MaskRule::AboveTable {
+            cam_normal: up,
+            offset_m: up.dot(&table_point.coords),
+            min_height_m: 0.004,
+        };
+        let cam_T_grasp = cam_T_base * base_T_grasp;
+        let cam_T_goal = desired_camera_pose(&cam_T_grasp, &ctx.ee_T_cam);
+        let footprint = goal_footprint(&intr, &cam_T_goal, cam_T_grasp.translation.z.max(0.05));
+        let input_x = ExtractionInput {
+            image: &input.frame.color,
+            depth: Some(&input.frame.depth),
+            intrinsics: &intr,
+            mask,
+            roi: None,
+            scale: 1.0,
+            goal_footprint: footprint.as_ref().map(|q| &q[..]),
+        };
+        if let Ok((theta, _)) = crate::profile::timed(Section::Perception, || {
+            extract_features(ctx.detector.as_mut(), &ctx.cfg.extraction, &input_x)
+        }) {
+            let with_depth = theta.features.iter().filter(|f| f.z_m.is_some()).count();
+            if with_depth >= ctx.cfg.min_features {
+                self.last_valid = Some(ValidDepthFrame {
+                    theta,
+                    base_T_cam: *base_T_cam,
+                    base_T_grasp: *base_T_grasp,
+                    width_m,
+                    intrinsics: intr,
+                });
+            }
+        }
+    }
+
+    /// Depth became invalid: hand over to IBVS (or, for the baseline, freeze the grasp).
+    fn depth_lost(self, input: &FrameInput<'_>, ctx: &mut Ctx) -> (Phase, Decision) {
+        let baseline = ctx.cfg.controller == ControllerKind::PbvsOpenLoop;
+        match (self.last_valid, self.last_grasp) {
+            (Some(valid), _) if !baseline => {
+                Handover::new(valid, self.last_twist, self.velocity).step(input, ctx)
+            }
+            (_, Some((base_T_grasp, width_m, _))) => {
+                let why = if baseline {
+                    "depth-only baseline"
+                } else {
+                    "no features were recorded with depth"
+                };
+                OpenLoop::new(base_T_grasp, width_m, why).step(input, ctx)
+            }
+            (Some(valid), None) => {
+                OpenLoop::new(valid.base_T_grasp, valid.width_m, "depth-only baseline")
+                    .step(input, ctx)
+            }
+            (None, None) => (
+                Phase::Done(Outcome::Aborted(AbortReason::NoGrasp)),
+                Decision::stop(),
+            ),
+        }
+    }
+
+    /// On the first frame where the table dominates the view, the configured table height
+    /// against the one seen ([`estimate_table_height_m`]): the aborted outcome when they differ
+    /// by more than `table_height_tolerance_m`.
+    fn check_table(
+        &mut self,
+        input: &FrameInput<'_>,
+        ctx: &Ctx,
+        base_T_cam: &Isometry3<f64>,
+    ) -> Option<Outcome> {
+        let frame = input.frame;
+        let seen_m = estimate_table_height_m(&frame.depth, &frame.intrinsics, base_T_cam)?;
+        self.table_checked = true;
+        let configured_m = ctx.cfg.table_height_m;
+        ((seen_m - configured_m).abs() > ctx.cfg.table_height_tolerance_m).then(|| {
+            tracing::error!(
+                "the table is seen at {seen_m:.3} m but table_height_m is {configured_m:.3} m: \
+                 set table_height_m to the table's height in the base frame"
+            );
+            Outcome::Aborted(AbortReason::TableHeightMismatch {
+                configured_mm: (configured_m * 1e3).round() as i64,
+                seen_mm: (seen_m * 1e3).round() as i64,
+            })
+        })
+    }
+
+    /// No usable grasp this frame: `log` is completed with the twist commanded and pushed.
+    fn no_grasp(
+        mut self,
+        mut log: FrameLog,
+        input: &FrameInput<'_>,
+        ctx: &mut Ctx,
+    ) -> (Phase, Decision) {
+        let since = *self.no_grasp_since_s.get_or_insert(input.now_s);
+        if input.now_s - since >= ctx.cfg.no_grasp_timeout_s {
+            ctx.log.push(log);
+            return (
+                Phase::Done(Outcome::Aborted(AbortReason::NoGrasp)),
+                Decision::stop(),
+            );
+        }
+        // Something stands on the table but no grasp fits in view (an object at the edge of
+        // the image): move the camera over it, keeping the height, until one does.
+        let twist = object_view(input, ctx)
+            .and_then(|view| acquire_twist(input, ctx, &view))
+            .unwrap_or(Twist::ZERO);
+        self.last_twist = twist;
+        log.base_twist = twist_array(&twist);
+        ctx.log.push(log);
+        (Phase::Approach(self), Decision::moving(twist))
+    }
+}
+
+/// The image angle of the base frame's x axis (counter-clockwise as displayed, rad): it changes
+/// by the wrist's yaw. GG-CNN is not rotation equivariant, and on a square top its jaw angle
+/// follows the window's axes; a window fixed to the image turns with the wrist, and so did the
+/// grasp the wrist was turning towards, with nothing to stop it. Turning the window by this
+/// angle since the first frame keeps its orientation on the table.
+fn image_yaw_of_base_x(base_T_cam: &Isometry3<f64>) -> f64 {
+    let cam_x = base_T_cam.rotation.inverse() * Vector3::x();
+    (-cam_x.y).atan2(cam_x.x)
+}
+
+/// The above-table pixels seen in this frame: their centroid (base frame) and whether they
+/// reach the image border (the object is partly out of view).
+struct ObjectView {
+    centroid: Vector3<f64>,
+    touches_border: bool,
+}
+
+fn object_view(input: &FrameInput<'_>, ctx: &Ctx) -> Option<ObjectView> {
+    let frame = input.frame;
+    let intr = frame.intrinsics;
+    let base_T_cam = input.base_T_cam(&ctx.ee_T_cam);
+    let (w, h) = (intr.width_px as usize, intr.height_px as usize);
+    let (mut sum, mut n, mut border) = (Vector3::zeros(), 0usize, false);
+    const STEP: usize = 4;
+    // Every 4th pixel is plenty for a centroid.
+    for v in (0..h).step_by(STEP) {
+        for u in (0..w).step_by(STEP) {
+            let z = frame.depth.data_m[v * w + u];
+            if !(z.is_finite() && z > 0.0) {
+                continue;
+            }
+            let p =
+                base_T_cam * nalgebra::Point3::from(intr.pixel_ray(u as f64, v as f64) * z as f64);
+            if p.z - ctx.cfg.table_height_m > 0.01 {
+                sum += p.coords;
+                n += 1;
+                border |= u < STEP || v < STEP || u + 2 * STEP > w || v + 2 * STEP > h;
+            }
+        }
+    }
+    (n >= 20).then(|| ObjectView {
+        centroid: sum / n as f64,
+        touches_border: border,
+    })
+}
+
+/// Lateral camera motion that brings the object's centroid under the optical axis, keeping the
+/// height: a proportional planar translation, capped at the approach speed.
+fn acquire_twist(input: &FrameInput<'_>, ctx: &Ctx, view: &ObjectView) -> Option<Twist> {
+    let base_T_cam = input.base_T_cam(&ctx.ee_T_cam);
+    let axis = base_T_cam.rotation * Vector3::z();
+    if axis.z > -0.1 {
+        return None;
+    }
+    // Where the optical axis meets the object's height.
+    let t = (view.centroid.z - base_T_cam.translation.z) / axis.z;
+    let seen = base_T_cam.translation.vector + axis * t;
+    let mut v = (view.centroid - seen) * ctx.cfg.pbvs_gains.linear_per_s[0];
+    v.z = 0.0;
+    let cap = ctx.cfg.pbvs_gains.max_linear_m_s;
+    if v.norm() > cap {
+        v *= cap / v.norm();
+    }
+    Some(Twist::new(v, Vector3::zeros()))
+}
+
+/// Heading of a frame's y axis (the closing axis) in the base x–y plane.
+fn yaw_of_y(t: &Isometry3<f64>) -> f64 {
+    let y = t.rotation * Vector3::y();
+    y.y.atan2(y.x)
+}
+
+/// The tracked grasp after a new detection: the kept grasp `prev` (its quality `prev_q`, fading
+/// while no better one comes) fused with the frame's `raw` grasp of quality `q`.
+///
+/// Frame to frame the grasp moves by millimetres (a 15 cm/s object: 5 mm). A jump of more than
+/// `max_jump_m` is, near the handover (`near`), the synthesiser losing part of the object at the
+/// image border as the view narrows; farther away it is a better view if the new grasp is nearly
+/// as good. Either way a grasp twice as good as the kept one is taken: the first lock may have
+/// been a poor one. Small moves are smoothed with a weight scaled by the new grasp's share of the
+/// kept quality, so frames that see less of the object (quality falling) barely drag the grasp.
+pub(crate) fn fuse_grasp(
+    prev: &Isometry3<f64>,
+    prev_q: f64,
+    raw: &Isometry3<f64>,
+    q: f64,
+    near: bool,
+    smoothing: f64,
+    max_jump_m: f64,
+) -> (Isometry3<f64>, f64) {
+    let jump = (raw.translation.vector - prev.translation.vector).norm();
+    if jump > max_jump_m {
+        let much_better = q >= 2.0 * prev_q;
+        let better = q >= 0.8 * prev_q;
+        return if much_better || (better && !near) {
+            (*raw, q)
+        } else {
+            (*prev, 0.9 * prev_q)
+        };
+    }
+    let w = if prev_q > 0.0 {
+        smoothing * (q / prev_q).min(1.0)
+    } else {
+        smoothing
+    };
+    let p = prev.translation.vector * (1.0 - w) + raw.translation.vector * w;
+    (
+        Isometry3::from_parts(p.into(), raw.rotation),
+        q.max(0.9 * prev_q),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn angle_mod_pi(v: &Vector3<f64>) -> f64 {
+        v.y.atan2(v.x).rem_euclid(std::f64::consts::PI)
+    }
+
+    /// The window's axis, turned by `image_yaw_of_base_x`, is the image of the base x axis:
+    /// checked against projecting a point and the point 1 cm along base x, for a camera looking
+    /// straight down and one tilted 15° as on the wrist, at several wrist yaws. So the window
+    /// keeps its orientation on the table however the wrist turns.
+    #[test]
+    fn window_turn_follows_the_base_x_axis_in_the_image() {
+        use nalgebra::{Point3, Translation3, UnitQuaternion};
+        let intr = Intrinsics::d415_640x480();
+        for tilt_rad in [0.0, 0.26] {
+            for yaw_rad in [-2.0f64, -0.5, 0.0, 0.4, 1.3, 3.0] {
+                let base_T_cam = Isometry3::from_parts(
+                    Translation3::new(0.45, 0.0, 0.4),
+                    UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw_rad)
+                        * UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0)
+                        * UnitQuaternion::from_euler_angles(tilt_rad, 0.0, 0.0),
+                );
+                let cam_T_base = base_T_cam.inverse();
+                let p = Point3::new(0.45, 0.0, 0.0);
+                let uv0 = intr.project(&(cam_T_base * p)).unwrap();
+                let uv1 = intr
+                    .project(&(cam_T_base * (p + Vector3::x() * 0.01)))
+                    .unwrap();
+                let projected = (-(uv1.y - uv0.y)).atan2(uv1.x - uv0.x);
+                let a = image_yaw_of_base_x(&base_T_cam);
+                let diff = (a - projected + std::f64::consts::PI)
+                    .rem_euclid(2.0 * std::f64::consts::PI)
+                    - std::f64::consts::PI;
+                // Straight down: exact; tilted: perspective bends it a little off the centre.
+                let tol = if tilt_rad == 0.0 { 1e-9 } else { 0.1 };
+                assert!(
+                    diff.abs() < tol,
+                    "tilt {tilt_rad} yaw {yaw_rad}: {a} vs {projected}"
+                );
+            }
+        }
+        // A wrist yaw of δ turns the window by δ (the sign depends on the view, the size not).
+        let at = |yaw: f64| {
+            image_yaw_of_base_x(&Isometry3::from_parts(
+                Translation3::new(0.45, 0.0, 0.4),
+                UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw)
+                    * UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0),
+            ))
+        };
+        assert!(((at(0.3) - at(0.0)).abs() - 0.3).abs() < 1e-9);
+    }
+
+    #[test]
+    fn jaw_direction_turns_no_faster_than_the_bound() {
+        let mut a = Approach::new(TrackerConfig::default());
+        let first = a.smooth_jaw(&Vector3::x(), 0.5, 1.0, 0.4, 0.0);
+        let a0 = angle_mod_pi(&first);
+        assert!(a0.min(std::f64::consts::PI - a0) < 1e-9, "{a0}");
+        // A jaw seen at 60° a tenth of a second later turns only 0.04 rad.
+        let dir = Vector3::new(0.5, 0.75f64.sqrt(), 0.0);
+        let next = a.smooth_jaw(&dir, 0.9, 1.0, 0.4, 0.1);
+        let a1 = angle_mod_pi(&next);
+        assert!((a1 - 0.04).abs() < 1e-6, "{next:?}");
+        // Modulo π: a jaw at 179° is 1° the other way from the first vote; with both it is the
+        // strongest direction (0° and 179° share a bin), well within the bound (0.06 rad/0.15 s
+        // from 0.04 rad), so it is followed to within the vote's mean of the two.
+        let back = Vector3::new(179f64.to_radians().cos(), 179f64.to_radians().sin(), 0.0);
+        let v = a.smooth_jaw(&back, 0.9, 1.0, 0.4, 0.25);
+        let turned = angle_mod_pi(&v);
+        assert!(
+            (turned - 179.5f64.to_radians()).abs() < 0.6f64.to_radians(),
+            "{}",
+            turned.to_degrees()
+        );
+    }
+
+    fn at(x: f64) -> Isometry3<f64> {
+        Isometry3::translation(x, 0.0, 0.0)
+    }
+
+    #[test]
+    fn grasp_fusion_smooths_small_moves_by_quality() {
+        // Equal quality: the configured smoothing.
+        let (g, q) = fuse_grasp(&at(0.0), 0.8, &at(0.01), 0.8, true, 0.5, 0.02);
+        assert!((g.translation.x - 0.005).abs() < 1e-12 && (q - 0.8).abs() < 1e-12);
+        // A quarter of the kept quality: a quarter of the weight, the kept quality fading.
+        let (g, q) = fuse_grasp(&at(0.0), 0.8, &at(0.01), 0.2, true, 0.5, 0.02);
+        assert!((g.translation.x - 0.00125).abs() < 1e-12, "{g}");
+        assert!((q - 0.72).abs() < 1e-12);
+    }
+
+    #[test]
+    fn grasp_fusion_rejects_jumps_near_unless_much_better() {
+        // Near the handover a jump to a similar grasp is a truncated view: kept, quality fading.
+        let (g, q) = fuse_grasp(&at(0.0), 0.5, &at(0.05), 0.6, true, 0.5, 0.02);
+        assert_eq!(g, at(0.0));
+        assert!((q - 0.45).abs() < 1e-12);
+        // Farther away the same jump is a better view.
+        let (g, _) = fuse_grasp(&at(0.0), 0.5, &at(0.05), 0.6, false, 0.5, 0.02);
+        assert_eq!(g, at(0.05));
+        // Far and much worse: kept.
+        let (g, _) = fuse_grasp(&at(0.0), 0.5, &at(0.05), 0.3, false, 0.5, 0.02);
+        assert_eq!(g, at(0.0));
+        // A poor first lock does not freeze the grasp: twice as good is taken even near.
+        let (g, q) = fuse_grasp(&at(0.0), 0.03, &at(0.03), 0.25, true, 0.5, 0.02);
+        assert_eq!(g, at(0.03));
+        assert_eq!(q, 0.25);
+    }
+}

@@ -1,0 +1,261 @@
+//! Servo: IBVS on the features matched to Θᶠ, driving them to the predicted goal
+//! (paper §III-B.1 and §III-B.3), blended out of the last PBVS command.
+
+use super::approach::VelocityEstimate;
+use super::goal_path::{DescentRule, GoalPath};
+use super::{twist_array, AbortReason, Close, Ctx, Decision, FrameInput, FrameLog, Outcome, Phase};
+use crate::config::{ControllerKind, IbvsDepth};
+use crate::control::ibvs::{
+    blend_at_switch, cam_twist_to_base_ee_twist, ibvs_velocity, FeaturePair,
+};
+use crate::control::GoalPrediction;
+use hal::Twist;
+use nalgebra::{Isometry3, Point2, Point3};
+use perception::tracker::Tracker;
+
+/// The IBVS machinery, kept by Servo and by Close (which keeps servoing while the fingers move).
+pub(crate) struct Visual {
+    tracker: Tracker,
+    /// f*: pre-grasp, the descent, the grasp.
+    path: GoalPath,
+    /// The features' 3-D points at Handover, base frame (odometry depth, object velocity).
+    base_points: Vec<Point3<f64>>,
+    pbvs_twist: Twist,
+    /// Jump between the last PBVS and the first IBVS command, blended out from `switch_s`.
+    blend: Option<(Twist, f64)>,
+    velocity: VelocityEstimate,
+    lost_since_s: Option<f64>,
+}
+
+/// One visual step: the twist to command and the mean feature error, or no usable features.
+pub(crate) struct VisualStep {
+    pub base_twist: Twist,
+    pub mean_error_px: Option<f64>,
+}
+
+impl Visual {
+    /// The features' Handover points come from `prediction` seen from `base_T_cam_f`; the goal
+    /// path leads to `base_T_grasp` through the pre-grasp pose `pregrasp_height_m` above it.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        tracker: Tracker,
+        prediction: &GoalPrediction,
+        base_T_cam_f: &Isometry3<f64>,
+        base_T_grasp: &Isometry3<f64>,
+        intrinsics: &hal::Intrinsics,
+        ctx: &Ctx,
+        pbvs_twist: Twist,
+        velocity: VelocityEstimate,
+    ) -> Self {
+        let base_points: Vec<Point3<f64>> = prediction
+            .features
+            .iter()
+            .map(|g| base_T_cam_f * g.cam_p_m)
+            .collect();
+        let path = GoalPath::new(
+            &base_points,
+            prediction.features.iter().map(|g| g.goal_px).collect(),
+            *base_T_grasp,
+            ctx.ee_T_cam,
+            *intrinsics,
+            ctx.cfg.pregrasp_height_m,
+        );
+        Self {
+            tracker,
+            path,
+            base_points,
+            pbvs_twist,
+            blend: None,
+            velocity,
+            lost_since_s: None,
+        }
+    }
+
+    /// Whether the first (pre-grasp) stage is still being servoed to.
+    pub fn in_pregrasp(&self) -> bool {
+        self.path.in_pregrasp()
+    }
+
+    /// Whether the goal is the grasp itself (pre-grasp and descent done).
+    pub fn at_grasp(&self) -> bool {
+        self.path.at_grasp()
+    }
+
+    /// Pre-grasp reached: go down the approach axis.
+    pub fn start_descent(&mut self) {
+        self.path.start_descent();
+    }
+
+    /// Match, build the IBVS pairs, compute the command. Without enough usable features the
+    /// target is zero (the command path decelerates smoothly); `Err` once that lasted too long.
+    pub fn step(
+        &mut self,
+        input: &FrameInput<'_>,
+        ctx: &Ctx,
+        log: &mut FrameLog,
+    ) -> Result<VisualStep, AbortReason> {
+        let intr = input.frame.intrinsics;
+        let base_T_cam = input.base_T_cam(&ctx.ee_T_cam);
+        let cam_T_base = base_T_cam.inverse();
+        let tracked = crate::profile::timed(crate::profile::Section::Perception, || {
+            self.tracker.track(&input.frame.color, &intr)
+        });
+        let matched = match tracked {
+            Ok(r) => r.matched_points(),
+            Err(_) => Vec::new(),
+        };
+        let goals_px = self.path.goals(&self.base_points, input.now_s);
+        let pairs: Vec<FeaturePair> = matched
+            .iter()
+            .map(|(i, p)| FeaturePair {
+                current_px: *p,
+                goal_px: goals_px[*i],
+                depth_m: match ctx.cfg.ibvs_depth {
+                    IbvsDepth::Fixed { depth_m } => depth_m,
+                    IbvsDepth::Odometry => (cam_T_base * self.base_points[*i]).z.max(0.02),
+                },
+            })
+            .collect();
+        log.n_matches = pairs.len();
+        log.features = pairs.iter().map(|p| (p.current_px, p.goal_px)).collect();
+        let c = &ctx.cfg;
+        let result = ibvs_velocity(
+            &intr,
+            &pairs,
+            c.ibvs_gain_per_s,
+            c.min_features,
+            c.max_condition,
+        );
+        let rule = DescentRule {
+            speed_m_s: c.descent_speed_m_s,
+            gate_px: c.descent_gate_px,
+            gain_per_s: c.ibvs_gain_per_s,
+        };
+        let descent_m_s = self.path.descent_velocity(
+            input.now_s,
+            result.as_ref().ok().map(|s| s.mean_error_px),
+            &rule,
+        );
+        match result {
+            Ok(step) => {
+                self.lost_since_s = None;
+                let ee_twist =
+                    cam_twist_to_base_ee_twist(&step.cam_twist, &base_T_cam, &input.base_T_ee);
+                let (jump, t0) = *self.blend.get_or_insert_with(|| {
+                    let j = Twist::new(
+                        self.pbvs_twist.linear_m_s - ee_twist.linear_m_s,
+                        self.pbvs_twist.angular_rad_s - ee_twist.angular_rad_s,
+                    );
+                    (j, input.now_s)
+                });
+                let mut twist =
+                    blend_at_switch(&ee_twist, &jump, input.now_s - t0, c.blend_rate_per_s);
+                // Scaled as a whole (direction kept) into the servo speeds: a few bad matches
+                // must not whip the wrist around.
+                twist = twist.capped(c.ibvs_max_linear_m_s, c.ibvs_max_angular_rad_s);
+                twist.linear_m_s += descent_m_s;
+                if c.controller == ControllerKind::SwitchingFf {
+                    twist.linear_m_s += self.object_velocity(&matched, &base_T_cam, input, ctx);
+                }
+                log.mean_error_px = Some(step.mean_error_px);
+                Ok(VisualStep {
+                    base_twist: twist,
+                    mean_error_px: Some(step.mean_error_px),
+                })
+            }
+            Err(_) => {
+                let since = *self.lost_since_s.get_or_insert(input.now_s);
+                if input.now_s - since >= c.lost_features_timeout_s {
+                    Err(AbortReason::LostFeatures)
+                } else {
+                    Ok(VisualStep {
+                        base_twist: Twist::ZERO,
+                        mean_error_px: None,
+                    })
+                }
+            }
+        }
+    }
+
+    /// Planar object velocity for feed-forward: where the matched features' Handover points must
+    /// have moved for the current view. Their mean image-plane offset from the static-object
+    /// prediction, lifted to metres at each point's depth, is the object's displacement since
+    /// Handover; its smoothed rate is the velocity.
+    fn object_velocity(
+        &mut self,
+        matched: &[(usize, Point2<f64>)],
+        base_T_cam: &Isometry3<f64>,
+        input: &FrameInput<'_>,
+        ctx: &Ctx,
+    ) -> nalgebra::Vector3<f64> {
+        let intr = input.frame.intrinsics;
+        let cam_T_base = base_T_cam.inverse();
+        let mut sum = nalgebra::Vector3::zeros();
+        let mut n = 0.0;
+        for (i, p) in matched {
+            let cam_p = cam_T_base * self.base_points[*i];
+            if cam_p.z <= 0.0 {
+                continue;
+            }
+            // The pixel offset back-projected on the point's depth plane, in the camera frame.
+            let ray = intr.pixel_ray(p.x, p.y) * cam_p.z;
+            let d_cam = ray - cam_p.coords;
+            sum += base_T_cam.rotation * d_cam;
+            n += 1.0;
+        }
+        if n >= ctx.cfg.min_features as f64 {
+            let mut displacement = sum / n;
+            displacement.z = 0.0;
+            self.velocity
+                .update(input.now_s, displacement, ctx.cfg.ff_smoothing);
+        }
+        self.velocity.base_velocity_m_s
+    }
+}
+
+pub struct Servo {
+    visual: Visual,
+    width_m: f64,
+    frames_below: u32,
+}
+
+impl Servo {
+    pub(crate) fn new(visual: Visual, width_m: f64) -> Self {
+        Self {
+            visual,
+            width_m,
+            frames_below: 0,
+        }
+    }
+
+    pub fn step(mut self, input: &FrameInput<'_>, ctx: &mut Ctx) -> (Phase, Decision) {
+        let mut log = FrameLog::new(input.now_s, "servo");
+        let result = self.visual.step(input, ctx, &mut log);
+        let step = match result {
+            Ok(s) => s,
+            Err(reason) => {
+                ctx.log.push(log);
+                return (Phase::Done(Outcome::Aborted(reason)), Decision::stop());
+            }
+        };
+        log.base_twist = twist_array(&step.base_twist);
+        ctx.log.push(log);
+        match step.mean_error_px {
+            Some(e) if e < ctx.cfg.close_error_px => self.frames_below += 1,
+            _ => self.frames_below = 0,
+        }
+        if !self.visual.in_pregrasp() && !self.visual.at_grasp() {
+            // Descending: the goal moves, closing waits for the grasp itself.
+            self.frames_below = 0;
+        }
+        if self.frames_below >= ctx.cfg.close_frames {
+            if self.visual.in_pregrasp() {
+                self.visual.start_descent();
+                self.frames_below = 0;
+            } else {
+                return Close::new(Some(self.visual), self.width_m, input.now_s).step(input, ctx);
+            }
+        }
+        (Phase::Servo(self), Decision::moving(step.base_twist))
+    }
+}
