@@ -16,6 +16,7 @@
 
 pub mod config;
 pub mod gripper;
+pub mod limits;
 pub mod motion;
 pub mod objects;
 pub mod occluder;
@@ -27,6 +28,7 @@ pub mod world;
 
 pub use config::{default_ee_T_cam, FaultConfig, PoseConfig, SimConfig};
 pub use gripper::GraspVerdict;
+pub use limits::LimitViolation;
 pub use motion::MotionConfig;
 pub use rig::{SimArm, SimCamera, SimHand, SimRig};
 pub use world::SimWorld;
