@@ -1,15 +1,7 @@
 //! `vsgrasp faults`.
 
-use crate::batch::{run_batch, TrialRecord, TrialSpec, PANICKED};
-use crate::sim_cli::{sim_config, SynthesizerArgs};
-use controller::config::{ControllerConfig, ControllerKind};
-use controller::machine::{AbortReason, Outcome};
-use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
-use serde::Serialize;
-use std::collections::BTreeMap;
-use std::fmt::Write as _;
+use super::{markdown, run_matrix, summarise, Scenario};
+use controller::config::ControllerKind;
 use std::path::PathBuf;
 
 #[derive(Debug, Clone, clap::Args)]
@@ -79,4 +71,3 @@ pub fn run(args: &FaultsArgs) -> Result<(), String> {
     }
     Ok(())
 }
-

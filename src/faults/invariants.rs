@@ -1,17 +1,10 @@
 //! The safety invariants every trial of the matrix is checked against (see the module docs
 //! of [`super`]).
 
-use crate::batch::{run_batch, TrialRecord, TrialSpec, PANICKED};
-use crate::sim_cli::{sim_config, SynthesizerArgs};
-use controller::config::{ControllerConfig, ControllerKind};
+use super::Scenario;
+use crate::batch::{TrialRecord, TrialSpec, PANICKED};
 use controller::machine::{AbortReason, Outcome};
-use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
-use std::collections::BTreeMap;
-use std::fmt::Write as _;
-use std::path::PathBuf;
 
 /// After the decision to stop, the arm must be at rest within this (s).
 pub const REST_BOUND_S: f64 = 1.0;
@@ -222,4 +215,3 @@ pub fn check_trial(
     }
     row
 }
-

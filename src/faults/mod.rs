@@ -29,18 +29,10 @@ pub use invariants::{
 pub use report::{markdown, summarise, Cell};
 pub use scenarios::{calibration_error, Scenario};
 
-use crate::batch::{run_batch, TrialRecord, TrialSpec, PANICKED};
-use crate::sim_cli::{sim_config, SynthesizerArgs};
-use controller::config::{ControllerConfig, ControllerKind};
-use controller::machine::{AbortReason, Outcome};
-use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
-use serde::Serialize;
-use std::collections::BTreeMap;
-use std::fmt::Write as _;
-use std::path::PathBuf;
+use crate::batch::{run_batch, TrialSpec};
+use controller::config::ControllerKind;
 
+/// Run `scenarios` × seeds `0..seeds` × `controllers` on `jobs` threads and check every trial.
 /// One batch per scenario, so the per-frame logs of only one scenario are held at a time.
 pub fn run_matrix(
     scenarios: &[Scenario],
@@ -68,8 +60,11 @@ pub fn run_matrix(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::batch::{TrialRecord, PANICKED};
     use crate::sim_cli::SimTrialReport;
+    use controller::machine::{AbortReason, Outcome};
     use controller::runner::RunReport;
+    use std::collections::BTreeMap;
 
     /// A trial record that keeps every invariant: an abort in Servo, stopped in 0.3 s.
     fn safe_record(spec: &TrialSpec) -> TrialRecord {
@@ -222,4 +217,3 @@ mod tests {
         assert_ne!(e, calibration_error(5, 0.005, 2.0));
     }
 }
-

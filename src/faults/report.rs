@@ -1,16 +1,9 @@
 //! The matrix as a table: per scenario and controller, the outcomes and the worst figures.
 
-use crate::batch::{run_batch, TrialRecord, TrialSpec, PANICKED};
-use crate::sim_cli::{sim_config, SynthesizerArgs};
-use controller::config::{ControllerConfig, ControllerKind};
-use controller::machine::{AbortReason, Outcome};
-use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
+use super::{TrialRow, JOINT_MARGIN_RAD, POSITION_TOLERANCE_M, REST_BOUND_S};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
-use std::path::PathBuf;
 
 #[derive(Debug, Clone, Serialize)]
 pub struct Cell {
@@ -208,5 +201,3 @@ pub fn markdown(rows: &[TrialRow], seeds: u64) -> String {
     }
     out
 }
-
-/// Run `scenarios` × seeds `0..seeds` × `controllers` on `jobs` threads and check every trial.

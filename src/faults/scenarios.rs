@@ -1,16 +1,11 @@
 //! The named, seeded fault scenarios and the trial each one runs.
 
-use crate::batch::{run_batch, TrialRecord, TrialSpec, PANICKED};
+use crate::batch::TrialSpec;
 use crate::sim_cli::{sim_config, SynthesizerArgs};
 use controller::config::{ControllerConfig, ControllerKind};
-use controller::machine::{AbortReason, Outcome};
 use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use serde::Serialize;
-use std::collections::BTreeMap;
-use std::fmt::Write as _;
-use std::path::PathBuf;
 
 /// Mid-trial fault times (s): on a static object the controller hands over to IBVS after
 /// ~0.6–1.2 s, so 1 s is mid-approach motion and 2 s is mid-servo.
@@ -170,4 +165,3 @@ pub fn calibration_error(seed: u64, translation_m: f64, rotation_deg: f64) -> Is
         UnitQuaternion::from_axis_angle(&axis, rotation_deg.to_radians()),
     )
 }
-
