@@ -18,7 +18,7 @@ use hal::{panda, DepthImage, Intrinsics, RgbImage};
 use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion, Vector3};
 use perception::features::{
     extract_features, make_detector, AkazeConfig, DetectorConfig, ExtractionConfig,
-    ExtractionInput, MaskRule, OrbConfig, RoiPx, Theta,
+    ExtractionInput, FeatureSet, MaskRule, OrbConfig, RoiPx,
 };
 use perception::matching::{match_features, MatcherConfig};
 use perception::tracker::{Tracker, TrackerConfig};
@@ -26,7 +26,7 @@ use sim_hal::{SimConfig, SimWorld};
 
 struct Scenario {
     k: Intrinsics,
-    theta_f: Theta,
+    theta_f: FeatureSet,
     /// Goal pixel of each Θᶠ feature that has one.
     goal_px: HashMap<usize, Point2<f64>>,
     /// Frames along the straight-line approach from Handover (25 cm) to the grasp pose.

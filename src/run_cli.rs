@@ -173,8 +173,7 @@ mod hardware {
     use perception::features::make_detector;
 
     pub fn run(args: &RunArgs) -> Result<(), String> {
-        let cfg = ControllerConfig::load(&args.config)?;
-        cfg.validate()?;
+        let cfg = ControllerConfig::load(&args.config).map_err(|e| e.to_string())?;
         if !cfg.shaper.joint_velocity_mode {
             return Err(format!(
                 "{}: shaper.joint_velocity_mode must be true on the Panda (the backend commands \
@@ -196,7 +195,8 @@ mod hardware {
         let calibration = calibration::CalibrationFile::load(&args.calibration)
             .map_err(|e| format!("{e} (check --calibration)"))?;
         let synthesizer = args.synthesizer.build(&cfg)?;
-        let detector = make_detector(&cfg.extraction.detector).map_err(|e| e.to_string())?;
+        let detector =
+            make_detector(&cfg.approach.extraction.detector).map_err(|e| e.to_string())?;
 
         let mut arm_cfg = PandaConfig::new(&args.robot);
         arm_cfg.realtime = !args.allow_non_realtime;

@@ -135,11 +135,11 @@ impl SynthesizerArgs {
         }
     }
 
-    /// Build the synthesiser asked for, GG-CNN with the window of `cfg.ggcnn_crop`.
+    /// Build the synthesiser asked for, GG-CNN with the window of `cfg.approach.ggcnn_crop`.
     pub fn build(&self, cfg: &ControllerConfig) -> Result<Box<dyn GraspSynthesizer>, String> {
         Ok(match self.load_ggcnn()? {
             Some(mut g) => {
-                g.crop = cfg.ggcnn_crop;
+                g.crop = cfg.approach.ggcnn_crop;
                 Box::new(g)
             }
             // The classical detector has no training-set scale to respect: let it see the whole
@@ -189,10 +189,10 @@ pub fn run_sim_trial(
     observer: Option<controller::runner::FrameObserver<'_>>,
 ) -> Result<(SimTrialReport, Ctx), String> {
     cfg.controller = controller;
-    cfg.validate()?;
+    cfg.validate().map_err(|e| e.to_string())?;
     let (object, seed, speed) = (sim.object.clone(), sim.seed, sim.motion.max_speed_m_s);
     let mut world = SimWorld::new(sim)?;
-    let detector = make_detector(&cfg.extraction.detector).map_err(|e| e.to_string())?;
+    let detector = make_detector(&cfg.approach.extraction.detector).map_err(|e| e.to_string())?;
     let mut ctx = Ctx {
         ee_T_cam: controller_ee_T_cam.unwrap_or_else(|| world.ee_T_cam()),
         cfg,
@@ -234,7 +234,7 @@ pub fn run(args: &SimArgs) -> Result<(), String> {
         ));
     }
     let cfg = match &args.config {
-        Some(p) => ControllerConfig::load(p)?,
+        Some(p) => ControllerConfig::load(p).map_err(|e| e.to_string())?,
         None => ControllerConfig::default(),
     };
     let synth = args.synthesizer.build(&cfg)?;

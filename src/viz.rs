@@ -81,7 +81,7 @@ pub fn draw_line(img: &mut RgbImage, a: (f64, f64), b: (f64, f64), colour: [u8; 
 pub fn state_colour(state: &str) -> [u8; 3] {
     match state {
         "approach" => [40, 130, 220],
-        "handover" => [250, 200, 40],
+        "open_loop" => [250, 200, 40],
         "servo" => [60, 200, 100],
         "close" => [230, 80, 30],
         "verify" => [180, 60, 200],

@@ -100,7 +100,7 @@ fn run_corrupted(
     let mut world = sim_hal::SimWorld::new(sim_config("cube", 3, 0.0)).unwrap();
     let mut ctx = Ctx {
         ee_T_cam: world.ee_T_cam(),
-        detector: make_detector(&cfg.extraction.detector).unwrap(),
+        detector: make_detector(&cfg.approach.extraction.detector).unwrap(),
         cfg,
         synthesizer: SynthesizerArgs::antipodal()
             .build(&ControllerConfig::default())
@@ -298,7 +298,7 @@ fn frame_images(rgb: u8, depth_m: f32) -> (RgbImage, DepthImage) {
 #[test]
 fn perception_finds_nothing_in_blank_or_invalid_frames() {
     let cfg = ControllerConfig::default();
-    let mut detector = make_detector(&cfg.extraction.detector).unwrap();
+    let mut detector = make_detector(&cfg.approach.extraction.detector).unwrap();
     for (rgb, z) in [
         (0u8, f32::NAN),
         (255, f32::INFINITY),
@@ -316,7 +316,8 @@ fn perception_finds_nothing_in_blank_or_invalid_frames() {
             scale: 1.0,
             goal_footprint: None,
         };
-        let (theta, _) = extract_features(detector.as_mut(), &cfg.extraction, &input).unwrap();
+        let (theta, _) =
+            extract_features(detector.as_mut(), &cfg.approach.extraction, &input).unwrap();
         assert!(
             theta.is_empty(),
             "{} features on a uniform image",

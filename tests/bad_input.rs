@@ -117,13 +117,18 @@ fn bad_config_files_name_the_field() {
     for (name, text, expect) in [
         (
             "malformed.toml",
-            "min_valid_range_m = [1,\n",
+            "[handover]\nmin_valid_range_m = [1,\n",
             vec!["malformed.toml", "TOML parse error"],
         ),
         (
             "unknown.toml",
-            "min_valid_rnge_m = 0.25\n",
+            "[handover]\nmin_valid_rnge_m = 0.25\n",
             vec!["unknown field", "min_valid_rnge_m"],
+        ),
+        (
+            "version1.toml",
+            "min_valid_range_m = 0.25\n",
+            vec!["format_version 1 key", "handover.min_valid_range_m"],
         ),
         (
             "nan.toml",
@@ -132,12 +137,12 @@ fn bad_config_files_name_the_field() {
         ),
         (
             "type.toml",
-            "min_features = \"four\"\n",
+            "[servo]\nmin_features = \"four\"\n",
             vec!["min_features"],
         ),
         (
             "inconsistent.toml",
-            "feature_range_m = 0.2\nmin_valid_range_m = 0.25\n",
+            "approach.feature_range_m = 0.2\nhandover.min_valid_range_m = 0.25\n",
             vec!["feature_range_m", "min_valid_range_m"],
         ),
         (
@@ -152,7 +157,7 @@ fn bad_config_files_name_the_field() {
         ),
         (
             "force.toml",
-            "gripper_force_n = 100.0\n",
+            "[close]\ngripper_force_n = 100.0\n",
             vec!["gripper_force_n", "70 N"],
         ),
     ] {

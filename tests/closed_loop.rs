@@ -66,6 +66,17 @@ fn static_grasp_runs_every_state_within_the_limits_and_switches_without_a_step()
         .sum::<f64>()
         .sqrt();
     assert!(jump < 1e-9, "the command jumps by {jump} at the switch");
+    // One log entry per frame: the frame that left the approach (depth too near) went through
+    // Handover into Servo, and its one entry holds the approach's depth and Servo's matches.
+    assert!(
+        log.windows(2).all(|w| w[0].t_s < w[1].t_s),
+        "a frame logged twice"
+    );
+    let switch = &log[first_servo];
+    assert!(
+        switch.object_depth_m.is_some_and(|d| d <= 0.25) && switch.n_matches > 0,
+        "{switch:?}"
+    );
 }
 
 #[test]

@@ -89,15 +89,7 @@ fn experiment2_reduced_has_table1_schema_and_is_independent_of_jobs() {
     for tr in trials {
         let state = tr["terminal_state"].as_str().expect("terminal_state");
         assert!(
-            [
-                "approach",
-                "servo",
-                "open_loop",
-                "close",
-                "verify",
-                "handover"
-            ]
-            .contains(&state),
+            ["approach", "servo", "open_loop", "close", "verify"].contains(&state),
             "unnamed terminal state {state}"
         );
         assert!(tr["outcome"]["outcome"].is_string());

@@ -9,7 +9,7 @@ use nalgebra::{Isometry3, Point2, Translation3, UnitQuaternion, Vector3};
 use perception::blobs::{correspond_blobs, detect_blobs, BlobConfig, BlobMatchConfig};
 use perception::features::{
     extract_features, make_detector, AkazeConfig, DetectorConfig, ExtractionConfig,
-    ExtractionInput, MaskRule, OrbConfig, Theta,
+    ExtractionInput, FeatureSet, MaskRule, OrbConfig,
 };
 use perception::matching::{
     distance_matrix, fundamental_ransac, loop_constraint, match_features, nearest_neighbours,
@@ -39,7 +39,7 @@ fn extract(
     world_T_cam: &Isometry3<f64>,
     config: &ExtractionConfig,
     footprint: Option<&[Point2<f64>]>,
-) -> Theta {
+) -> FeatureSet {
     let k = intr();
     let (rgb, depth) = scene.render(&k, world_T_cam).unwrap();
     let mut det = make_detector(&config.detector).unwrap();
@@ -57,8 +57,8 @@ fn extract(
 
 /// Pixel error of each match against the plane's exact transfer.
 fn match_errors(
-    reference: &Theta,
-    current: &Theta,
+    reference: &FeatureSet,
+    current: &FeatureSet,
     matches: &[perception::matching::Match],
     world_T_a: &Isometry3<f64>,
     world_T_b: &Isometry3<f64>,

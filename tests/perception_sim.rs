@@ -9,7 +9,7 @@ use hal::{panda, DepthImage, Intrinsics};
 use nalgebra::{Isometry3, Point2, Point3, Translation3, Unit, UnitQuaternion, Vector3};
 use perception::blobs::{correspond_blobs, detect_blobs, BlobConfig, BlobMatchConfig};
 use perception::features::{
-    extract_features, make_detector, ExtractionConfig, ExtractionInput, MaskRule, Theta,
+    extract_features, make_detector, ExtractionConfig, ExtractionInput, FeatureSet, MaskRule,
 };
 use perception::matching::{
     distance_matrix, fundamental_ransac, grid_filter, loop_constraint, nearest_neighbours,
@@ -72,7 +72,7 @@ fn extract(
     mask: MaskRule,
     config: &ExtractionConfig,
     footprint: Option<&[Point2<f64>]>,
-) -> Theta {
+) -> FeatureSet {
     let k = Intrinsics::d415_640x480();
     let mut det = make_detector(&config.detector).unwrap();
     let input = ExtractionInput {
@@ -88,7 +88,7 @@ fn extract(
 }
 
 /// Θ of a whole image detected at `scale` (pyramid level), no mask, no depth.
-fn extract_scaled(buffers: &RenderBuffers, scale: f64, config: &ExtractionConfig) -> Theta {
+fn extract_scaled(buffers: &RenderBuffers, scale: f64, config: &ExtractionConfig) -> FeatureSet {
     let k = Intrinsics::d415_640x480();
     let mut det = make_detector(&config.detector).unwrap();
     let input = ExtractionInput {
@@ -231,8 +231,8 @@ fn visible_at(
 #[allow(clippy::too_many_arguments)]
 fn match_error(
     m: &Match,
-    reference: &Theta,
-    current: &Theta,
+    reference: &FeatureSet,
+    current: &FeatureSet,
     ref_buffers: &RenderBuffers,
     world_T_ref: &Isometry3<f64>,
     cur_buffers: &RenderBuffers,

@@ -361,7 +361,7 @@ proptest! {
                 prop_assert!(cfg.validate().is_ok());
                 prop_assert!(cfg.shaper.validate().is_ok());
             }
-            Err(e) => prop_assert!(!e.trim().is_empty()),
+            Err(e) => prop_assert!(!e.to_string().trim().is_empty()),
         }
     }
 

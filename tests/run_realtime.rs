@@ -186,7 +186,7 @@ fn run(
     };
     let mut ctx = Ctx {
         ee_T_cam: world.ee_T_cam(),
-        detector: make_detector(&cfg.extraction.detector).unwrap(),
+        detector: make_detector(&cfg.approach.extraction.detector).unwrap(),
         synthesizer: SynthesizerArgs::antipodal()
             .build(&ControllerConfig::default())
             .unwrap(),

@@ -3,6 +3,7 @@
 
 use crate::command::ShaperConfig;
 use crate::control::pbvs::PbvsGains;
+pub use crate::error::ConfigError;
 use perception::features::ExtractionConfig;
 use perception::grasp::{GgCnnCrop, TrackerConfig as GraspTrackerConfig};
 use perception::tracker::TrackerConfig;
@@ -98,10 +99,10 @@ pub enum IbvsDepth {
     Odometry,
 }
 
+/// Approach: PBVS on the synthesised grasp, and recording Θ near the handover range.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-pub struct ControllerConfig {
-    pub controller: ControllerKind,
+pub struct ApproachConfig {
     pub pbvs_gains: PbvsGains,
     /// Give the synthesiser depth measured along the table normal (as if the camera looked
     /// straight down, GG-CNN's assumption) rather than along the tilted optical axis.
@@ -121,28 +122,73 @@ pub struct ControllerConfig {
     /// largest frame-to-frame move accepted as the object moving (m).
     pub grasp_smoothing: f64,
     pub max_grasp_jump_m: f64,
-    /// Speeds the IBVS command may not exceed (scaled as a whole).
-    pub ibvs_max_linear_m_s: f64,
-    pub ibvs_max_angular_rad_s: f64,
     /// Grasps of lower quality than this are no grasp at all.
     pub min_grasp_quality: f64,
+    /// The TCP goes this far below the grasp surface point (m).
+    pub grasp_depth_below_surface_m: f64,
+    /// The approach's first frame with a table in view must see it within this of
+    /// `table_height_m` (m), else it aborts before moving.
+    pub table_height_tolerance_m: f64,
+    /// Give up after this long without a grasp in Approach (s).
+    pub no_grasp_timeout_s: f64,
+    /// Start extracting Θ with depth once the object is nearer than this (m): only the last
+    /// valid frame's Θ is used, so earlier frames need no SIFT.
+    pub feature_range_m: f64,
+    /// Grasp tracking across frames (GG-CNN authors' rule).
+    pub grasp_tracker: GraspTrackerConfig,
+    /// GG-CNN's window: the metric scale it was trained at (default) or the authors' fixed crop.
+    pub ggcnn_crop: GgCnnCrop,
+    pub extraction: ExtractionConfig,
+}
+
+impl Default for ApproachConfig {
+    fn default() -> Self {
+        Self {
+            pbvs_gains: PbvsGains::default(),
+            synthesizer_depth_along_normal: true,
+            synthesizer_window_fixed_on_table: true,
+            jaw_smoothing: 0.3,
+            max_jaw_rate_rad_s: 0.4,
+            grasp_smoothing: 0.5,
+            max_grasp_jump_m: 0.02,
+            min_grasp_quality: 0.02,
+            grasp_depth_below_surface_m: 0.018,
+            table_height_tolerance_m: 0.02,
+            no_grasp_timeout_s: 2.0,
+            feature_range_m: 0.32,
+            grasp_tracker: GraspTrackerConfig::default(),
+            ggcnn_crop: GgCnnCrop::default(),
+            extraction: ExtractionConfig::default(),
+        }
+    }
+}
+
+/// When range data stops being valid, which hands over from PBVS to IBVS (paper §III-C).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HandoverConfig {
     /// Paper §III-C: range data invalid once the object is within this distance (m).
     pub min_valid_range_m: f64,
     /// …or when more than this share of the grasp neighbourhood has no depth.
     pub max_invalid_depth_fraction: f64,
     /// Radius of that neighbourhood (px).
     pub depth_window_px: u32,
-    /// Start extracting Θ with depth once the object is nearer than this (m): only the last
-    /// valid frame's Θ is used, so earlier frames need no SIFT.
-    pub feature_range_m: f64,
-    /// The TCP goes this far below the grasp surface point (m).
-    pub grasp_depth_below_surface_m: f64,
-    /// Height of the table top in the base frame (m): the mask of the object's features and the
-    /// floor the TCP may not cross (plus the workspace margin).
-    pub table_height_m: f64,
-    /// The approach's first frame with a table in view must see it within this of
-    /// `table_height_m` (m), else it aborts before moving.
-    pub table_height_tolerance_m: f64,
+}
+
+impl Default for HandoverConfig {
+    fn default() -> Self {
+        Self {
+            min_valid_range_m: 0.25,
+            max_invalid_depth_fraction: 0.5,
+            depth_window_px: 20,
+        }
+    }
+}
+
+/// Servo: IBVS on the matched features to the predicted goal, and when to close.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ServoConfig {
     /// IBVS gain λ_i (1/s).
     pub ibvs_gain_per_s: f64,
     /// Depth Z in the interaction matrix. Default: odometry. With the paper's fixed 5 cm the
@@ -150,6 +196,9 @@ pub struct ControllerConfig {
     /// the servo (measured: 4/16 moving trials grasped at λ = 4 with fixed Z, 14/16 with
     /// odometry Z and λ = 6, `vsgrasp sweep --speeds 0.05 --controllers switching`).
     pub ibvs_depth: IbvsDepth,
+    /// Speeds the IBVS command may not exceed (scaled as a whole).
+    pub ibvs_max_linear_m_s: f64,
+    pub ibvs_max_angular_rad_s: f64,
     /// Fewest matched features for an IBVS step (≥ 3).
     pub min_features: usize,
     /// Largest condition number of the stacked Jacobian accepted.
@@ -167,60 +216,18 @@ pub struct ControllerConfig {
     pub close_error_px: f64,
     /// … for this many consecutive frames.
     pub close_frames: u32,
-    /// Open-loop baseline: close when the pose error is below these.
-    pub open_loop_close_m: f64,
-    pub open_loop_close_rad: f64,
     /// Give up after this long without enough features (s); the arm decelerates meanwhile.
     pub lost_features_timeout_s: f64,
-    /// Give up after this long without a grasp in Approach (s).
-    pub no_grasp_timeout_s: f64,
-    /// Whole-trial bound (s).
-    pub trial_timeout_s: f64,
-    pub gripper_force_n: f64,
-    pub gripper_speed_m_s: f64,
-    pub close_rule: CloseRule,
-    /// With `predicted-width`: accepted deviation of the final finger width from the commanded
-    /// one (m).
-    pub gripper_epsilon_m: f64,
-    /// Verify: lift by this much (m) at this speed (m/s), then check the grasp again.
-    pub lift_m: f64,
-    pub lift_speed_m_s: f64,
-    /// Smallest finger width that counts as holding something (m).
-    pub min_held_width_m: f64,
-    /// Feed-forward (switching-ff): smoothing of the object velocity estimate per frame.
-    pub ff_smoothing: f64,
-    /// Grasp tracking across frames (GG-CNN authors' rule).
-    pub grasp_tracker: GraspTrackerConfig,
-    /// GG-CNN's window: the metric scale it was trained at (default) or the authors' fixed crop.
-    pub ggcnn_crop: GgCnnCrop,
-    pub extraction: ExtractionConfig,
     pub tracker: TrackerConfig,
-    pub shaper: ShaperConfig,
 }
 
-impl Default for ControllerConfig {
+impl Default for ServoConfig {
     fn default() -> Self {
         Self {
-            controller: ControllerKind::Switching,
-            pbvs_gains: PbvsGains::default(),
-            synthesizer_depth_along_normal: true,
-            synthesizer_window_fixed_on_table: true,
-            jaw_smoothing: 0.3,
-            max_jaw_rate_rad_s: 0.4,
-            grasp_smoothing: 0.5,
-            max_grasp_jump_m: 0.02,
-            ibvs_max_linear_m_s: 0.2,
-            ibvs_max_angular_rad_s: 0.6,
-            min_grasp_quality: 0.02,
-            min_valid_range_m: 0.25,
-            max_invalid_depth_fraction: 0.5,
-            depth_window_px: 20,
-            feature_range_m: 0.32,
-            grasp_depth_below_surface_m: 0.018,
-            table_height_m: 0.0,
-            table_height_tolerance_m: 0.02,
             ibvs_gain_per_s: 8.0,
             ibvs_depth: IbvsDepth::Odometry,
+            ibvs_max_linear_m_s: 0.2,
+            ibvs_max_angular_rad_s: 0.6,
             min_features: 4,
             max_condition: 1e4,
             blend_rate_per_s: 6.0,
@@ -229,150 +236,388 @@ impl Default for ControllerConfig {
             descent_gate_px: 40.0,
             close_error_px: 12.0,
             close_frames: 3,
+            lost_features_timeout_s: 1.0,
+            tracker: TrackerConfig::default(),
+        }
+    }
+}
+
+/// The depth-only baseline: the last grasp pose reached blind.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct OpenLoopConfig {
+    /// Open-loop baseline: close when the pose error is below these.
+    pub open_loop_close_m: f64,
+    pub open_loop_close_rad: f64,
+}
+
+impl Default for OpenLoopConfig {
+    fn default() -> Self {
+        Self {
             open_loop_close_m: 0.004,
             open_loop_close_rad: 0.05,
-            lost_features_timeout_s: 1.0,
-            no_grasp_timeout_s: 2.0,
-            trial_timeout_s: 20.0,
+        }
+    }
+}
+
+/// Close: how the hand is commanded.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CloseConfig {
+    pub close_rule: CloseRule,
+    pub gripper_force_n: f64,
+    pub gripper_speed_m_s: f64,
+    /// With `predicted-width`: accepted deviation of the final finger width from the commanded
+    /// one (m).
+    pub gripper_epsilon_m: f64,
+}
+
+impl Default for CloseConfig {
+    fn default() -> Self {
+        Self {
+            close_rule: CloseRule::UntilContact,
             gripper_force_n: 20.0,
             gripper_speed_m_s: 0.1,
-            close_rule: CloseRule::UntilContact,
             gripper_epsilon_m: 0.03,
+        }
+    }
+}
+
+/// Verify: the lift and what counts as a hold.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct VerifyConfig {
+    /// Verify: lift by this much (m) at this speed (m/s), then check the grasp again.
+    pub lift_m: f64,
+    pub lift_speed_m_s: f64,
+    /// Smallest finger width that counts as holding something (m).
+    pub min_held_width_m: f64,
+}
+
+impl Default for VerifyConfig {
+    fn default() -> Self {
+        Self {
             lift_m: 0.05,
             lift_speed_m_s: 0.05,
             min_held_width_m: 0.003,
+        }
+    }
+}
+
+/// The config file's format: version 2 groups the fields by state (`[approach]`,
+/// `[handover]`, `[servo]`, `[open_loop]`, `[close]`, `[verify]`, `[shaper]`).
+pub const CONFIG_FORMAT_VERSION: i64 = 2;
+
+/// Everything the controller is told. Read from TOML: every field has a default, a file names
+/// only what it changes, and unknown, moved (version 1) or out-of-range fields are refused by
+/// name.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ControllerConfig {
+    /// The file format ([`CONFIG_FORMAT_VERSION`]).
+    pub format_version: i64,
+    pub controller: ControllerKind,
+    /// Height of the table top in the base frame (m): the mask of the object's features and the
+    /// floor the TCP may not cross (plus the workspace margin).
+    pub table_height_m: f64,
+    /// Whole-trial bound (s).
+    pub trial_timeout_s: f64,
+    /// Feed-forward (switching-ff): smoothing of the object velocity estimate per frame.
+    pub ff_smoothing: f64,
+    pub approach: ApproachConfig,
+    pub handover: HandoverConfig,
+    pub servo: ServoConfig,
+    pub open_loop: OpenLoopConfig,
+    pub close: CloseConfig,
+    pub verify: VerifyConfig,
+    pub shaper: ShaperConfig,
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        Self {
+            format_version: CONFIG_FORMAT_VERSION,
+            controller: ControllerKind::Switching,
+            table_height_m: 0.0,
+            trial_timeout_s: 20.0,
             ff_smoothing: 0.3,
-            grasp_tracker: GraspTrackerConfig::default(),
-            ggcnn_crop: GgCnnCrop::default(),
-            extraction: ExtractionConfig::default(),
-            tracker: TrackerConfig::default(),
+            approach: ApproachConfig::default(),
+            handover: HandoverConfig::default(),
+            servo: ServoConfig::default(),
+            open_loop: OpenLoopConfig::default(),
+            close: CloseConfig::default(),
+            verify: VerifyConfig::default(),
             shaper: ShaperConfig::default(),
         }
     }
 }
 
+/// Where each version-1 (flat) key lives in version 2.
+const MOVED_KEYS: [(&str, &str); 41] = [
+    ("pbvs_gains", "approach.pbvs_gains"),
+    (
+        "synthesizer_depth_along_normal",
+        "approach.synthesizer_depth_along_normal",
+    ),
+    (
+        "synthesizer_window_fixed_on_table",
+        "approach.synthesizer_window_fixed_on_table",
+    ),
+    ("jaw_smoothing", "approach.jaw_smoothing"),
+    ("max_jaw_rate_rad_s", "approach.max_jaw_rate_rad_s"),
+    ("grasp_smoothing", "approach.grasp_smoothing"),
+    ("max_grasp_jump_m", "approach.max_grasp_jump_m"),
+    ("min_grasp_quality", "approach.min_grasp_quality"),
+    (
+        "grasp_depth_below_surface_m",
+        "approach.grasp_depth_below_surface_m",
+    ),
+    (
+        "table_height_tolerance_m",
+        "approach.table_height_tolerance_m",
+    ),
+    ("no_grasp_timeout_s", "approach.no_grasp_timeout_s"),
+    ("feature_range_m", "approach.feature_range_m"),
+    ("grasp_tracker", "approach.grasp_tracker"),
+    ("ggcnn_crop", "approach.ggcnn_crop"),
+    ("extraction", "approach.extraction"),
+    ("min_valid_range_m", "handover.min_valid_range_m"),
+    (
+        "max_invalid_depth_fraction",
+        "handover.max_invalid_depth_fraction",
+    ),
+    ("depth_window_px", "handover.depth_window_px"),
+    ("ibvs_gain_per_s", "servo.ibvs_gain_per_s"),
+    ("ibvs_depth", "servo.ibvs_depth"),
+    ("ibvs_max_linear_m_s", "servo.ibvs_max_linear_m_s"),
+    ("ibvs_max_angular_rad_s", "servo.ibvs_max_angular_rad_s"),
+    ("min_features", "servo.min_features"),
+    ("max_condition", "servo.max_condition"),
+    ("blend_rate_per_s", "servo.blend_rate_per_s"),
+    ("pregrasp_height_m", "servo.pregrasp_height_m"),
+    ("descent_speed_m_s", "servo.descent_speed_m_s"),
+    ("descent_gate_px", "servo.descent_gate_px"),
+    ("close_error_px", "servo.close_error_px"),
+    ("close_frames", "servo.close_frames"),
+    ("lost_features_timeout_s", "servo.lost_features_timeout_s"),
+    ("tracker", "servo.tracker"),
+    ("open_loop_close_m", "open_loop.open_loop_close_m"),
+    ("open_loop_close_rad", "open_loop.open_loop_close_rad"),
+    ("close_rule", "close.close_rule"),
+    ("gripper_force_n", "close.gripper_force_n"),
+    ("gripper_speed_m_s", "close.gripper_speed_m_s"),
+    ("gripper_epsilon_m", "close.gripper_epsilon_m"),
+    ("lift_m", "verify.lift_m"),
+    ("lift_speed_m_s", "verify.lift_speed_m_s"),
+    ("min_held_width_m", "verify.min_held_width_m"),
+];
+
 impl ControllerConfig {
     /// Read a TOML file; unknown fields, wrong types and out-of-range values are errors.
-    pub fn load(path: &Path) -> Result<Self, String> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| format!("cannot read config {}: {e}", path.display()))?;
-        Self::from_toml(&text).map_err(|e| format!("config {}: {e}", path.display()))
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_toml(&text).map_err(|e| ConfigError::InFile {
+            path: path.to_path_buf(),
+            source: Box::new(e),
+        })
     }
 
-    pub fn from_toml(text: &str) -> Result<Self, String> {
-        let cfg: Self = toml::from_str(text).map_err(|e| e.to_string())?;
+    /// Parse and check a TOML text; a version-1 (flat) key is refused with where it lives now.
+    pub fn from_toml(text: &str) -> Result<Self, ConfigError> {
+        let table: toml::Table = text
+            .parse()
+            .map_err(|e: toml::de::Error| ConfigError::Syntax(e.to_string()))?;
+        if let Some((old, new)) = MOVED_KEYS.iter().find(|(old, _)| table.contains_key(*old)) {
+            return Err(ConfigError::MovedKey {
+                old: old.to_string(),
+                new: new.to_string(),
+            });
+        }
+        let cfg: Self = toml::from_str(text).map_err(|e| ConfigError::Syntax(e.to_string()))?;
         cfg.validate()?;
         Ok(cfg)
     }
 
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if self.format_version != CONFIG_FORMAT_VERSION {
+            return Err(ConfigError::Version {
+                found: self.format_version,
+                supported: CONFIG_FORMAT_VERSION,
+            });
+        }
         let positive = [
-            ("min_valid_range_m", self.min_valid_range_m),
-            ("feature_range_m", self.feature_range_m),
-            ("ibvs_gain_per_s", self.ibvs_gain_per_s),
-            ("max_condition", self.max_condition),
-            ("blend_rate_per_s", self.blend_rate_per_s),
-            ("close_error_px", self.close_error_px),
-            ("open_loop_close_m", self.open_loop_close_m),
-            ("open_loop_close_rad", self.open_loop_close_rad),
-            ("lost_features_timeout_s", self.lost_features_timeout_s),
-            ("no_grasp_timeout_s", self.no_grasp_timeout_s),
+            (
+                "handover.min_valid_range_m",
+                self.handover.min_valid_range_m,
+            ),
+            ("approach.feature_range_m", self.approach.feature_range_m),
+            ("servo.ibvs_gain_per_s", self.servo.ibvs_gain_per_s),
+            ("servo.max_condition", self.servo.max_condition),
+            ("servo.blend_rate_per_s", self.servo.blend_rate_per_s),
+            ("servo.close_error_px", self.servo.close_error_px),
+            (
+                "open_loop.open_loop_close_m",
+                self.open_loop.open_loop_close_m,
+            ),
+            (
+                "open_loop.open_loop_close_rad",
+                self.open_loop.open_loop_close_rad,
+            ),
+            (
+                "servo.lost_features_timeout_s",
+                self.servo.lost_features_timeout_s,
+            ),
+            (
+                "approach.no_grasp_timeout_s",
+                self.approach.no_grasp_timeout_s,
+            ),
             ("trial_timeout_s", self.trial_timeout_s),
-            ("gripper_force_n", self.gripper_force_n),
-            ("gripper_speed_m_s", self.gripper_speed_m_s),
-            ("gripper_epsilon_m", self.gripper_epsilon_m),
-            ("lift_m", self.lift_m),
-            ("lift_speed_m_s", self.lift_speed_m_s),
-            ("ibvs_max_linear_m_s", self.ibvs_max_linear_m_s),
-            ("ibvs_max_angular_rad_s", self.ibvs_max_angular_rad_s),
-            ("max_jaw_rate_rad_s", self.max_jaw_rate_rad_s),
-            ("descent_speed_m_s", self.descent_speed_m_s),
-            ("descent_gate_px", self.descent_gate_px),
-            ("table_height_tolerance_m", self.table_height_tolerance_m),
+            ("close.gripper_force_n", self.close.gripper_force_n),
+            ("close.gripper_speed_m_s", self.close.gripper_speed_m_s),
+            ("close.gripper_epsilon_m", self.close.gripper_epsilon_m),
+            ("verify.lift_m", self.verify.lift_m),
+            ("verify.lift_speed_m_s", self.verify.lift_speed_m_s),
+            ("servo.ibvs_max_linear_m_s", self.servo.ibvs_max_linear_m_s),
+            (
+                "servo.ibvs_max_angular_rad_s",
+                self.servo.ibvs_max_angular_rad_s,
+            ),
+            (
+                "approach.max_jaw_rate_rad_s",
+                self.approach.max_jaw_rate_rad_s,
+            ),
+            ("servo.descent_speed_m_s", self.servo.descent_speed_m_s),
+            ("servo.descent_gate_px", self.servo.descent_gate_px),
+            (
+                "approach.table_height_tolerance_m",
+                self.approach.table_height_tolerance_m,
+            ),
         ];
         for (name, v) in positive {
             if !(v.is_finite() && v > 0.0) {
-                return Err(format!("{name} = {v} must be a positive number"));
+                return Err(ConfigError::refused(
+                    name,
+                    format!("{name} = {v} must be a positive number"),
+                ));
             }
         }
         for (name, v) in [
             (
-                "grasp_depth_below_surface_m",
-                self.grasp_depth_below_surface_m,
+                "approach.grasp_depth_below_surface_m",
+                self.approach.grasp_depth_below_surface_m,
             ),
-            ("min_held_width_m", self.min_held_width_m),
-            ("pregrasp_height_m", self.pregrasp_height_m),
+            ("verify.min_held_width_m", self.verify.min_held_width_m),
+            ("servo.pregrasp_height_m", self.servo.pregrasp_height_m),
         ] {
             if !(v.is_finite() && v >= 0.0) {
-                return Err(format!("{name} = {v} must be ≥ 0"));
+                return Err(ConfigError::refused(
+                    name,
+                    format!("{name} = {v} must be ≥ 0"),
+                ));
             }
         }
         if !self.table_height_m.is_finite() {
-            return Err("table_height_m must be a finite number of metres".into());
+            return Err(ConfigError::refused(
+                "table_height_m",
+                "table_height_m must be a finite number of metres",
+            ));
         }
-        if !(0.0..=1.0).contains(&self.max_invalid_depth_fraction) {
-            return Err("max_invalid_depth_fraction must be in [0, 1]".into());
+        if !(0.0..=1.0).contains(&self.handover.max_invalid_depth_fraction) {
+            return Err(ConfigError::refused(
+                "handover.max_invalid_depth_fraction",
+                "handover.max_invalid_depth_fraction must be in [0, 1]",
+            ));
         }
         for (name, v) in [
-            ("jaw_smoothing", self.jaw_smoothing),
-            ("grasp_smoothing", self.grasp_smoothing),
+            ("approach.jaw_smoothing", self.approach.jaw_smoothing),
+            ("approach.grasp_smoothing", self.approach.grasp_smoothing),
         ] {
             if !(v > 0.0 && v <= 1.0) {
-                return Err(format!("{name} = {v} must be in (0, 1]"));
+                return Err(ConfigError::refused(
+                    name,
+                    format!("{name} = {v} must be in (0, 1]"),
+                ));
             }
         }
-        if !(self.max_grasp_jump_m.is_finite() && self.max_grasp_jump_m > 0.0) {
-            return Err("max_grasp_jump_m must be a positive number of metres".into());
+        if !(self.approach.max_grasp_jump_m.is_finite() && self.approach.max_grasp_jump_m > 0.0) {
+            return Err(ConfigError::refused(
+                "approach.max_grasp_jump_m",
+                "approach.max_grasp_jump_m must be a positive number of metres",
+            ));
         }
         if !(0.0..=1.0).contains(&self.ff_smoothing) {
-            return Err("ff_smoothing must be in [0, 1]".into());
-        }
-        if self.feature_range_m < self.min_valid_range_m {
-            return Err(format!(
-                "feature_range_m ({}) must be at least min_valid_range_m ({}): Θ must be \
-                 extracted before depth becomes invalid",
-                self.feature_range_m, self.min_valid_range_m
+            return Err(ConfigError::refused(
+                "ff_smoothing",
+                "ff_smoothing must be in [0, 1]",
             ));
         }
-        if self.min_features < 3 {
-            return Err(format!(
-                "min_features = {} must be ≥ 3 (six unknowns)",
-                self.min_features
+        if self.approach.feature_range_m < self.handover.min_valid_range_m {
+            return Err(ConfigError::refused(
+                "approach.feature_range_m",
+                format!(
+                    "approach.feature_range_m ({}) must be at least handover.min_valid_range_m ({}): Θ must be \
+                     extracted before depth becomes invalid",
+                    self.approach.feature_range_m, self.handover.min_valid_range_m
+                ),
             ));
         }
-        if self.gripper_force_n > 70.0 {
-            return Err(format!(
-                "gripper_force_n = {} exceeds the Franka Hand's 70 N",
-                self.gripper_force_n
+        if self.servo.min_features < 3 {
+            return Err(ConfigError::refused(
+                "servo.min_features",
+                format!(
+                    "servo.min_features = {} must be ≥ 3 (six unknowns)",
+                    self.servo.min_features
+                ),
             ));
         }
-        if let GgCnnCrop::Metric { px_per_m, views } = self.ggcnn_crop {
+        if self.close.gripper_force_n > 70.0 {
+            return Err(ConfigError::refused(
+                "close.gripper_force_n",
+                format!(
+                    "close.gripper_force_n = {} exceeds the Franka Hand's 70 N",
+                    self.close.gripper_force_n
+                ),
+            ));
+        }
+        if let GgCnnCrop::Metric { px_per_m, views } = self.approach.ggcnn_crop {
             if !(1..=8).contains(&views) {
-                return Err(format!(
-                    "ggcnn_crop metric views = {views} must be in 1..=8"
+                return Err(ConfigError::refused(
+                    "approach.ggcnn_crop.metric.views",
+                    format!("approach.ggcnn_crop metric views = {views} must be in 1..=8"),
                 ));
             }
             if !(px_per_m.is_finite() && (100.0..=5000.0).contains(&px_per_m)) {
-                return Err(format!(
-                    "ggcnn_crop metric px_per_m = {px_per_m} must be in [100, 5000] map pixels \
-                     per metre (GG-CNN was deployed at 670–1280)"
+                return Err(ConfigError::refused(
+                    "approach.ggcnn_crop.metric.px_per_m",
+                    format!(
+                        "approach.ggcnn_crop metric px_per_m = {px_per_m} must be in [100, 5000] map \
+                         pixels per metre (GG-CNN was deployed at 670–1280)"
+                    ),
                 ));
             }
         }
-        if let IbvsDepth::Fixed { depth_m } = self.ibvs_depth {
+        if let IbvsDepth::Fixed { depth_m } = self.servo.ibvs_depth {
             if !(depth_m.is_finite() && depth_m > 0.0) {
-                return Err(format!(
-                    "ibvs_depth fixed depth_m = {depth_m} must be positive"
+                return Err(ConfigError::refused(
+                    "servo.ibvs_depth.fixed.depth_m",
+                    format!("servo.ibvs_depth fixed depth_m = {depth_m} must be positive"),
                 ));
             }
         }
         if self.shaper.workspace.floor_z_m < self.table_height_m {
-            return Err(format!(
-                "shaper.workspace.floor_z_m ({}) is below the table ({}): the fingers would hit it",
-                self.shaper.workspace.floor_z_m, self.table_height_m
+            return Err(ConfigError::refused(
+                "shaper.workspace.floor_z_m",
+                format!(
+                    "shaper.workspace.floor_z_m ({}) is below the table ({}): the fingers would \
+                     hit it",
+                    self.shaper.workspace.floor_z_m, self.table_height_m
+                ),
             ));
         }
-        self.shaper.validate().map_err(|e| format!("shaper: {e}"))
+        self.shaper.validate().map_err(|e| e.within("shaper"))
     }
 }
 
@@ -391,44 +636,115 @@ mod tests {
     #[test]
     fn ggcnn_window_and_close_rule_read_as_documented() {
         let c = ControllerConfig::from_toml(
-            "ggcnn_crop = { metric = { px_per_m = 800.0, views = 1 } }\nclose_rule = \"predicted-width\"",
+            "[approach]\nggcnn_crop = { metric = { px_per_m = 800.0, views = 1 } }\n\
+             [close]\nclose_rule = \"predicted-width\"",
         )
         .unwrap();
         assert_eq!(
-            c.ggcnn_crop,
+            c.approach.ggcnn_crop,
             GgCnnCrop::Metric {
                 px_per_m: 800.0,
                 views: 1
             }
         );
-        assert_eq!(c.close_rule, CloseRule::PredictedWidth);
-        let c = ControllerConfig::from_toml("ggcnn_crop = \"fixed\"").unwrap();
-        assert_eq!(c.ggcnn_crop, GgCnnCrop::Fixed);
+        assert_eq!(c.close.close_rule, CloseRule::PredictedWidth);
+        let c = ControllerConfig::from_toml("approach.ggcnn_crop = \"fixed\"").unwrap();
+        assert_eq!(c.approach.ggcnn_crop, GgCnnCrop::Fixed);
         // `views` may be left out: two.
-        let c =
-            ControllerConfig::from_toml("ggcnn_crop = { metric = { px_per_m = 700.0 } }").unwrap();
-        assert_eq!(c.ggcnn_crop.rotations_rad().len(), 2);
+        let c = ControllerConfig::from_toml(
+            "[approach]\nggcnn_crop = { metric = { px_per_m = 700.0 } }",
+        )
+        .unwrap();
+        assert_eq!(c.approach.ggcnn_crop.rotations_rad().len(), 2);
+    }
+
+    /// The refused field, by its TOML path.
+    fn refused(text: &str) -> String {
+        match ControllerConfig::from_toml(text) {
+            Err(e) => e
+                .field()
+                .map(str::to_string)
+                .unwrap_or_else(|| panic!("{e}")),
+            Ok(_) => panic!("accepted: {text}"),
+        }
     }
 
     #[test]
-    fn bad_files_say_what_is_wrong() {
-        let e = ControllerConfig::from_toml("min_valid_range_m = -0.25").unwrap_err();
-        assert!(e.contains("min_valid_range_m"), "{e}");
-        let e = ControllerConfig::from_toml("min_valid_rnge_m = 0.25").unwrap_err();
-        assert!(e.contains("unknown field"), "{e}");
-        let e = ControllerConfig::from_toml("min_features = 2").unwrap_err();
-        assert!(e.contains("min_features"), "{e}");
+    fn bad_values_are_refused_by_field() {
+        assert_eq!(
+            refused("[handover]\nmin_valid_range_m = -0.25"),
+            "handover.min_valid_range_m"
+        );
+        assert_eq!(refused("[servo]\nmin_features = 2"), "servo.min_features");
+        assert_eq!(
+            refused("[shaper]\nlinear_vel_max_m_s = 3.0"),
+            "shaper.linear_vel_max_m_s"
+        );
+        assert_eq!(
+            refused("[approach]\nggcnn_crop = { metric = { px_per_m = 800.0, views = 0 } }"),
+            "approach.ggcnn_crop.metric.views"
+        );
+        assert_eq!(
+            refused("[approach]\nggcnn_crop = { metric = { px_per_m = 5.0 } }"),
+            "approach.ggcnn_crop.metric.px_per_m"
+        );
+        assert_eq!(
+            refused("[close]\ngripper_force_n = 90.0"),
+            "close.gripper_force_n"
+        );
         let e = ControllerConfig::from_toml("[shaper]\nlinear_vel_max_m_s = 3.0").unwrap_err();
-        assert!(e.contains("linear_vel_max_m_s"), "{e}");
-        let e = ControllerConfig::from_toml(
-            "ggcnn_crop = { metric = { px_per_m = 800.0, views = 0 } }",
-        )
-        .unwrap_err();
-        assert!(e.contains("views"), "{e}");
-        let e = ControllerConfig::from_toml("ggcnn_crop = { metric = { px_per_m = 5.0 } }")
-            .unwrap_err();
-        assert!(e.contains("px_per_m"), "{e}");
+        assert!(
+            e.to_string().starts_with("shaper: linear_vel_max_m_s = 3"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn unknown_keys_types_and_versions_are_refused() {
+        let e = ControllerConfig::from_toml("[servo]\nmin_feature = 4").unwrap_err();
+        assert!(
+            matches!(&e, ConfigError::Syntax(m) if m.contains("min_feature")),
+            "{e}"
+        );
         let e = ControllerConfig::from_toml("controller = \"fast\"").unwrap_err();
-        assert!(e.contains("controller") || e.contains("variant"), "{e}");
+        assert!(matches!(e, ConfigError::Syntax(_)), "{e}");
+        let e = ControllerConfig::from_toml("format_version = 3").unwrap_err();
+        assert!(
+            matches!(
+                e,
+                ConfigError::Version {
+                    found: 3,
+                    supported: 2
+                }
+            ),
+            "{e}"
+        );
+    }
+
+    /// A version-1 (flat) file is refused at its first moved key, naming where it lives now;
+    /// every moved key names a field that exists there.
+    #[test]
+    fn version_1_keys_are_refused_with_their_new_place() {
+        let e = ControllerConfig::from_toml("controller = \"switching\"\nclose_error_px = 12.0")
+            .unwrap_err();
+        match &e {
+            ConfigError::MovedKey { old, new } => {
+                assert_eq!(
+                    (old.as_str(), new.as_str()),
+                    ("close_error_px", "servo.close_error_px")
+                )
+            }
+            other => panic!("{other}"),
+        }
+        assert!(e.to_string().contains("servo.close_error_px"), "{e}");
+        let defaults = toml::Table::try_from(ControllerConfig::default()).unwrap();
+        for (old, new) in MOVED_KEYS {
+            let (table, key) = new.split_once('.').unwrap();
+            assert_eq!(key, old);
+            assert!(
+                defaults[table].as_table().unwrap().contains_key(key),
+                "{new} is no field"
+            );
+        }
     }
 }

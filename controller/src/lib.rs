@@ -11,6 +11,7 @@
 pub mod command;
 pub mod config;
 pub mod control;
+pub mod error;
 pub mod geometry;
 pub mod machine;
 pub mod profile;

@@ -18,7 +18,7 @@ use opencv::core::{Mat, Point2f, Vector, CV_32F, CV_32S, NORM_HAMMING, NORM_L2};
 use opencv::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::features::{Descriptors, Theta};
+use super::features::{Descriptors, FeatureSet};
 use super::PerceptionError;
 
 /// A correspondence between reference feature `ref_index` and current feature `cur_index`.
@@ -239,8 +239,8 @@ pub fn ratio_test(matches: &[Match], ratio: f32) -> Vec<Match> {
 /// claim the same current point).
 pub fn remove_duplicates(
     matches: &[Match],
-    reference: &Theta,
-    current: &Theta,
+    reference: &FeatureSet,
+    current: &FeatureSet,
     radius_px: f64,
 ) -> Vec<Match> {
     let mut order: Vec<&Match> = matches.iter().collect();
@@ -294,8 +294,8 @@ pub struct RansacOutcome {
 /// The matched pixel pairs as OpenCV point lists (reference, current), for RANSAC fits.
 fn matched_points_cv(
     matches: &[Match],
-    reference: &Theta,
-    current: &Theta,
+    reference: &FeatureSet,
+    current: &FeatureSet,
 ) -> (Vector<Point2f>, Vector<Point2f>) {
     let to_cv = |p: nalgebra::Point2<f64>| Point2f::new(p.x as f32, p.y as f32);
     let pts_ref = matches
@@ -319,8 +319,8 @@ fn matched_points_cv(
 /// more).
 pub fn fundamental_ransac(
     matches: &[Match],
-    reference: &Theta,
-    current: &Theta,
+    reference: &FeatureSet,
+    current: &FeatureSet,
     config: &RansacConfig,
 ) -> Result<RansacOutcome, PerceptionError> {
     if matches.len() < 8 {
@@ -383,8 +383,8 @@ pub fn fundamental_ransac(
 /// The matches consistent with one homography fitted by RANSAC (OpenCV `findHomography`).
 fn homography_inliers(
     matches: &[Match],
-    reference: &Theta,
-    current: &Theta,
+    reference: &FeatureSet,
+    current: &FeatureSet,
     threshold_px: f64,
 ) -> Result<Vec<Match>, PerceptionError> {
     let (pts_ref, pts_cur) = matched_points_cv(matches, reference, current);
@@ -412,7 +412,7 @@ fn homography_inliers(
 /// match with the smallest descriptor distance survives. Output in ascending cell order.
 pub fn grid_filter(
     matches: &[Match],
-    current: &Theta,
+    current: &FeatureSet,
     (cols, rows): (u32, u32),
     width_px: u32,
     height_px: u32,
@@ -444,8 +444,8 @@ pub fn grid_filter(
 /// The whole hierarchy: distances, nearest neighbours, then steps 1–5 as configured. An empty
 /// result is valid (counts in the diagnostics say where matches were lost).
 pub fn match_features(
-    reference: &Theta,
-    current: &Theta,
+    reference: &FeatureSet,
+    current: &FeatureSet,
     config: &MatcherConfig,
 ) -> Result<(Vec<Match>, MatchDiagnostics), PerceptionError> {
     let t0 = Instant::now();
@@ -518,8 +518,8 @@ mod tests {
     use crate::features::{DetectorKind, Feature};
     use nalgebra::Point2;
 
-    fn theta(points: &[(f64, f64)], desc: &[[f32; 4]]) -> Theta {
-        Theta {
+    fn theta(points: &[(f64, f64)], desc: &[[f32; 4]]) -> FeatureSet {
+        FeatureSet {
             kind: DetectorKind::Sift,
             features: points
                 .iter()

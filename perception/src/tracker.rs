@@ -20,7 +20,7 @@ use serde::{Deserialize, Serialize};
 
 use super::features::{
     extract_features, ExtractionConfig, ExtractionDiagnostics, ExtractionInput, FeatureDetector,
-    MaskRule, RoiPx, Theta,
+    FeatureSet, MaskRule, RoiPx,
 };
 use super::matching::{match_features, Match, MatchDiagnostics, MatcherConfig};
 use super::PerceptionError;
@@ -74,7 +74,7 @@ pub struct StepDiagnostics {
 /// One frame's result: the current features and their matches to the reference.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TrackResult {
-    pub current: Theta,
+    pub current: FeatureSet,
     pub matches: Vec<Match>,
     pub diagnostics: StepDiagnostics,
 }
@@ -92,7 +92,7 @@ impl TrackResult {
 /// Tracks `Θᶠ` through the images of the IBVS phase.
 pub struct Tracker {
     detector: Box<dyn FeatureDetector>,
-    reference: Theta,
+    reference: FeatureSet,
     config: TrackerConfig,
     /// Positions and size ratios (current / reference) of the previous frame's matches.
     previous: Vec<(Point2<f64>, f64)>,
@@ -101,7 +101,7 @@ pub struct Tracker {
 impl Tracker {
     pub fn new(
         detector: Box<dyn FeatureDetector>,
-        reference: Theta,
+        reference: FeatureSet,
         config: TrackerConfig,
     ) -> Result<Self, PerceptionError> {
         if detector.kind() != reference.kind {
@@ -119,7 +119,7 @@ impl Tracker {
         })
     }
 
-    pub fn reference(&self) -> &Theta {
+    pub fn reference(&self) -> &FeatureSet {
         &self.reference
     }
 

@@ -15,9 +15,10 @@ use controller::control::predict_goal_features;
 use controller::machine::{twist_array, AbortReason, Decision, FrameInput, FrameLog, Outcome};
 use controller::runner::FrameController;
 use controller::runner::{self, RunReport, RunSettings};
-use hal::{DepthImage, Intrinsics, Twist};
+use hal::{Intrinsics, Twist};
 use nalgebra::{Isometry3, Matrix2, Point2, Point3, Unit, Vector3};
 use perception::blobs::{correspond_blobs, detect_blobs, Blob, BlobConfig, BlobMatchConfig};
+use perception::features::depth_at;
 use rayon::prelude::*;
 use serde::Serialize;
 use sim_hal::SimWorld;
@@ -85,24 +86,6 @@ struct BlobServo<'a> {
 fn table_in_camera(base_T_cam: &Isometry3<f64>, table_height_m: f64) -> (Unit<Vector3<f64>>, f64) {
     let n = Unit::new_normalize(base_T_cam.rotation.inverse() * Vector3::z());
     (n, table_height_m - base_T_cam.translation.z)
-}
-
-/// Median depth of the valid pixels within 2 px of `p`.
-fn depth_at(depth: &DepthImage, p: &Point2<f64>) -> Option<f64> {
-    let (u0, v0) = (p.x.round() as i64, p.y.round() as i64);
-    let mut z: Vec<f32> = Vec::new();
-    for v in v0 - 2..=v0 + 2 {
-        for u in u0 - 2..=u0 + 2 {
-            if u >= 0 && v >= 0 && (u as u32) < depth.width && (v as u32) < depth.height {
-                let d = depth.at(u as u32, v as u32);
-                if d.is_finite() && d > 0.0 {
-                    z.push(d);
-                }
-            }
-        }
-    }
-    z.sort_by(f32::total_cmp);
-    z.get(z.len() / 2).map(|d| *d as f64)
 }
 
 /// The target's reference pose for the end-effector: hand down, jaw along the layout's long axis
@@ -173,7 +156,7 @@ impl BlobServo<'_> {
         let intr: &Intrinsics = &input.frame.intrinsics;
         let features: Vec<_> = blobs
             .iter()
-            .map(|b| b.as_feature(depth_at(&input.frame.depth, &b.centroid_px)))
+            .map(|b| b.as_feature(depth_at(&input.frame.depth, &b.centroid_px, 2, None)))
             .collect();
         let base_T_cam = input.base_T_cam(&self.ee_T_cam);
         let base_points: Vec<Point3<f64>> = features
@@ -183,7 +166,7 @@ impl BlobServo<'_> {
                 Some(base_T_cam * Point3::from(intr.pixel_ray(f.p_px.x, f.p_px.y) * z))
             })
             .collect();
-        if base_points.len() < self.cfg.min_features.max(3) {
+        if base_points.len() < self.cfg.servo.min_features.max(3) {
             return None;
         }
         let base_T_goal = reference_pose(
@@ -234,9 +217,9 @@ impl BlobServo<'_> {
         match ibvs_velocity(
             &input.frame.intrinsics,
             &pairs,
-            c.ibvs_gain_per_s,
-            c.min_features,
-            c.max_condition,
+            c.servo.ibvs_gain_per_s,
+            c.servo.min_features,
+            c.servo.max_condition,
         ) {
             Ok(step) => {
                 *lost_since_s = None;
@@ -244,12 +227,12 @@ impl BlobServo<'_> {
                 let base_T_cam = input.base_T_cam(&self.ee_T_cam);
                 Ok(
                     cam_twist_to_base_ee_twist(&step.cam_twist, &base_T_cam, &input.base_T_ee)
-                        .capped(c.ibvs_max_linear_m_s, c.ibvs_max_angular_rad_s),
+                        .capped(c.servo.ibvs_max_linear_m_s, c.servo.ibvs_max_angular_rad_s),
                 )
             }
             Err(_) => {
                 let since = *lost_since_s.get_or_insert(input.now_s);
-                if input.now_s - since >= c.lost_features_timeout_s {
+                if input.now_s - since >= c.servo.lost_features_timeout_s {
                     Err(AbortReason::LostFeatures)
                 } else {
                     Ok(Twist::ZERO)
@@ -278,7 +261,7 @@ impl FrameController for BlobServo<'_> {
             State::Servo { .. } => match self.servo(input, &mut log) {
                 Ok(_) if input.now_s >= self.end_s => {
                     let e = log.mean_error_px.unwrap_or(f64::INFINITY);
-                    self.state = State::Done(if e < self.cfg.close_error_px {
+                    self.state = State::Done(if e < self.cfg.servo.close_error_px {
                         Outcome::Reached
                     } else {
                         Outcome::Aborted(AbortReason::Timeout)
@@ -406,7 +389,10 @@ pub fn run_trial(
         converged_at_s: ctl
             .log
             .iter()
-            .find(|l| l.mean_error_px.is_some_and(|e| e < cfg.close_error_px))
+            .find(|l| {
+                l.mean_error_px
+                    .is_some_and(|e| e < cfg.servo.close_error_px)
+            })
             .map(|l| l.t_s - start_s),
         summary,
         initial_px,

@@ -99,7 +99,7 @@ impl CommonArgs {
             return Err("--jobs must be at least 1".into());
         }
         let cfg = match &self.config {
-            Some(p) => ControllerConfig::load(p)?,
+            Some(p) => ControllerConfig::load(p).map_err(|e| e.to_string())?,
             None => ControllerConfig::default(),
         };
         // Fail before the batch starts, not once per trial.

@@ -3,6 +3,7 @@
 //! braking. Runs every 1 ms; fixed-size state only, so a tick never allocates.
 
 use super::mailbox::{Receiver, TimedTwist};
+use crate::error::ConfigError;
 use hal::arm::{ArmCommand, ArmState, DOF};
 use hal::panda;
 use hal::Twist;
@@ -126,7 +127,7 @@ impl Default for ShaperConfig {
 
 impl ShaperConfig {
     /// Refuse limits above the Panda's, non-positive or non-finite settings, an empty box.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
         let pos = [
             (
                 "linear_vel_max_m_s",
@@ -161,8 +162,9 @@ impl ShaperConfig {
         ];
         for (name, v, limit) in pos {
             if !(v.is_finite() && v > 0.0 && v <= limit) {
-                return Err(format!(
-                    "{name} = {v} must be in (0, {limit}] (the Panda's limit)"
+                return Err(ConfigError::refused(
+                    name,
+                    format!("{name} = {v} must be in (0, {limit}] (the Panda's limit)"),
                 ));
             }
         }
@@ -176,31 +178,43 @@ impl ShaperConfig {
             ("joint_brake_acc_rad_s2", self.joint_brake_acc_rad_s2),
         ] {
             if !(v.is_finite() && v > 0.0) {
-                return Err(format!("{name} = {v} must be a positive number"));
+                return Err(ConfigError::refused(
+                    name,
+                    format!("{name} = {v} must be a positive number"),
+                ));
             }
         }
         if !(self.joint_limit_fraction > 0.0 && self.joint_limit_fraction <= 1.0) {
-            return Err(format!(
-                "joint_limit_fraction = {} must be in (0, 1]",
-                self.joint_limit_fraction
+            return Err(ConfigError::refused(
+                "joint_limit_fraction",
+                format!(
+                    "joint_limit_fraction = {} must be in (0, 1]",
+                    self.joint_limit_fraction
+                ),
             ));
         }
         if !(self.joint_limit_margin_rad.is_finite() && self.joint_limit_margin_rad >= 0.0) {
-            return Err("joint_limit_margin_rad must be ≥ 0".into());
+            return Err(ConfigError::refused(
+                "joint_limit_margin_rad",
+                "joint_limit_margin_rad must be ≥ 0",
+            ));
         }
         let w = &self.workspace;
         for k in 0..3 {
             if !(w.min_m[k].is_finite() && w.max_m[k].is_finite() && w.min_m[k] < w.max_m[k]) {
-                return Err(format!(
-                    "workspace axis {k}: min {} must be below max {}",
-                    w.min_m[k], w.max_m[k]
+                return Err(ConfigError::refused(
+                    "workspace.min_m",
+                    format!(
+                        "workspace axis {k}: min {} must be below max {}",
+                        w.min_m[k], w.max_m[k]
+                    ),
                 ));
             }
         }
         if !(w.floor_z_m.is_finite() && w.floor_z_m < w.max_m[2]) {
-            return Err(format!(
-                "workspace.floor_z_m = {} must be below max z",
-                w.floor_z_m
+            return Err(ConfigError::refused(
+                "workspace.floor_z_m",
+                format!("workspace.floor_z_m = {} must be below max z", w.floor_z_m),
             ));
         }
         Ok(())
@@ -286,7 +300,7 @@ pub struct CommandShaper {
 }
 
 impl CommandShaper {
-    pub fn new(cfg: ShaperConfig) -> Result<Self, String> {
+    pub fn new(cfg: ShaperConfig) -> Result<Self, ConfigError> {
         cfg.validate()?;
         Ok(Self {
             cfg,
@@ -766,7 +780,10 @@ mod tests {
             linear_vel_max_m_s: 2.0,
             ..ShaperConfig::default()
         };
-        assert!(bad.validate().unwrap_err().contains("linear_vel_max_m_s"));
+        assert_eq!(
+            bad.validate().unwrap_err().field(),
+            Some("linear_vel_max_m_s")
+        );
         let bad = ShaperConfig {
             smoothing_time_s: f64::NAN,
             ..ShaperConfig::default()

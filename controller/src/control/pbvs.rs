@@ -60,10 +60,10 @@ pub fn pbvs_camera_velocity(
     let base_T_cam = base_T_ee * ee_T_cam;
     let base_T_cam_goal = base_T_grasp * ee_T_cam;
     let cam_T_goal = base_T_cam.inverse() * base_T_cam_goal;
-    let theta_u = cam_T_goal.rotation.scaled_axis();
+    let rotation_vector = cam_T_goal.rotation.scaled_axis();
     let cam_p = base_T_cam.inverse() * base_P_target;
     let goal_p = base_T_cam_goal.inverse() * base_P_target;
-    let w = Vector3::from(gains.angular_per_s).component_mul(&theta_u);
+    let w = Vector3::from(gains.angular_per_s).component_mul(&rotation_vector);
     let v =
         Vector3::from(gains.linear_per_s).component_mul(&(cam_p - goal_p)) - w.cross(&cam_p.coords);
     let cam_twist = Twist::new(v, w).capped(gains.max_linear_m_s, gains.max_angular_rad_s);

@@ -3,8 +3,8 @@
 
 use super::jaw_vote::JawVote;
 use super::{
-    twist_array, AbortReason, Ctx, Decision, FrameInput, FrameLog, GraspLog, Handover, OpenLoop,
-    Outcome, Phase,
+    AbortReason, Ctx, Decision, FrameInput, FrameLog, GraspLog, Handover, OpenLoop, Outcome, Phase,
+    Step,
 };
 use crate::config::ControllerKind;
 use crate::control::depth_validity::{depth_validity, DepthValidity};
@@ -15,7 +15,7 @@ use crate::control::vertical_depth::{depth_along_normal, point_from_normal_depth
 use crate::profile::Section;
 use hal::{Intrinsics, Twist};
 use nalgebra::{Isometry3, Point2, Unit, Vector3};
-use perception::features::{extract_features, ExtractionInput, MaskRule, Theta};
+use perception::features::{extract_features, ExtractionInput, FeatureSet, MaskRule};
 use perception::grasp::{Focus, Grasp, GraspTracker, TrackerConfig};
 
 /// Share of the jaw votes kept per frame (a time constant of ~10 frames, 0.3 s).
@@ -23,7 +23,7 @@ const JAW_VOTE_DECAY: f64 = 0.9;
 
 /// The last frame with valid depth: what Handover needs (paper: Θᶠ and ⁰ξ_cᶠ).
 pub(crate) struct ValidDepthFrame {
-    pub theta: Theta,
+    pub feature_set: FeatureSet,
     pub base_T_cam: Isometry3<f64>,
     pub base_T_grasp: Isometry3<f64>,
     pub width_m: f64,
@@ -52,10 +52,20 @@ impl VelocityEstimate {
     }
 }
 
+/// The grasp the approach steers to: fused over frames in the base frame, with its jaw opening
+/// and where it was last seen in the image (the synthesiser's focus, the depth check).
+#[derive(Debug, Clone, Copy)]
+struct TrackedGrasp {
+    base_T_grasp: Isometry3<f64>,
+    width_m: f64,
+    image_uv_px: Point2<f64>,
+}
+
 pub struct Approach {
     tracker: GraspTracker,
     last_valid: Option<ValidDepthFrame>,
-    last_grasp: Option<(Isometry3<f64>, f64, Point2<f64>)>,
+    /// The grasp being approached, once there is one.
+    tracked: Option<TrackedGrasp>,
     range_m: f64,
     last_twist: Twist,
     no_grasp_since_s: Option<f64>,
@@ -78,7 +88,7 @@ impl Approach {
         Self {
             tracker: GraspTracker::new(tracker),
             last_valid: None,
-            last_grasp: None,
+            tracked: None,
             range_m: f64::INFINITY,
             last_twist: Twist::ZERO,
             no_grasp_since_s: None,
@@ -91,33 +101,30 @@ impl Approach {
         }
     }
 
-    pub fn step(mut self, input: &FrameInput<'_>, ctx: &mut Ctx) -> (Phase, Decision) {
-        let mut log = FrameLog::new(input.now_s, "approach");
+    pub fn step(mut self, input: &FrameInput<'_>, ctx: &mut Ctx, log: &mut FrameLog) -> Step<Self> {
         let frame = input.frame;
         if frame.validate().is_err() {
-            return self.no_grasp(log, input, ctx);
+            return self.no_grasp(input, ctx);
         }
         let base_T_cam = input.base_T_cam(&ctx.ee_T_cam);
         if !self.table_checked {
             if let Some(abort) = self.check_table(input, ctx, &base_T_cam) {
-                ctx.log.push(log);
-                return (Phase::Done(abort), Decision::stop());
+                return Step::Go(Phase::Done(abort));
             }
         }
         let intr = frame.intrinsics;
         // Depth at the previous grasp first: once it is invalid the synthesiser's output is
         // meaningless and the grasp from the last valid frame is what counts.
-        if let Some((_, _, uv)) = self.last_grasp {
-            let v = self.validity(input, ctx, &uv);
+        if let Some(tracked) = self.tracked {
+            let v = self.validity(input, ctx, &tracked.image_uv_px);
             log.object_depth_m = v.object_depth_m;
             if !v.valid {
-                ctx.log.push(log);
-                return self.depth_lost(input, ctx);
+                return self.depth_lost(ctx);
             }
         }
         let cam_down = base_T_cam.rotation.inverse() * Vector3::new(0.0, 0.0, -1.0);
         let normal_depth;
-        let synth_depth = if ctx.cfg.synthesizer_depth_along_normal {
+        let synth_depth = if ctx.cfg.approach.synthesizer_depth_along_normal {
             normal_depth = depth_along_normal(&frame.depth, &intr, &cam_down);
             &normal_depth
         } else {
@@ -126,9 +133,9 @@ impl Approach {
         let image_yaw_rad = image_yaw_of_base_x(&base_T_cam);
         let start_yaw_rad = *self.start_image_yaw_rad.get_or_insert(image_yaw_rad);
         ctx.synthesizer.focus(&Focus {
-            image_px: self.last_grasp.as_ref().map(|(_, _, uv)| *uv),
+            image_px: self.tracked.map(|t| t.image_uv_px),
             range_m: Some(self.range_m).filter(|r| r.is_finite()),
-            window_rotation_rad: if ctx.cfg.synthesizer_window_fixed_on_table {
+            window_rotation_rad: if ctx.cfg.approach.synthesizer_window_fixed_on_table {
                 image_yaw_rad - start_yaw_rad
             } else {
                 0.0
@@ -147,45 +154,49 @@ impl Approach {
                 .flatten()
         });
         let usable = |g: &Grasp| {
-            g.quality >= ctx.cfg.min_grasp_quality && g.cam_P_s.coords.iter().all(|c| c.is_finite())
+            g.quality >= ctx.cfg.approach.min_grasp_quality
+                && g.cam_P_s.coords.iter().all(|c| c.is_finite())
         };
         let grasp = grasp.filter(usable).and_then(|mut g| {
-            if ctx.cfg.synthesizer_depth_along_normal {
+            if ctx.cfg.approach.synthesizer_depth_along_normal {
                 g.cam_P_s = point_from_normal_depth(&g.cam_P_s, &cam_down)?;
             }
             Some(g)
         });
         let Some(grasp) = grasp else {
-            return self.no_grasp(log, input, ctx);
+            return self.no_grasp(input, ctx);
         };
         let v = self.validity(input, ctx, &grasp.image_uv_px);
         log.object_depth_m = v.object_depth_m;
         if !v.valid {
-            ctx.log.push(log);
-            return self.depth_lost(input, ctx);
+            return self.depth_lost(ctx);
         }
         self.no_grasp_since_s = None;
         self.range_m = grasp.cam_P_s.z;
         let Some(raw_T_grasp) = self.base_T_grasp(&grasp, &base_T_cam, input, ctx) else {
-            return self.no_grasp(log, input, ctx);
+            return self.no_grasp(input, ctx);
         };
         let near = v
             .object_depth_m
-            .is_some_and(|d| d <= ctx.cfg.feature_range_m);
-        let (base_T_grasp, kept_quality) = match self.last_grasp {
-            Some((prev, _, _)) => fuse_grasp(
-                &prev,
+            .is_some_and(|d| d <= ctx.cfg.approach.feature_range_m);
+        let (base_T_grasp, kept_quality) = match self.tracked {
+            Some(prev) => fuse_grasp(
+                &prev.base_T_grasp,
                 self.grasp_quality,
                 &raw_T_grasp,
                 grasp.quality,
                 near,
-                ctx.cfg.grasp_smoothing,
-                ctx.cfg.max_grasp_jump_m,
+                ctx.cfg.approach.grasp_smoothing,
+                ctx.cfg.approach.max_grasp_jump_m,
             ),
             None => (raw_T_grasp, grasp.quality),
         };
         self.grasp_quality = kept_quality;
-        self.last_grasp = Some((base_T_grasp, grasp.width_m, grasp.image_uv_px));
+        self.tracked = Some(TrackedGrasp {
+            base_T_grasp,
+            width_m: grasp.width_m,
+            image_uv_px: grasp.image_uv_px,
+        });
         let g = base_T_grasp.translation.vector;
         log.grasp = Some(GraspLog {
             uv_px: [grasp.image_uv_px.x, grasp.image_uv_px.y],
@@ -202,7 +213,7 @@ impl Approach {
             &ctx.ee_T_cam,
             &base_T_grasp,
             &base_P_s,
-            &ctx.cfg.pbvs_gains,
+            &ctx.cfg.approach.pbvs_gains,
         );
         if ctx.cfg.controller == ControllerKind::SwitchingFf {
             self.velocity.update(
@@ -220,14 +231,12 @@ impl Approach {
             }
         }
         if v.object_depth_m
-            .is_some_and(|d| d <= ctx.cfg.feature_range_m)
+            .is_some_and(|d| d <= ctx.cfg.approach.feature_range_m)
         {
             self.record_features(input, ctx, &base_T_cam, &base_T_grasp, grasp.width_m);
         }
         self.last_twist = twist;
-        log.base_twist = twist_array(&twist);
-        ctx.log.push(log);
-        (Phase::Approach(self), Decision::moving(twist))
+        Step::Stay(self, Decision::moving(twist))
     }
 
     fn validity(&self, input: &FrameInput<'_>, ctx: &Ctx, uv: &Point2<f64>) -> DepthValidity {
@@ -235,9 +244,9 @@ impl Approach {
         depth_validity(
             &input.frame.depth,
             uv,
-            c.depth_window_px,
-            c.min_valid_range_m,
-            c.max_invalid_depth_fraction,
+            c.handover.depth_window_px,
+            c.handover.min_valid_range_m,
+            c.handover.max_invalid_depth_fraction,
         )
     }
 
@@ -263,8 +272,8 @@ impl Approach {
         let base_axis = self.smooth_jaw(
             &(base_P_2 - base_P_s.coords),
             g.quality,
-            ctx.cfg.jaw_smoothing,
-            ctx.cfg.max_jaw_rate_rad_s,
+            ctx.cfg.approach.jaw_smoothing,
+            ctx.cfg.approach.max_jaw_rate_rad_s,
             input.now_s,
         );
         let floor = ctx.cfg.shaper.workspace.floor_z_m;
@@ -272,7 +281,7 @@ impl Approach {
             &base_P_s,
             &base_axis,
             &input.base_T_ee,
-            ctx.cfg.grasp_depth_below_surface_m,
+            ctx.cfg.approach.grasp_depth_below_surface_m,
             floor,
         )
     }
@@ -341,13 +350,21 @@ impl Approach {
             scale: 1.0,
             goal_footprint: footprint.as_ref().map(|q| &q[..]),
         };
-        if let Ok((theta, _)) = crate::profile::timed(Section::Perception, || {
-            extract_features(ctx.detector.as_mut(), &ctx.cfg.extraction, &input_x)
+        if let Ok((feature_set, _)) = crate::profile::timed(Section::Perception, || {
+            extract_features(
+                ctx.detector.as_mut(),
+                &ctx.cfg.approach.extraction,
+                &input_x,
+            )
         }) {
-            let with_depth = theta.features.iter().filter(|f| f.z_m.is_some()).count();
-            if with_depth >= ctx.cfg.min_features {
+            let with_depth = feature_set
+                .features
+                .iter()
+                .filter(|f| f.z_m.is_some())
+                .count();
+            if with_depth >= ctx.cfg.servo.min_features {
                 self.last_valid = Some(ValidDepthFrame {
-                    theta,
+                    feature_set,
                     base_T_cam: *base_T_cam,
                     base_T_grasp: *base_T_grasp,
                     width_m,
@@ -358,29 +375,27 @@ impl Approach {
     }
 
     /// Depth became invalid: hand over to IBVS (or, for the baseline, freeze the grasp).
-    fn depth_lost(self, input: &FrameInput<'_>, ctx: &mut Ctx) -> (Phase, Decision) {
+    fn depth_lost(self, ctx: &Ctx) -> Step<Self> {
         let baseline = ctx.cfg.controller == ControllerKind::PbvsOpenLoop;
-        match (self.last_valid, self.last_grasp) {
+        Step::Go(match (self.last_valid, self.tracked) {
             (Some(valid), _) if !baseline => {
-                Handover::new(valid, self.last_twist, self.velocity).step(input, ctx)
+                Phase::Handover(Handover::new(valid, self.last_twist, self.velocity))
             }
-            (_, Some((base_T_grasp, width_m, _))) => {
+            (_, Some(tracked)) => {
                 let why = if baseline {
                     "depth-only baseline"
                 } else {
                     "no features were recorded with depth"
                 };
-                OpenLoop::new(base_T_grasp, width_m, why).step(input, ctx)
+                Phase::OpenLoop(OpenLoop::new(tracked.base_T_grasp, tracked.width_m, why))
             }
-            (Some(valid), None) => {
-                OpenLoop::new(valid.base_T_grasp, valid.width_m, "depth-only baseline")
-                    .step(input, ctx)
-            }
-            (None, None) => (
-                Phase::Done(Outcome::Aborted(AbortReason::NoGrasp)),
-                Decision::stop(),
-            ),
-        }
+            (Some(valid), None) => Phase::OpenLoop(OpenLoop::new(
+                valid.base_T_grasp,
+                valid.width_m,
+                "depth-only baseline",
+            )),
+            (None, None) => Phase::Done(Outcome::Aborted(AbortReason::NoGrasp)),
+        })
     }
 
     /// On the first frame where the table dominates the view, the configured table height
@@ -396,7 +411,7 @@ impl Approach {
         let seen_m = estimate_table_height_m(&frame.depth, &frame.intrinsics, base_T_cam)?;
         self.table_checked = true;
         let configured_m = ctx.cfg.table_height_m;
-        ((seen_m - configured_m).abs() > ctx.cfg.table_height_tolerance_m).then(|| {
+        ((seen_m - configured_m).abs() > ctx.cfg.approach.table_height_tolerance_m).then(|| {
             tracing::error!(
                 "the table is seen at {seen_m:.3} m but table_height_m is {configured_m:.3} m: \
                  set table_height_m to the table's height in the base frame"
@@ -408,20 +423,11 @@ impl Approach {
         })
     }
 
-    /// No usable grasp this frame: `log` is completed with the twist commanded and pushed.
-    fn no_grasp(
-        mut self,
-        mut log: FrameLog,
-        input: &FrameInput<'_>,
-        ctx: &mut Ctx,
-    ) -> (Phase, Decision) {
+    /// No usable grasp this frame: centre what is seen, or abort once that lasted too long.
+    fn no_grasp(mut self, input: &FrameInput<'_>, ctx: &Ctx) -> Step<Self> {
         let since = *self.no_grasp_since_s.get_or_insert(input.now_s);
-        if input.now_s - since >= ctx.cfg.no_grasp_timeout_s {
-            ctx.log.push(log);
-            return (
-                Phase::Done(Outcome::Aborted(AbortReason::NoGrasp)),
-                Decision::stop(),
-            );
+        if input.now_s - since >= ctx.cfg.approach.no_grasp_timeout_s {
+            return Step::Go(Phase::Done(Outcome::Aborted(AbortReason::NoGrasp)));
         }
         // Something stands on the table but no grasp fits in view (an object at the edge of
         // the image): move the camera over it, keeping the height, until one does.
@@ -429,9 +435,7 @@ impl Approach {
             .and_then(|view| acquire_twist(input, ctx, &view))
             .unwrap_or(Twist::ZERO);
         self.last_twist = twist;
-        log.base_twist = twist_array(&twist);
-        ctx.log.push(log);
-        (Phase::Approach(self), Decision::moving(twist))
+        Step::Stay(self, Decision::moving(twist))
     }
 }
 
@@ -492,9 +496,9 @@ fn acquire_twist(input: &FrameInput<'_>, ctx: &Ctx, view: &ObjectView) -> Option
     // Where the optical axis meets the object's height.
     let t = (view.centroid.z - base_T_cam.translation.z) / axis.z;
     let seen = base_T_cam.translation.vector + axis * t;
-    let mut v = (view.centroid - seen) * ctx.cfg.pbvs_gains.linear_per_s[0];
+    let mut v = (view.centroid - seen) * ctx.cfg.approach.pbvs_gains.linear_per_s[0];
     v.z = 0.0;
-    let cap = ctx.cfg.pbvs_gains.max_linear_m_s;
+    let cap = ctx.cfg.approach.pbvs_gains.max_linear_m_s;
     if v.norm() > cap {
         v *= cap / v.norm();
     }

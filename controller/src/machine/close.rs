@@ -1,8 +1,8 @@
 //! Close: command the grasp with the synthesiser's width and keep servoing while the fingers
 //! travel (a moving object keeps moving for the ~0.5 s they take), then verify.
 
-use super::servo::Visual;
-use super::{twist_array, Ctx, Decision, FrameInput, FrameLog, GripperCommand, Phase, Verify};
+use super::servo::FeatureServo;
+use super::{Ctx, Decision, FrameInput, FrameLog, GripperCommand, Phase, Step, Verify};
 use crate::config::CloseRule;
 use hal::Twist;
 
@@ -24,49 +24,49 @@ fn grasp_width_and_epsilon(rule: CloseRule, synth_width_m: f64, epsilon_m: f64) 
 
 pub struct Close {
     /// Present when closing after IBVS: the servo continues while features allow.
-    visual: Option<Visual>,
+    servo: Option<FeatureServo>,
     width_m: f64,
     started_s: f64,
     commanded: bool,
 }
 
 impl Close {
-    pub(crate) fn new(visual: Option<Visual>, width_m: f64, started_s: f64) -> Self {
+    pub(crate) fn new(servo: Option<FeatureServo>, width_m: f64, started_s: f64) -> Self {
         Self {
-            visual,
+            servo,
             width_m,
             started_s,
             commanded: false,
         }
     }
 
-    pub fn step(mut self, input: &FrameInput<'_>, ctx: &mut Ctx) -> (Phase, Decision) {
-        let mut log = FrameLog::new(input.now_s, "close");
-        let twist = match self.visual.as_mut().map(|v| v.step(input, ctx, &mut log)) {
+    pub fn step(mut self, input: &FrameInput<'_>, ctx: &mut Ctx, log: &mut FrameLog) -> Step<Self> {
+        let twist = match self.servo.as_mut().map(|v| v.step(input, ctx, log)) {
             Some(Ok(step)) => step.base_twist,
             // Features lost while closing: hold still and let the fingers finish.
             Some(Err(_)) | None => Twist::ZERO,
         };
-        log.base_twist = twist_array(&twist);
-        ctx.log.push(log);
         let mut decision = Decision::moving(twist);
         if !self.commanded {
             self.commanded = true;
             let c = &ctx.cfg;
-            let (width_m, epsilon_m) =
-                grasp_width_and_epsilon(c.close_rule, self.width_m, c.gripper_epsilon_m);
+            let (width_m, epsilon_m) = grasp_width_and_epsilon(
+                c.close.close_rule,
+                self.width_m,
+                c.close.gripper_epsilon_m,
+            );
             decision.gripper = Some(GripperCommand::Grasp {
                 width_m,
-                speed_m_s: c.gripper_speed_m_s,
-                force_n: c.gripper_force_n,
+                speed_m_s: c.close.gripper_speed_m_s,
+                force_n: c.close.gripper_force_n,
                 epsilon_m,
             });
-            return (Phase::Close(self), decision);
+            return Step::Stay(self, decision);
         }
         if input.now_s - self.started_s >= MIN_CLOSE_S && !input.gripper.is_moving {
-            return Verify::new(input).step(input, ctx);
+            return Step::Go(Phase::Verify(Verify::new(input)));
         }
-        (Phase::Close(self), decision)
+        Step::Stay(self, decision)
     }
 }
 

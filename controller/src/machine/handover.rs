@@ -2,8 +2,8 @@
 //! seen when the end-effector is at the grasp pose (paper §III-B.2), and start IBVS.
 
 use super::approach::{ValidDepthFrame, VelocityEstimate};
-use super::servo::Visual;
-use super::{AbortReason, Ctx, Decision, FrameInput, FrameLog, OpenLoop, Outcome, Phase, Servo};
+use super::servo::FeatureServo;
+use super::{AbortReason, Ctx, OpenLoop, Outcome, Phase, Servo, Step};
 use crate::control::predict_goal_features;
 use hal::Twist;
 use perception::features::make_detector;
@@ -31,34 +31,37 @@ impl Handover {
 
     /// Predict f*, build the feature tracker on the features that have a prediction, and run the
     /// first IBVS step on this frame. Too few predictions: reach the grasp open-loop instead.
-    pub fn step(self, input: &FrameInput<'_>, ctx: &mut Ctx) -> (Phase, Decision) {
-        ctx.log.push(FrameLog::new(input.now_s, "handover"));
+    /// Predict the goal features and go on to Servo on the same frame (or, without enough of
+    /// them, to OpenLoop); never stays.
+    pub fn step(self, ctx: &mut Ctx) -> Step<Self> {
         let v = &self.valid;
         let cam_T_grasp = v.base_T_cam.inverse() * v.base_T_grasp;
         let prediction = predict_goal_features(
-            &v.theta.features,
+            &v.feature_set.features,
             &v.intrinsics,
             &cam_T_grasp,
             &ctx.ee_T_cam,
         );
-        if prediction.features.len() < ctx.cfg.min_features {
-            return OpenLoop::new(v.base_T_grasp, v.width_m, "too few predicted goal features")
-                .step(input, ctx);
+        if prediction.features.len() < ctx.cfg.servo.min_features {
+            return Step::Go(Phase::OpenLoop(OpenLoop::new(
+                v.base_T_grasp,
+                v.width_m,
+                "too few predicted goal features",
+            )));
         }
         let indices: Vec<usize> = prediction.features.iter().map(|g| g.index).collect();
-        let reference = v.theta.subset(&indices);
-        let tracker = match make_detector(&ctx.cfg.extraction.detector)
-            .and_then(|d| Tracker::new(d, reference, ctx.cfg.tracker))
+        let reference = v.feature_set.subset(&indices);
+        let tracker = match make_detector(&ctx.cfg.approach.extraction.detector)
+            .and_then(|d| Tracker::new(d, reference, ctx.cfg.servo.tracker))
         {
             Ok(t) => t,
             Err(_) => {
-                return (
-                    Phase::Done(Outcome::Aborted(AbortReason::TooFewGoalFeatures)),
-                    Decision::stop(),
-                )
+                return Step::Go(Phase::Done(Outcome::Aborted(
+                    AbortReason::TooFewGoalFeatures,
+                )))
             }
         };
-        let visual = Visual::new(
+        let servo = FeatureServo::new(
             tracker,
             &prediction,
             &v.base_T_cam,
@@ -68,6 +71,6 @@ impl Handover {
             self.pbvs_twist,
             self.velocity,
         );
-        Servo::new(visual, v.width_m).step(input, ctx)
+        Step::Go(Phase::Servo(Servo::new(servo, v.width_m)))
     }
 }

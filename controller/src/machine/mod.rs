@@ -2,8 +2,11 @@
 //! **Approach** (PBVS on the synthesised grasp) → **Handover** (predict the goal features) →
 //! **Servo** (IBVS) → **Close** → **Verify**, ending in a named [`Outcome`].
 //!
-//! Each state is a struct owning only its own data; `step` consumes it with one camera frame
-//! and returns the next [`Phase`] with the [`Decision`] for the command path. The depth-only
+//! Each state is a struct owning only its own data; its `step` consumes it with one camera
+//! frame and returns a [`Step`]: stay (with the [`Decision`] for the command path) or go to
+//! another [`Phase`]. [`Phase::step`] is the one place the edges are followed: a state that
+//! goes hands the same frame to the next, until one stays or the machine is done, and the frame
+//! gets one [`FrameLog`]. The depth-only
 //! baseline swaps Handover/Servo for **OpenLoop** (the last grasp pose reached blind). Nothing
 //! here panics on any frame content: unusable input holds the arm and, if it persists, ends in
 //! `Outcome::Aborted` with the reason.
@@ -30,6 +33,7 @@ use nalgebra::{Isometry3, Point2};
 use perception::features::FeatureDetector;
 use perception::grasp::GraspSynthesizer;
 use serde::Serialize;
+use std::ops::ControlFlow;
 
 /// How a trial ended.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -138,6 +142,19 @@ pub enum GripperCommand {
     },
 }
 
+/// What a state did with a frame.
+// The states move by value once a frame whichever way they go; boxing `Go` saves no copy.
+#[allow(clippy::large_enum_variant)]
+pub enum Step<S> {
+    /// Stay in this state (`S`, updated), with the frame's decision.
+    Stay(S, Decision),
+    /// Leave for another state, which takes the same frame (`Phase::Done`: the arm stops).
+    Go(Phase),
+}
+
+/// Most states one frame passes through: Approach → Handover → Servo → Close → Verify → Done.
+const MAX_STATES_PER_FRAME: usize = 6;
+
 /// The current state.
 pub enum Phase {
     Approach(Approach),
@@ -162,16 +179,55 @@ impl Phase {
         }
     }
 
-    /// Advance by one camera frame.
+    /// Advance by one camera frame: follow the states' transitions on this frame until one
+    /// stays, and log the frame once (its `state` is the last state that ran, its twist the
+    /// decision's).
     pub fn step(self, input: &FrameInput<'_>, ctx: &mut Ctx) -> (Phase, Decision) {
+        if let Phase::Done(o) = self {
+            return (Phase::Done(o), Decision::stop());
+        }
+        let mut log = FrameLog::new(input.now_s, self.name());
+        let mut step = ControlFlow::Continue(self);
+        for _ in 0..MAX_STATES_PER_FRAME {
+            let ControlFlow::Continue(phase) = step else {
+                break;
+            };
+            if !matches!(phase, Phase::Done(_)) {
+                log.state = phase.name();
+            }
+            step = phase.enter(input, ctx, &mut log);
+        }
+        let (phase, decision) = match step {
+            ControlFlow::Break(settled) => settled,
+            // The edges form no cycle, so this is never reached; if it were, hold where it is.
+            ControlFlow::Continue(phase) => (phase, Decision::hold()),
+        };
+        log.base_twist = twist_array(&decision.base_twist);
+        ctx.log.push(log);
+        (phase, decision)
+    }
+
+    /// One state's step on the frame: settled (`Break`) or the next state (`Continue`).
+    fn enter(
+        self,
+        input: &FrameInput<'_>,
+        ctx: &mut Ctx,
+        log: &mut FrameLog,
+    ) -> ControlFlow<(Phase, Decision), Phase> {
+        fn settle<S>(step: Step<S>, wrap: fn(S) -> Phase) -> ControlFlow<(Phase, Decision), Phase> {
+            match step {
+                Step::Stay(s, d) => ControlFlow::Break((wrap(s), d)),
+                Step::Go(next) => ControlFlow::Continue(next),
+            }
+        }
         match self {
-            Phase::Approach(s) => s.step(input, ctx),
-            Phase::Handover(s) => s.step(input, ctx),
-            Phase::Servo(s) => s.step(input, ctx),
-            Phase::OpenLoop(s) => s.step(input, ctx),
-            Phase::Close(s) => s.step(input, ctx),
-            Phase::Verify(s) => s.step(input, ctx),
-            Phase::Done(o) => (Phase::Done(o), Decision::stop()),
+            Phase::Approach(s) => settle(s.step(input, ctx, log), Phase::Approach),
+            Phase::Handover(s) => settle(s.step(ctx), Phase::Handover),
+            Phase::Servo(s) => settle(s.step(input, ctx, log), Phase::Servo),
+            Phase::OpenLoop(s) => settle(s.step(input, ctx, log), Phase::OpenLoop),
+            Phase::Close(s) => settle(s.step(input, ctx, log), Phase::Close),
+            Phase::Verify(s) => settle(s.step(input, ctx), Phase::Verify),
+            Phase::Done(o) => ControlFlow::Break((Phase::Done(o), Decision::stop())),
         }
     }
 }

@@ -2,7 +2,7 @@
 //! too few goal features are predicted): the last grasp pose from valid depth is frozen and
 //! reached by PBVS on the arm's odometry alone, with no image feedback.
 
-use super::{twist_array, Close, Ctx, Decision, FrameInput, FrameLog, Phase};
+use super::{Close, Ctx, Decision, FrameInput, FrameLog, Phase, Step};
 use crate::control::pbvs::pbvs_velocity;
 use hal::panda::pose_error;
 use nalgebra::Isometry3;
@@ -23,17 +23,19 @@ impl OpenLoop {
         }
     }
 
-    pub fn step(self, input: &FrameInput<'_>, ctx: &mut Ctx) -> (Phase, Decision) {
-        let mut log = FrameLog::new(input.now_s, "open_loop");
+    pub fn step(self, input: &FrameInput<'_>, ctx: &mut Ctx, log: &mut FrameLog) -> Step<Self> {
         log.open_loop_reason = Some(self.reason);
         let (dp, dr) = pose_error(&input.base_T_ee, &self.base_T_grasp);
-        if dp.norm() < ctx.cfg.open_loop_close_m && dr.norm() < ctx.cfg.open_loop_close_rad {
-            ctx.log.push(log);
-            return Close::new(None, self.width_m, input.now_s).step(input, ctx);
+        if dp.norm() < ctx.cfg.open_loop.open_loop_close_m
+            && dr.norm() < ctx.cfg.open_loop.open_loop_close_rad
+        {
+            return Step::Go(Phase::Close(Close::new(None, self.width_m, input.now_s)));
         }
-        let twist = pbvs_velocity(&input.base_T_ee, &self.base_T_grasp, &ctx.cfg.pbvs_gains);
-        log.base_twist = twist_array(&twist);
-        ctx.log.push(log);
-        (Phase::OpenLoop(self), Decision::moving(twist))
+        let twist = pbvs_velocity(
+            &input.base_T_ee,
+            &self.base_T_grasp,
+            &ctx.cfg.approach.pbvs_gains,
+        );
+        Step::Stay(self, Decision::moving(twist))
     }
 }

@@ -3,7 +3,7 @@
 
 use super::approach::VelocityEstimate;
 use super::goal_path::{DescentRule, GoalPath};
-use super::{twist_array, AbortReason, Close, Ctx, Decision, FrameInput, FrameLog, Outcome, Phase};
+use super::{AbortReason, Close, Ctx, Decision, FrameInput, FrameLog, Outcome, Phase, Step};
 use crate::config::{ControllerKind, IbvsDepth};
 use crate::control::ibvs::{
     blend_at_switch, cam_twist_to_base_ee_twist, ibvs_velocity, FeaturePair,
@@ -14,7 +14,7 @@ use nalgebra::{Isometry3, Point2, Point3};
 use perception::tracker::Tracker;
 
 /// The IBVS machinery, kept by Servo and by Close (which keeps servoing while the fingers move).
-pub(crate) struct Visual {
+pub(crate) struct FeatureServo {
     tracker: Tracker,
     /// f*: pre-grasp, the descent, the grasp.
     path: GoalPath,
@@ -27,13 +27,13 @@ pub(crate) struct Visual {
     lost_since_s: Option<f64>,
 }
 
-/// One visual step: the twist to command and the mean feature error, or no usable features.
-pub(crate) struct VisualStep {
+/// One step of the feature servo: the twist to command and the mean feature error, or no usable features.
+pub(crate) struct FeatureServoStep {
     pub base_twist: Twist,
     pub mean_error_px: Option<f64>,
 }
 
-impl Visual {
+impl FeatureServo {
     /// The features' Handover points come from `prediction` seen from `base_T_cam_f`; the goal
     /// path leads to `base_T_grasp` through the pre-grasp pose `pregrasp_height_m` above it.
     #[allow(clippy::too_many_arguments)]
@@ -58,7 +58,7 @@ impl Visual {
             *base_T_grasp,
             ctx.ee_T_cam,
             *intrinsics,
-            ctx.cfg.pregrasp_height_m,
+            ctx.cfg.servo.pregrasp_height_m,
         );
         Self {
             tracker,
@@ -93,7 +93,7 @@ impl Visual {
         input: &FrameInput<'_>,
         ctx: &Ctx,
         log: &mut FrameLog,
-    ) -> Result<VisualStep, AbortReason> {
+    ) -> Result<FeatureServoStep, AbortReason> {
         let intr = input.frame.intrinsics;
         let base_T_cam = input.base_T_cam(&ctx.ee_T_cam);
         let cam_T_base = base_T_cam.inverse();
@@ -110,7 +110,7 @@ impl Visual {
             .map(|(i, p)| FeaturePair {
                 current_px: *p,
                 goal_px: goals_px[*i],
-                depth_m: match ctx.cfg.ibvs_depth {
+                depth_m: match ctx.cfg.servo.ibvs_depth {
                     IbvsDepth::Fixed { depth_m } => depth_m,
                     IbvsDepth::Odometry => (cam_T_base * self.base_points[*i]).z.max(0.02),
                 },
@@ -122,14 +122,14 @@ impl Visual {
         let result = ibvs_velocity(
             &intr,
             &pairs,
-            c.ibvs_gain_per_s,
-            c.min_features,
-            c.max_condition,
+            c.servo.ibvs_gain_per_s,
+            c.servo.min_features,
+            c.servo.max_condition,
         );
         let rule = DescentRule {
-            speed_m_s: c.descent_speed_m_s,
-            gate_px: c.descent_gate_px,
-            gain_per_s: c.ibvs_gain_per_s,
+            speed_m_s: c.servo.descent_speed_m_s,
+            gate_px: c.servo.descent_gate_px,
+            gain_per_s: c.servo.ibvs_gain_per_s,
         };
         let descent_m_s = self.path.descent_velocity(
             input.now_s,
@@ -149,26 +149,26 @@ impl Visual {
                     (j, input.now_s)
                 });
                 let mut twist =
-                    blend_at_switch(&ee_twist, &jump, input.now_s - t0, c.blend_rate_per_s);
+                    blend_at_switch(&ee_twist, &jump, input.now_s - t0, c.servo.blend_rate_per_s);
                 // Scaled as a whole (direction kept) into the servo speeds: a few bad matches
                 // must not whip the wrist around.
-                twist = twist.capped(c.ibvs_max_linear_m_s, c.ibvs_max_angular_rad_s);
+                twist = twist.capped(c.servo.ibvs_max_linear_m_s, c.servo.ibvs_max_angular_rad_s);
                 twist.linear_m_s += descent_m_s;
                 if c.controller == ControllerKind::SwitchingFf {
                     twist.linear_m_s += self.object_velocity(&matched, &base_T_cam, input, ctx);
                 }
                 log.mean_error_px = Some(step.mean_error_px);
-                Ok(VisualStep {
+                Ok(FeatureServoStep {
                     base_twist: twist,
                     mean_error_px: Some(step.mean_error_px),
                 })
             }
             Err(_) => {
                 let since = *self.lost_since_s.get_or_insert(input.now_s);
-                if input.now_s - since >= c.lost_features_timeout_s {
+                if input.now_s - since >= c.servo.lost_features_timeout_s {
                     Err(AbortReason::LostFeatures)
                 } else {
-                    Ok(VisualStep {
+                    Ok(FeatureServoStep {
                         base_twist: Twist::ZERO,
                         mean_error_px: None,
                     })
@@ -203,7 +203,7 @@ impl Visual {
             sum += base_T_cam.rotation * d_cam;
             n += 1.0;
         }
-        if n >= ctx.cfg.min_features as f64 {
+        if n >= ctx.cfg.servo.min_features as f64 {
             let mut displacement = sum / n;
             displacement.z = 0.0;
             self.velocity
@@ -214,48 +214,45 @@ impl Visual {
 }
 
 pub struct Servo {
-    visual: Visual,
+    servo: FeatureServo,
     width_m: f64,
     frames_below: u32,
 }
 
 impl Servo {
-    pub(crate) fn new(visual: Visual, width_m: f64) -> Self {
+    pub(crate) fn new(servo: FeatureServo, width_m: f64) -> Self {
         Self {
-            visual,
+            servo,
             width_m,
             frames_below: 0,
         }
     }
 
-    pub fn step(mut self, input: &FrameInput<'_>, ctx: &mut Ctx) -> (Phase, Decision) {
-        let mut log = FrameLog::new(input.now_s, "servo");
-        let result = self.visual.step(input, ctx, &mut log);
-        let step = match result {
+    pub fn step(mut self, input: &FrameInput<'_>, ctx: &mut Ctx, log: &mut FrameLog) -> Step<Self> {
+        let step = match self.servo.step(input, ctx, log) {
             Ok(s) => s,
-            Err(reason) => {
-                ctx.log.push(log);
-                return (Phase::Done(Outcome::Aborted(reason)), Decision::stop());
-            }
+            Err(reason) => return Step::Go(Phase::Done(Outcome::Aborted(reason))),
         };
-        log.base_twist = twist_array(&step.base_twist);
-        ctx.log.push(log);
         match step.mean_error_px {
-            Some(e) if e < ctx.cfg.close_error_px => self.frames_below += 1,
+            Some(e) if e < ctx.cfg.servo.close_error_px => self.frames_below += 1,
             _ => self.frames_below = 0,
         }
-        if !self.visual.in_pregrasp() && !self.visual.at_grasp() {
+        if !self.servo.in_pregrasp() && !self.servo.at_grasp() {
             // Descending: the goal moves, closing waits for the grasp itself.
             self.frames_below = 0;
         }
-        if self.frames_below >= ctx.cfg.close_frames {
-            if self.visual.in_pregrasp() {
-                self.visual.start_descent();
+        if self.frames_below >= ctx.cfg.servo.close_frames {
+            if self.servo.in_pregrasp() {
+                self.servo.start_descent();
                 self.frames_below = 0;
             } else {
-                return Close::new(Some(self.visual), self.width_m, input.now_s).step(input, ctx);
+                return Step::Go(Phase::Close(Close::new(
+                    Some(self.servo),
+                    self.width_m,
+                    input.now_s,
+                )));
             }
         }
-        (Phase::Servo(self), Decision::moving(step.base_twist))
+        Step::Stay(self, Decision::moving(step.base_twist))
     }
 }

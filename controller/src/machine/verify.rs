@@ -1,7 +1,7 @@
 //! Verify: the gripper must report a hold at a non-zero width, then still hold after a short
 //! lift.
 
-use super::{twist_array, Ctx, Decision, FrameInput, FrameLog, Outcome, Phase};
+use super::{Ctx, Decision, FrameInput, Outcome, Phase, Step};
 use crate::control::pbvs::pbvs_velocity;
 use hal::panda::pose_error;
 use nalgebra::{Isometry3, Translation3};
@@ -25,40 +25,39 @@ impl Verify {
     }
 
     fn holding(input: &FrameInput<'_>, ctx: &Ctx) -> bool {
-        input.gripper.is_grasped && input.gripper.width_m >= ctx.cfg.min_held_width_m
+        input.gripper.is_grasped && input.gripper.width_m >= ctx.cfg.verify.min_held_width_m
     }
 
-    pub fn step(mut self, input: &FrameInput<'_>, ctx: &mut Ctx) -> (Phase, Decision) {
-        let mut log = FrameLog::new(input.now_s, "verify");
+    pub fn step(mut self, input: &FrameInput<'_>, ctx: &mut Ctx) -> Step<Self> {
         if !self.checked_closed {
             if !Self::holding(input, ctx) {
-                ctx.log.push(log);
-                return (
-                    Phase::Done(Outcome::Missed("fingers closed on nothing".into())),
-                    Decision::stop(),
-                );
+                return Step::Go(Phase::Done(Outcome::Missed(
+                    "fingers closed on nothing".into(),
+                )));
             }
             self.checked_closed = true;
-            self.base_T_lifted = Translation3::new(0.0, 0.0, ctx.cfg.lift_m) * self.base_T_lifted;
+            self.base_T_lifted =
+                Translation3::new(0.0, 0.0, ctx.cfg.verify.lift_m) * self.base_T_lifted;
         }
         let (dp, _) = pose_error(&input.base_T_ee, &self.base_T_lifted);
         let done = dp.norm() < 0.003 || input.now_s - self.started_s > LIFT_TIMEOUT_S;
         if done {
-            ctx.log.push(log);
             let outcome = if Self::holding(input, ctx) {
                 Outcome::Grasped
             } else {
                 Outcome::Missed("object slipped out during the lift".into())
             };
-            return (Phase::Done(outcome), Decision::stop());
+            return Step::Go(Phase::Done(outcome));
         }
-        let mut twist = pbvs_velocity(&input.base_T_ee, &self.base_T_lifted, &ctx.cfg.pbvs_gains);
+        let mut twist = pbvs_velocity(
+            &input.base_T_ee,
+            &self.base_T_lifted,
+            &ctx.cfg.approach.pbvs_gains,
+        );
         let speed = twist.linear_m_s.norm();
-        if speed > ctx.cfg.lift_speed_m_s {
-            twist.linear_m_s *= ctx.cfg.lift_speed_m_s / speed;
+        if speed > ctx.cfg.verify.lift_speed_m_s {
+            twist.linear_m_s *= ctx.cfg.verify.lift_speed_m_s / speed;
         }
-        log.base_twist = twist_array(&twist);
-        ctx.log.push(log);
-        (Phase::Verify(self), Decision::moving(twist))
+        Step::Stay(self, Decision::moving(twist))
     }
 }

@@ -3,13 +3,14 @@
 
 use crate::machine::{AbortReason, Approach, Ctx, Decision, FrameInput, Outcome, Phase};
 
-/// From a trial's frame log: the sensed object distance on the last frame before Handover, and
-/// the mean feature error on the last IBVS frame.
+/// From a trial's frame log: the object distance last sensed by the approach (on the frame
+/// that found it too near, which left the approach), and the mean feature error on the last
+/// IBVS frame.
 pub fn log_figures(log: &[crate::machine::FrameLog]) -> (Option<f64>, Option<f64>) {
     let handover_distance_m = log
         .iter()
         .position(|l| l.state != "approach")
-        .and_then(|i| log[..i].iter().rev().find_map(|l| l.object_depth_m));
+        .and_then(|i| log[..=i].iter().rev().find_map(|l| l.object_depth_m));
     (
         handover_distance_m,
         log.iter().rev().find_map(|l| l.mean_error_px),
@@ -23,7 +24,8 @@ pub type FrameObserver<'a> = &'a mut dyn FnMut(&hal::RgbdFrame, &crate::machine:
 /// What the runner drives at camera rate: the grasp state machine, or the servo-only
 /// controller of Experiment 1.
 pub trait FrameController {
-    /// Consume one camera frame; the decision reaches the command path after the latency.
+    /// Consume one camera frame, logging it once (nothing once done); the decision reaches the
+    /// command path after the latency.
     fn on_frame(&mut self, input: &FrameInput<'_>) -> Decision;
     /// Name of the current state (for time-in-state).
     fn state_name(&self) -> &'static str;
@@ -75,7 +77,9 @@ impl FrameController for Machine<'_> {
 /// The grasp state machine from its first state, as the runner drives it.
 pub fn grasp_machine(ctx: &mut Ctx) -> impl FrameController + '_ {
     Machine {
-        phase: Some(Phase::Approach(Approach::new(ctx.cfg.grasp_tracker))),
+        phase: Some(Phase::Approach(Approach::new(
+            ctx.cfg.approach.grasp_tracker,
+        ))),
         ctx,
     }
 }

@@ -226,7 +226,8 @@ impl<'a, 'o> FrameSide<'a, 'o> {
         }
         if let (Some(obs), Some(entry)) = (
             self.observer.as_mut(),
-            self.controller.log().get(logged..).and_then(|l| l.last()),
+            // One entry per frame, none once the controller is done.
+            self.controller.log().get(logged),
         ) {
             obs(&frame, entry, processing_s);
         }

@@ -148,7 +148,7 @@ pub fn run<A: Arm + Send>(
 ) -> Result<RunReport, HalError> {
     let shaper = CommandShaper::new(settings.shaper).map_err(|e| HalError::InvalidRequest {
         device: "command path",
-        detail: e,
+        detail: e.to_string(),
     })?;
     let mut mailbox = Mailbox::new();
     let (tx, rx) = split(&mut mailbox);

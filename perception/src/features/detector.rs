@@ -1,18 +1,11 @@
 //! The OpenCV feature detectors behind [`FeatureDetector`]: SIFT (the paper's), ORB, AKAZE.
 
-use crate::ms_since;
-use std::time::Instant;
-
-use hal::{DepthImage, Intrinsics, RgbImage};
-use nalgebra::{Point2, Unit, Vector3};
-use opencv::core::{KeyPoint, Mat, Ptr, Rect, Scalar, Size, Vector, CV_8U};
+use super::DetectorKind;
+use crate::PerceptionError;
+use opencv::core::{KeyPoint, Mat, Ptr, Vector};
 use opencv::features2d::{self, AKAZE, ORB, SIFT};
 use opencv::prelude::*;
 use serde::{Deserialize, Serialize};
-
-use super::*;
-use crate::PerceptionError;
-
 
 /// SIFT parameters (OpenCV names). `n_octave_layers = 3`, `contrast_threshold = 0.04`,
 /// `edge_threshold = 10`, `sigma = 1.6` are Lowe's values.

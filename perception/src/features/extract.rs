@@ -1,18 +1,14 @@
 //! Θ from one image: the object mask from depth, detection in a region of interest (optionally
 //! down-scaled), the strongest features with the goal-view quota, and their depth.
 
-use crate::ms_since;
-use std::time::Instant;
-
+use super::{Descriptors, DetectorConfig, Feature, FeatureDetector, FeatureSet};
+use crate::{ms_since, PerceptionError};
 use hal::{DepthImage, Intrinsics, RgbImage};
 use nalgebra::{Point2, Unit, Vector3};
-use opencv::core::{KeyPoint, Mat, Ptr, Rect, Scalar, Size, Vector, CV_8U};
-use opencv::features2d::{self, AKAZE, ORB, SIFT};
+use opencv::core::{KeyPoint, Mat, Rect, Scalar, Size, CV_8U};
 use opencv::prelude::*;
 use serde::{Deserialize, Serialize};
-
-use super::*;
-use crate::PerceptionError;
+use std::time::Instant;
 
 /// Which pixels belong to the object (built per frame from the current geometry).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -504,4 +500,3 @@ fn build_mask(
     }
     Ok(Some(mask))
 }
-

@@ -25,17 +25,11 @@ pub use extract::{
     ExtractionDiagnostics, ExtractionInput, MaskRule, RoiPx,
 };
 
-use crate::ms_since;
-use std::time::Instant;
-
-use hal::{DepthImage, Intrinsics, RgbImage};
-use nalgebra::{Point2, Unit, Vector3};
-use opencv::core::{KeyPoint, Mat, Ptr, Rect, Scalar, Size, Vector, CV_8U};
-use opencv::features2d::{self, AKAZE, ORB, SIFT};
+use crate::PerceptionError;
+use nalgebra::Point2;
+use opencv::core::Mat;
 use opencv::prelude::*;
 use serde::{Deserialize, Serialize};
-
-use super::PerceptionError;
 
 /// Which detector/descriptor produced a feature set; sets of different kinds cannot be matched.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -195,6 +189,8 @@ impl FeatureSet {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use hal::{DepthImage, Intrinsics, RgbImage};
+    use nalgebra::Vector3;
 
     #[test]
     fn selection_honours_the_goal_view_quota() {
@@ -420,4 +416,3 @@ mod tests {
             .all(|f| (f.p_px - Point2::new(100.0, 100.0)).norm() <= 62.0));
     }
 }
-
