@@ -114,20 +114,32 @@ fn a_grasp_with_the_calibrated_mount_succeeds_like_one_with_the_true_mount() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
-/// Two log bugs (issue 23): the approach's "centring a partly visible object" note was reported
-/// as the trial's open-loop reason, and a frame without a grasp logged a zero twist while the
-/// camera was being moved over the object. Tea box seed 2 starts at the image border: the
-/// approach centres it (and finds no grasp on some frames) and never goes open-loop.
-#[test]
-fn centring_is_no_open_loop_reason_and_no_grasp_frames_log_their_twist() {
+/// Tea box seed 2 starts at the image border: the approach centres it (and finds no grasp on
+/// some frames) and never goes open-loop.
+fn border_trial() -> (SimTrialReport, Vec<controller::machine::FrameLog>) {
     let (r, log) = trial("tea_box", 2, None);
     assert!(
         log.iter()
             .any(|l| l.note == Some("centring a partly visible object")),
         "the scene no longer starts with the object at the border"
     );
+    (r, log)
+}
+
+/// Log bug 1 (issue 23): the approach's "centring a partly visible object" note was reported as
+/// the trial's open-loop reason.
+#[test]
+fn centring_is_no_open_loop_reason() {
+    let (r, log) = border_trial();
     assert!(log.iter().all(|l| l.state != "open_loop"));
     assert_eq!(r.summary.open_loop_reason, None);
+}
+
+/// Log bug 2 (issue 23): a frame without a grasp logged a zero twist while the camera was being
+/// moved over the object.
+#[test]
+fn frames_without_a_grasp_log_the_twist_they_command() {
+    let (_, log) = border_trial();
     let no_grasp: Vec<_> = log
         .iter()
         .filter(|l| l.state == "approach" && l.grasp.is_none())
