@@ -31,6 +31,8 @@ use super::preprocess::{crop_window, is_valid_depth, CropWindow, PreprocessConfi
 use super::{validate_frame, width_px_to_m, GraspError, GraspMaps, GraspSynthesizer};
 use hal::{DepthImage, Intrinsics};
 use nalgebra::{Matrix3, Point3, SymmetricEigen, Unit, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 
 /// A plane in the camera frame: height of p above it is `normal · p + offset_m`, with the
 /// normal oriented so the camera origin is above it (`offset_m > 0`).
@@ -271,17 +273,8 @@ fn flatness(slope: f64, scale: f64) -> f64 {
     (-(slope / scale).powi(2)).exp()
 }
 
-/// Small deterministic generator for RANSAC (xorshift64*), so results repeat frame to frame.
-struct XorShift(u64);
-
-impl XorShift {
-    fn below(&mut self, n: usize) -> usize {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        ((self.0.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 33) % n as u64) as usize
-    }
-}
+/// Seed of RANSAC's sampling: fixed, so the plane repeats frame to frame and run to run.
+const RANSAC_SEED: u64 = 0x9E37_79B9_7F4A_7C15;
 
 /// Least-squares plane through points: the centroid and the direction of least variance.
 pub fn fit_plane_least_squares(points: &[Point3<f64>]) -> Option<Plane> {
@@ -313,13 +306,14 @@ pub fn estimate_table_plane(
     if points.len() < 3 {
         return None;
     }
-    let mut rng = XorShift(0x9E37_79B9_7F4A_7C15);
+    let mut rng = ChaCha8Rng::seed_from_u64(RANSAC_SEED);
     let mut best: Option<(i64, Plane)> = None;
     for _ in 0..iterations {
+        let len = points.len();
         let (a, b, c) = (
-            rng.below(points.len()),
-            rng.below(points.len()),
-            rng.below(points.len()),
+            rng.gen_range(0..len),
+            rng.gen_range(0..len),
+            rng.gen_range(0..len),
         );
         let n = (points[b] - points[a]).cross(&(points[c] - points[a]));
         if n.norm() < 1e-9 {
