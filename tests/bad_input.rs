@@ -269,7 +269,7 @@ fn safetensors(tensors: &[(String, Vec<usize>)]) -> Vec<u8> {
     out
 }
 
-/// GG-CNN's tensors (names and Keras shapes, as in `src/grasp/ggcnn.rs`).
+/// GG-CNN's tensors (names and Keras shapes, as in `ggcnn/src/network.rs`).
 fn ggcnn_tensors() -> Vec<(String, Vec<usize>)> {
     let mut t = Vec::new();
     let mut layer = |name: &str, kernel: Vec<usize>, out: usize| {
