@@ -137,14 +137,29 @@ fn connect() -> (PandaArm, PandaHand) {
 
 /// Bring the arm to `q_rad` (the simulated trial's start, not franka-sim's home with joints 1
 /// and 3 coaxial, a singularity no grasp should start at): the calibration routine's quintic
-/// joint move, through `Arm::run`.
+/// joint move, through `Arm::run`. The move integrates joint velocities open-loop, and
+/// franka-sim's arm does not follow them exactly (the first pass landed 0.015–0.09 rad off,
+/// worst on joints 4, 6 and 7 after a grasp), so it is repeated from the measured pose, as
+/// often as twice, until it is within 5 mrad; one correction has sufficed.
 fn move_to(arm: &mut PandaArm, q_rad: &[f64; DOF]) {
-    let q0 = arm.read_state().unwrap().q_rad;
-    let mv = calibration::motion::JointMove::new(q0, *q_rad, 0.2, 1.0);
-    calibration::motion::execute(arm, &mv, 0.3)
-        .unwrap_or_else(|e| panic!("moving to the start pose: {e}"));
+    for pass in 0..3 {
+        let q0 = arm.read_state().unwrap().q_rad;
+        let off_rad = max_abs_dq(&q0, q_rad);
+        if off_rad < 0.005 {
+            break;
+        }
+        if pass > 0 {
+            println!("move_to: correcting {off_rad:.4} rad (pass {pass})");
+        }
+        let mv = calibration::motion::JointMove::new(q0, *q_rad, 0.2, 1.0);
+        calibration::motion::execute(arm, &mv, 0.3)
+            .unwrap_or_else(|e| panic!("moving to the start pose: {e}"));
+    }
     let q = arm.read_state().unwrap().q_rad;
-    assert!(max_abs_dq(&q, q_rad) < 0.02, "{q:?}");
+    assert!(
+        max_abs_dq(&q, q_rad) < 0.02,
+        "at {q:?}, asked for {q_rad:?}"
+    );
 }
 
 /// The simulated trial of `object` and `seed` (static), with the arm moved to its start pose.
