@@ -138,7 +138,7 @@ fn connect() -> (PandaArm, PandaHand) {
 /// Bring the arm to `q_rad` (the simulated trial's start, not franka-sim's home with joints 1
 /// and 3 coaxial, a singularity no grasp should start at): the calibration routine's quintic
 /// joint move, through `Arm::run`. The move integrates joint velocities open-loop, and
-/// franka-sim's arm does not follow them exactly (the first pass landed 0.015–0.09 rad off,
+/// franka-sim's arm does not follow them exactly (the first pass landed 0.008–0.09 rad off,
 /// worst on joints 4, 6 and 7 after a grasp), so it is repeated from the measured pose, as
 /// often as twice, until it is within 5 mrad; one correction has sufficed.
 fn move_to(arm: &mut PandaArm, q_rad: &[f64; DOF]) {
