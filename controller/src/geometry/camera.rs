@@ -149,8 +149,7 @@ pub fn interaction_matrix(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::Vector3;
-    use nalgebra::{Translation3, UnitQuaternion, Vector6};
+    use nalgebra::{Translation3, UnitQuaternion, Vector3, Vector6};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
