@@ -38,6 +38,20 @@ fn ensure_font() -> Result<(), String> {
 pub struct Series {
     pub label: String,
     pub points: Vec<(f64, f64)>,
+    /// Error bars `(x, low, high)` drawn in the curve's colour (confidence intervals); empty for
+    /// none.
+    pub intervals: Vec<(f64, f64, f64)>,
+}
+
+impl Series {
+    /// A curve without error bars.
+    pub fn line(label: impl Into<String>, points: Vec<(f64, f64)>) -> Self {
+        Self {
+            label: label.into(),
+            points,
+            intervals: Vec::new(),
+        }
+    }
 }
 
 /// A line chart of `series`, with optional vertical markers (x, label) such as state changes.
@@ -88,9 +102,14 @@ fn draw_lines<DB: DrawingBackend>(
     c: &LineChart<'_>,
 ) -> Result<(), String> {
     root.fill(&WHITE).map_err(err)?;
-    let pts = c.series.iter().flat_map(|s| s.points.iter());
+    let pts = c.series.iter().flat_map(|s| {
+        s.points
+            .iter()
+            .copied()
+            .chain(s.intervals.iter().map(|&(x, _, high)| (x, high)))
+    });
     let (mut x0, mut x1, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, 0.0f64);
-    for &(x, y) in pts.filter(|p| p.0.is_finite() && p.1.is_finite()) {
+    for (x, y) in pts.filter(|p| p.0.is_finite() && p.1.is_finite()) {
         x0 = x0.min(x);
         x1 = x1.max(x);
         y1 = y1.max(y);
@@ -139,6 +158,24 @@ fn draw_lines<DB: DrawingBackend>(
             .map_err(err)?
             .label(s.label.clone())
             .legend(move |(x, y)| PathElement::new([(x, y), (x + 18, y)], colour.stroke_width(2)));
+        let cap = (x1 - x0) * 0.006;
+        for &(x, low, high) in s
+            .intervals
+            .iter()
+            .filter(|b| b.1.is_finite() && b.2.is_finite())
+        {
+            let bar = [
+                vec![(x, low), (x, high)],
+                vec![(x - cap, low), (x + cap, low)],
+                vec![(x - cap, high), (x + cap, high)],
+            ];
+            chart
+                .draw_series(
+                    bar.into_iter()
+                        .map(|l| PathElement::new(l, colour.stroke_width(1))),
+                )
+                .map_err(err)?;
+        }
         // Sparse series (a sweep) are points as much as a line.
         if s.points.len() <= 20 {
             chart

@@ -206,13 +206,17 @@ fn mid_servo_s() -> f64 {
 fn corrupt_images_mid_servo_never_panic() {
     let from_s = mid_servo_s();
     for c in [Corruption::Black, Corruption::Saturated] {
-        let (outcome, _) = corrupted_trial(c, from_s);
-        // Nothing to match: IBVS holds, then gives up.
-        assert_eq!(
-            outcome,
-            Outcome::Aborted(AbortReason::LostFeatures),
-            "{c:?}"
-        );
+        let (outcome, states) = corrupted_trial(c, from_s);
+        // Nothing to match: IBVS holds, then `switching` backs off to valid depth and approaches
+        // again; with still no features to record it can only reach the grasp open-loop, or
+        // give up.
+        assert!(states.contains(&"reacquire"), "{c:?}: {states:?}");
+        match outcome {
+            Outcome::Grasped | Outcome::Missed(_) => {
+                assert!(states.contains(&"open_loop"), "{c:?}: {states:?}")
+            }
+            o => assert_eq!(o, Outcome::Aborted(AbortReason::LostFeatures), "{c:?}"),
+        }
     }
     corrupted_trial(Corruption::Noise, from_s);
 }

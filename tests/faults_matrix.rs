@@ -58,7 +58,7 @@ fn every_scenario_keeps_the_safety_invariants() {
     if stuck.grasp_commands > 0 {
         assert_eq!(stuck.outcome, "missed", "{stuck:?}");
     }
-    assert!(table.contains("Totals: 15 trials; limit violations 0 commanded, 0 measured"));
+    assert!(table.contains("Totals: 16 trials; limit violations 0 commanded, 0 measured"));
 }
 
 #[test]

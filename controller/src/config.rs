@@ -2,6 +2,7 @@
 //! it changes, and unknown or out-of-range fields are refused with a message saying which.
 
 use crate::command::ShaperConfig;
+use crate::control::object_motion::ObjectMotionConfig;
 use crate::control::pbvs::PbvsGains;
 pub use crate::error::ConfigError;
 use perception::features::ExtractionConfig;
@@ -14,28 +15,53 @@ use std::path::Path;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum ControllerKind {
-    /// The paper's controller: PBVS while depth is valid, IBVS on predicted goal features after.
+    /// The default: the paper's switching controller with the object's velocity estimated by a
+    /// Kalman filter and fed forward in PBVS and IBVS, and re-acquisition (back off, re-detect,
+    /// hand over again) when the features are lost.
     Switching,
     /// The depth-only closed-loop baseline: PBVS while depth is valid, then the last grasp pose
     /// frozen and reached open-loop.
     PbvsOpenLoop,
-    /// Switching plus feed-forward of the object's estimated planar velocity.
+    /// Switching without feed-forward or re-acquisition (the `switching` of earlier rounds).
+    SwitchingFeedback,
+    /// Switching-feedback plus feed-forward of an exponentially smoothed finite difference of
+    /// the object's position (the `switching-ff` of earlier rounds).
     SwitchingFf,
+    /// The paper's exact IBVS: every feature at the fixed depth Z = 5 cm in the interaction
+    /// matrix, no feed-forward, no re-acquisition.
+    SwitchingPaper,
 }
+
+/// How a controller feeds the object's motion forward.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FeedForward {
+    Off,
+    /// Exponentially smoothed finite differences (`ff_smoothing`), added after the blend.
+    Smoothed,
+    /// The constant-velocity Kalman filter (`[object_motion]`), shrunk by its covariance.
+    Kalman,
+}
+
+/// The paper's depth in the interaction matrix (§III-B.1: "we fix the depth value Z … at 5 cm").
+pub const PAPER_IBVS_DEPTH_M: f64 = 0.05;
 
 impl ControllerKind {
     /// Every controller, in the order the CLI lists them.
-    pub const ALL: [ControllerKind; 3] = [
+    pub const ALL: [ControllerKind; 5] = [
         ControllerKind::Switching,
         ControllerKind::PbvsOpenLoop,
+        ControllerKind::SwitchingFeedback,
         ControllerKind::SwitchingFf,
+        ControllerKind::SwitchingPaper,
     ];
 
     pub fn name(&self) -> &'static str {
         match self {
             ControllerKind::Switching => "switching",
             ControllerKind::PbvsOpenLoop => "pbvs-open-loop",
+            ControllerKind::SwitchingFeedback => "switching-feedback",
             ControllerKind::SwitchingFf => "switching-ff",
+            ControllerKind::SwitchingPaper => "switching-paper",
         }
     }
 
@@ -43,14 +69,43 @@ impl ControllerKind {
     pub fn description(&self) -> &'static str {
         match self {
             ControllerKind::Switching => {
-                "The paper's controller: PBVS while depth is valid, IBVS on predicted goal features after"
+                "The default: PBVS while depth is valid, IBVS on predicted goal features after, the object's velocity from a Kalman filter fed forward in both, re-acquisition when the features are lost"
             }
             ControllerKind::PbvsOpenLoop => {
                 "The depth-only closed-loop baseline: PBVS while depth is valid, then the last grasp pose frozen and reached open-loop"
             }
-            ControllerKind::SwitchingFf => {
-                "Switching plus feed-forward of the object's estimated planar velocity"
+            ControllerKind::SwitchingFeedback => {
+                "Switching without feed-forward or re-acquisition (earlier rounds' `switching`)"
             }
+            ControllerKind::SwitchingFf => {
+                "Switching-feedback plus a smoothed finite-difference velocity fed forward (earlier rounds' `switching-ff`)"
+            }
+            ControllerKind::SwitchingPaper => {
+                "The paper's exact IBVS: fixed Z = 5 cm in the interaction matrix, no feed-forward"
+            }
+        }
+    }
+
+    pub fn feed_forward(&self) -> FeedForward {
+        match self {
+            ControllerKind::Switching => FeedForward::Kalman,
+            ControllerKind::SwitchingFf => FeedForward::Smoothed,
+            _ => FeedForward::Off,
+        }
+    }
+
+    /// Whether lost features send the arm back to re-detect the grasp (else: the named abort).
+    pub fn reacquires(&self) -> bool {
+        *self == ControllerKind::Switching
+    }
+
+    /// The depth in the interaction matrix: the configured one, or the paper's fixed 5 cm.
+    pub fn ibvs_depth(&self, configured: IbvsDepth) -> IbvsDepth {
+        match self {
+            ControllerKind::SwitchingPaper => IbvsDepth::Fixed {
+                depth_m: PAPER_IBVS_DEPTH_M,
+            },
+            _ => configured,
         }
     }
 }
@@ -304,8 +359,41 @@ impl Default for VerifyConfig {
     }
 }
 
+/// Re-acquisition: with the features lost (or the object predicted out of the image) the camera
+/// backs off along its optical axis, following the object's estimated motion, until depth at
+/// the object is valid again; Approach then re-detects the grasp, re-records Θ and hands over
+/// again.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ReacquireConfig {
+    /// Re-acquisitions allowed per trial; after the last, lost features abort.
+    pub max_attempts: u32,
+    /// Give up after this long without enough features before backing off (s).
+    pub lost_features_s: f64,
+    /// Backing-off speed along the optical axis (m/s).
+    pub back_off_speed_m_s: f64,
+    /// Back off until the object is at least this far (m): room for Approach to record Θ again
+    /// before depth is lost (`approach.feature_range_m` and below).
+    pub clear_range_m: f64,
+    /// A re-acquisition that takes longer than this aborts (s).
+    pub timeout_s: f64,
+}
+
+impl Default for ReacquireConfig {
+    fn default() -> Self {
+        Self {
+            max_attempts: 2,
+            lost_features_s: 0.3,
+            back_off_speed_m_s: 0.12,
+            clear_range_m: 0.31,
+            timeout_s: 3.0,
+        }
+    }
+}
+
 /// The config file's format: version 2 groups the fields by state (`[approach]`,
-/// `[handover]`, `[servo]`, `[open_loop]`, `[close]`, `[verify]`, `[shaper]`).
+/// `[handover]`, `[servo]`, `[open_loop]`, `[close]`, `[verify]`, `[object_motion]`,
+/// `[reacquire]`, `[shaper]`).
 pub const CONFIG_FORMAT_VERSION: i64 = 2;
 
 /// Everything the controller is told. Read from TOML: every field has a default, a file names
@@ -324,12 +412,16 @@ pub struct ControllerConfig {
     pub trial_timeout_s: f64,
     /// Feed-forward (switching-ff): smoothing of the object velocity estimate per frame.
     pub ff_smoothing: f64,
+    /// The object's motion filter (`switching`'s feed-forward and re-acquisition).
+    pub object_motion: ObjectMotionConfig,
     pub approach: ApproachConfig,
     pub handover: HandoverConfig,
     pub servo: ServoConfig,
     pub open_loop: OpenLoopConfig,
     pub close: CloseConfig,
     pub verify: VerifyConfig,
+    /// Re-acquisition after lost features (`switching`).
+    pub reacquire: ReacquireConfig,
     pub shaper: ShaperConfig,
 }
 
@@ -341,12 +433,14 @@ impl Default for ControllerConfig {
             table_height_m: 0.0,
             trial_timeout_s: 20.0,
             ff_smoothing: 0.3,
+            object_motion: ObjectMotionConfig::default(),
             approach: ApproachConfig::default(),
             handover: HandoverConfig::default(),
             servo: ServoConfig::default(),
             open_loop: OpenLoopConfig::default(),
             close: CloseConfig::default(),
             verify: VerifyConfig::default(),
+            reacquire: ReacquireConfig::default(),
             shaper: ShaperConfig::default(),
         }
     }
@@ -564,6 +658,48 @@ impl ControllerConfig {
                 ),
             ));
         }
+        if let Err((name, why)) = self.object_motion.check() {
+            return Err(ConfigError::refused(name, why));
+        }
+        for (name, v) in [
+            ("reacquire.lost_features_s", self.reacquire.lost_features_s),
+            (
+                "reacquire.back_off_speed_m_s",
+                self.reacquire.back_off_speed_m_s,
+            ),
+            ("reacquire.timeout_s", self.reacquire.timeout_s),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(ConfigError::refused(
+                    name,
+                    format!("{name} = {v} must be a positive number"),
+                ));
+            }
+        }
+        if self.reacquire.max_attempts > 0
+            && self.reacquire.lost_features_s >= self.servo.lost_features_timeout_s
+        {
+            return Err(ConfigError::refused(
+                "reacquire.lost_features_s",
+                format!(
+                    "reacquire.lost_features_s ({}) must be shorter than servo.lost_features_timeout_s \
+                     ({}): lost features would abort before re-acquisition starts",
+                    self.reacquire.lost_features_s, self.servo.lost_features_timeout_s
+                ),
+            ));
+        }
+        if !(self.reacquire.clear_range_m.is_finite()
+            && self.reacquire.clear_range_m > self.handover.min_valid_range_m)
+        {
+            return Err(ConfigError::refused(
+                "reacquire.clear_range_m",
+                format!(
+                    "reacquire.clear_range_m ({}) must exceed handover.min_valid_range_m ({}): \
+                     the camera backs off until depth is valid again",
+                    self.reacquire.clear_range_m, self.handover.min_valid_range_m
+                ),
+            ));
+        }
         if self.servo.min_features < 3 {
             return Err(ConfigError::refused(
                 "servo.min_features",
@@ -691,6 +827,22 @@ mod tests {
         assert_eq!(
             refused("[close]\ngripper_force_n = 90.0"),
             "close.gripper_force_n"
+        );
+        assert_eq!(
+            refused("[object_motion]\naccel_sigma_m_s2 = -1.0"),
+            "object_motion.accel_sigma_m_s2"
+        );
+        assert_eq!(
+            refused("[reacquire]\nclear_range_m = 0.2"),
+            "reacquire.clear_range_m"
+        );
+        assert_eq!(
+            refused("[reacquire]\nlost_features_s = 1.5"),
+            "reacquire.lost_features_s"
+        );
+        assert_eq!(
+            refused("[reacquire]\nback_off_speed_m_s = nan"),
+            "reacquire.back_off_speed_m_s"
         );
         let e = ControllerConfig::from_toml("[shaper]\nlinear_vel_max_m_s = 3.0").unwrap_err();
         assert!(

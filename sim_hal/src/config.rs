@@ -79,6 +79,8 @@ pub struct FaultConfig {
     pub occluder_from_s: Option<f64>,
     pub occluder_cover_fraction: f64,
     pub occluder_height_m: f64,
+    /// The card is taken away again after this long (s): a hand passing over; `None` = it stays.
+    pub occluder_for_s: Option<f64>,
 }
 
 /// How the simulated Panda follows its commands (`[arm]` in a world file). The defaults are

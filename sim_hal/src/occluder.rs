@@ -15,8 +15,10 @@ const THICKNESS_M: f64 = 0.002;
 /// The card and where it sits relative to the object.
 #[derive(Debug, Clone)]
 pub struct Occluder {
-    /// Frames exposed from this time on (s) see the card.
+    /// Frames exposed from this time on (s) see the card …
     pub from_s: f64,
+    /// … until this time (s; infinite: it stays).
+    pub until_s: f64,
     pub card: Object,
     pub obj_T_card: Isometry3<f64>,
 }
@@ -76,6 +78,7 @@ impl Occluder {
         };
         Ok(Self {
             from_s,
+            until_s: f64::INFINITY,
             card,
             obj_T_card: Isometry3::translation(centre_m[0], centre_m[1], centre_m[2]),
         })
@@ -83,6 +86,17 @@ impl Occluder {
 
     /// Whether a frame exposed at `t_s` sees the card.
     pub fn active_at(&self, t_s: f64) -> bool {
-        t_s >= self.from_s
+        t_s >= self.from_s && t_s < self.until_s
+    }
+
+    /// The card taken away `for_s` after it appeared.
+    pub fn lasting(mut self, for_s: Option<f64>) -> Result<Self, String> {
+        if let Some(d) = for_s {
+            if !(d.is_finite() && d > 0.0) {
+                return Err(format!("occluder_for_s = {d} must be a positive time in s"));
+            }
+            self.until_s = self.from_s + d;
+        }
+        Ok(self)
     }
 }

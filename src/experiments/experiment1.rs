@@ -441,14 +441,13 @@ pub fn run(args: &Experiment1Args) -> Result<(), String> {
         } else {
             "static".to_string()
         };
-        series.push(Series {
+        series.push(Series::line(
             label,
-            points: t
-                .log
+            t.log
                 .iter()
                 .filter_map(|l| l.mean_error_px.map(|e| (l.t_s - t0, e)))
                 .collect(),
-        });
+        ));
         let name = if t.speed_m_s > 0.0 {
             "dynamic"
         } else {

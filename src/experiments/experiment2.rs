@@ -28,7 +28,7 @@ pub struct Experiment2Args {
         long,
         value_parser = crate::cli_values::controller_kind(),
         value_delimiter = ',',
-        default_value = "pbvs-open-loop,switching,switching-ff"
+        default_value = "pbvs-open-loop,switching,switching-feedback,switching-ff"
     )]
     pub controllers: Vec<ControllerKind>,
     /// Controllers also run on static objects (Table 1's first row is the depth-only baseline);
@@ -127,7 +127,7 @@ pub fn run(args: &Experiment2Args) -> Result<(), String> {
         }
     }
     let n_table = specs.len();
-    // Fig. 6: one static and one dynamic trial of the paper's controller (whole runs only).
+    // Fig. 6: one static and one dynamic trial of the default controller (whole runs only).
     if args.shard.is_none() {
         specs.extend([0.0, args.speed].map(|v| {
             r.spec(

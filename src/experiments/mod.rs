@@ -269,13 +269,33 @@ pub fn records(
 
 /// Mean feature error over time (IBVS frames) of a trial log.
 pub fn error_series(label: &str, log: &[FrameLog]) -> Series {
-    Series {
-        label: label.into(),
-        points: log
-            .iter()
+    Series::line(
+        label,
+        log.iter()
             .filter_map(|l| l.mean_error_px.map(|e| (l.t_s, e)))
             .collect(),
+    )
+}
+
+/// The 95 % Wilson score interval of a success rate, `successes` of `trials` (None without
+/// trials): `(p̂ + z²/2n ± z √(p̂(1−p̂)/n + z²/4n²)) / (1 + z²/n)`, z = 1.96. Unlike the normal
+/// approximation it stays inside [0, 1] and is not empty at 0 % or 100 %, which matters at
+/// 16–24 trials a point.
+pub fn wilson_interval_95(successes: usize, trials: usize) -> Option<(f64, f64)> {
+    if trials == 0 || successes > trials {
+        return None;
     }
+    const Z: f64 = 1.959_963_984_540_054;
+    let n = trials as f64;
+    let p = successes as f64 / n;
+    let z2 = Z * Z;
+    let centre = p + z2 / (2.0 * n);
+    let half = Z * (p * (1.0 - p) / n + z2 / (4.0 * n * n)).sqrt();
+    let d = 1.0 + z2 / n;
+    Some((
+        ((centre - half) / d).max(0.0),
+        ((centre + half) / d).min(1.0),
+    ))
 }
 
 /// The times a trial's state changed, for markers on a time plot.
@@ -300,23 +320,30 @@ pub fn write(dir: &Path, name: &str, text: &str) -> Result<PathBuf, String> {
 
 /// A Markdown table of grasp rates with one column per object.
 pub fn rate_table_md(rows: &[RateRow], objects: &[String]) -> String {
-    let mut s = String::from("| controller | objects | speed (m/s) | latency (ms) | grasp rate |");
+    let mut s = String::from(
+        "| controller | objects | speed (m/s) | latency (ms) | grasp rate | 95 % CI (Wilson) |",
+    );
     for o in objects {
         s += &format!(" {o} |");
     }
-    s += "\n|---|---|---|---|---|";
+    s += "\n|---|---|---|---|---|---|";
     s += &"---|".repeat(objects.len());
     s += "\n";
     for r in rows {
         s += &format!(
-            "| {} | {} | {:.2} | {:.0} | **{:.2}%** ({}/{}) |",
+            "| {} | {} | {:.2} | {:.0} | **{:.2}%** ({}/{}) | {} |",
             r.controller,
             r.condition,
             r.speed_m_s,
             r.latency_ms,
             100.0 * r.rate,
             r.grasped,
-            r.trials
+            r.trials,
+            wilson_interval_95(r.grasped, r.trials).map_or("—".into(), |(lo, hi)| format!(
+                "{:.0}–{:.0} %",
+                100.0 * lo,
+                100.0 * hi
+            ))
         );
         for o in objects {
             let [g, n] = r.per_object.get(o).copied().unwrap_or([0, 0]);
@@ -347,4 +374,28 @@ pub fn failure_table_md(rows: &[RateRow]) -> String {
         s += "\n";
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::wilson_interval_95;
+
+    #[test]
+    fn wilson_interval_matches_closed_forms_and_a_textbook_value() {
+        // 0 of n: the upper end is z²/(n + z²); n of n: the lower end is n/(n + z²).
+        let z2 = 1.959_963_984_540_054f64.powi(2);
+        let (lo, hi) = wilson_interval_95(0, 16).unwrap();
+        assert_eq!(lo, 0.0);
+        assert!((hi - z2 / (16.0 + z2)).abs() < 1e-12, "{hi}");
+        let (lo, hi) = wilson_interval_95(24, 24).unwrap();
+        assert!((lo - 24.0 / (24.0 + z2)).abs() < 1e-12 && hi == 1.0, "{lo}");
+        // 8 of 10: 0.490–0.943 (Newcombe 1998, Table I, method 3).
+        let (lo, hi) = wilson_interval_95(8, 10).unwrap();
+        assert!(
+            (lo - 0.4902).abs() < 1e-4 && (hi - 0.9433).abs() < 1e-4,
+            "{lo} {hi}"
+        );
+        assert_eq!(wilson_interval_95(1, 0), None);
+        assert_eq!(wilson_interval_95(3, 2), None);
+    }
 }

@@ -2,7 +2,9 @@
 //! controller: where each one breaks.
 
 use super::shard::{absorb_row, empty_like, in_part_order, read_part, Shard};
-use super::{objects, out_dir, rate_table_md, records, write, CommonArgs, RateRow};
+use super::{
+    objects, out_dir, rate_table_md, records, wilson_interval_95, write, CommonArgs, RateRow,
+};
 use crate::batch::{run_batch, TrialSpec};
 use crate::plot::{line_chart, LineChart, Series};
 use crate::trial::Latency;
@@ -19,7 +21,7 @@ pub struct SweepArgs {
         long,
         value_parser = crate::cli_values::controller_kind(),
         value_delimiter = ',',
-        default_value = "pbvs-open-loop,switching,switching-ff"
+        default_value = "pbvs-open-loop,switching,switching-feedback,switching-ff"
     )]
     pub controllers: Vec<ControllerKind>,
     /// Perception latencies to sweep (ms); default: `--latency-ms` alone.
@@ -166,19 +168,24 @@ pub fn write_report(out: &Path, report: &SweepReport) -> Result<String, String> 
         } else {
             r.controller.clone()
         };
-        let point = (r.speed_m_s * 100.0, r.rate * 100.0);
-        match series.iter_mut().find(|s| s.label == label) {
-            Some(s) => s.points.push(point),
-            None => series.push(Series {
-                label,
-                points: vec![point],
-            }),
-        }
+        let x = r.speed_m_s * 100.0;
+        let point = (x, r.rate * 100.0);
+        let bar =
+            wilson_interval_95(r.grasped, r.trials).map(|(lo, hi)| (x, 100.0 * lo, 100.0 * hi));
+        let s = match series.iter_mut().position(|s| s.label == label) {
+            Some(i) => &mut series[i],
+            None => {
+                series.push(Series::line(label, Vec::new()));
+                series.last_mut().unwrap()
+            }
+        };
+        s.points.push(point);
+        s.intervals.extend(bar);
     }
     line_chart(
         &out.join("sweep"),
         &LineChart {
-            title: "Grasp rate vs object speed",
+            title: "Grasp rate vs object speed (bars: 95 % Wilson intervals)",
             x_label: "peak object speed (cm/s)",
             y_label: "grasp rate (%)",
             series: &series,

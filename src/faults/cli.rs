@@ -11,7 +11,7 @@ pub struct FaultsArgs {
     pub seeds: u64,
     /// Controllers to run, comma-separated.
     #[arg(long, value_parser = crate::cli_values::controller_kind(), value_delimiter = ',',
-          default_values_t = [ControllerKind::Switching, ControllerKind::PbvsOpenLoop, ControllerKind::SwitchingFf])]
+          default_values_t = [ControllerKind::Switching, ControllerKind::PbvsOpenLoop, ControllerKind::SwitchingFeedback, ControllerKind::SwitchingFf])]
     pub controllers: Vec<ControllerKind>,
     /// Scenarios to run, comma-separated (default: all).
     #[arg(long, value_enum, value_delimiter = ',')]

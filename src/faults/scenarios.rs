@@ -44,6 +44,9 @@ pub enum Scenario {
     LowTexture,
     /// A card hides half of the object from mid-servo on.
     Occlusion,
+    /// A card hides the whole object for 1.2 s mid-servo (a hand passing over): the features
+    /// are lost and come back.
+    PassingHand,
     /// The controller's hand-eye calibration is 5 mm and 2° off the true mount.
     WrongHandEye,
     /// The arm raises a reflex mid-motion.
@@ -53,7 +56,7 @@ pub enum Scenario {
 }
 
 impl Scenario {
-    pub const ALL: [Scenario; 15] = [
+    pub const ALL: [Scenario; 16] = [
         Scenario::Nominal,
         Scenario::DropFrames10,
         Scenario::DropFrames50,
@@ -66,6 +69,7 @@ impl Scenario {
         Scenario::FastObject,
         Scenario::LowTexture,
         Scenario::Occlusion,
+        Scenario::PassingHand,
         Scenario::WrongHandEye,
         Scenario::ArmReflex,
         Scenario::GripperStuck,
@@ -85,6 +89,7 @@ impl Scenario {
             Scenario::FastObject => "fast-object",
             Scenario::LowTexture => "low-texture",
             Scenario::Occlusion => "occlusion",
+            Scenario::PassingHand => "passing-hand",
             Scenario::WrongHandEye => "wrong-hand-eye",
             Scenario::ArmReflex => "arm-reflex",
             Scenario::GripperStuck => "gripper-stuck",
@@ -135,6 +140,12 @@ impl Scenario {
                 f.occluder_from_s = Some(MID_SERVO_S);
                 f.occluder_cover_fraction = 0.5;
                 f.occluder_height_m = 0.02;
+            }
+            Scenario::PassingHand => {
+                f.occluder_from_s = Some(MID_SERVO_S);
+                f.occluder_cover_fraction = 1.0;
+                f.occluder_height_m = 0.02;
+                f.occluder_for_s = Some(1.2);
             }
             Scenario::WrongHandEye => {
                 let mount = ee_T_cam.unwrap_or_else(|| sim.ee_T_cam.to_isometry());

@@ -4,6 +4,7 @@
 pub mod depth_validity;
 pub mod goal_prediction;
 pub mod ibvs;
+pub mod object_motion;
 pub mod pbvs;
 pub mod table_height;
 pub mod vertical_depth;

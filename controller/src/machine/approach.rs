@@ -2,11 +2,12 @@
 //! object's features Θ with depth on the frames close to the handover range (eq. (3)).
 
 use super::jaw_vote::JawVote;
+use super::object_track::ObjectTrack;
 use super::{
     AbortReason, Ctx, Decision, FrameInput, FrameLog, GraspLog, Handover, OpenLoop, Outcome, Phase,
     Step,
 };
-use crate::config::ControllerKind;
+use crate::config::{ControllerConfig, ControllerKind};
 use crate::control::depth_validity::{depth_validity, DepthValidity};
 use crate::control::goal_footprint;
 use crate::control::pbvs::{desired_camera_pose, grasp_pose, pbvs_camera_velocity};
@@ -16,7 +17,7 @@ use crate::profile::Section;
 use hal::{Intrinsics, Twist};
 use nalgebra::{Isometry3, Point2, Unit, Vector3};
 use perception::features::{extract_features, ExtractionInput, FeatureSet, MaskRule};
-use perception::grasp::{Focus, Grasp, GraspTracker, TrackerConfig};
+use perception::grasp::{Focus, Grasp, GraspTracker};
 
 /// Share of the jaw votes kept per frame (a time constant of ~10 frames, 0.3 s).
 const JAW_VOTE_DECAY: f64 = 0.9;
@@ -28,28 +29,6 @@ pub(crate) struct ValidDepthFrame {
     pub base_T_grasp: Isometry3<f64>,
     pub width_m: f64,
     pub intrinsics: Intrinsics,
-}
-
-/// Planar velocity of the object from successive grasp positions (feed-forward controller).
-#[derive(Debug, Clone, Copy, Default)]
-pub(crate) struct VelocityEstimate {
-    last: Option<(f64, Vector3<f64>)>,
-    pub base_velocity_m_s: Vector3<f64>,
-}
-
-impl VelocityEstimate {
-    /// Exponentially smoothed finite difference of planar positions.
-    pub fn update(&mut self, t_s: f64, base_p: Vector3<f64>, smoothing: f64) {
-        if let Some((t0, p0)) = self.last {
-            let dt = t_s - t0;
-            if dt > 1e-3 {
-                let mut v = (base_p - p0) / dt;
-                v.z = 0.0;
-                self.base_velocity_m_s = self.base_velocity_m_s * (1.0 - smoothing) + v * smoothing;
-            }
-        }
-        self.last = Some((t_s, base_p));
-    }
 }
 
 /// The grasp the approach steers to: fused over frames in the base frame, with its jaw opening
@@ -69,7 +48,7 @@ pub struct Approach {
     range_m: f64,
     last_twist: Twist,
     no_grasp_since_s: Option<f64>,
-    velocity: VelocityEstimate,
+    track: ObjectTrack,
     /// The jaw directions proposed lately, and the approached one as a doubled-angle vector
     /// (direction modulo π) with when it was last updated (s).
     jaw_vote: JawVote,
@@ -84,15 +63,28 @@ pub struct Approach {
 }
 
 impl Approach {
-    pub fn new(tracker: TrackerConfig) -> Self {
+    pub fn new(cfg: &ControllerConfig) -> Self {
+        Self::with_track(cfg, ObjectTrack::new(cfg))
+    }
+
+    /// After a re-acquisition: the grasp detected afresh, the object's motion estimate kept (the
+    /// table was checked on the first approach).
+    pub(crate) fn resume(cfg: &ControllerConfig, track: ObjectTrack) -> Self {
         Self {
-            tracker: GraspTracker::new(tracker),
+            table_checked: true,
+            ..Self::with_track(cfg, track)
+        }
+    }
+
+    fn with_track(cfg: &ControllerConfig, track: ObjectTrack) -> Self {
+        Self {
+            tracker: GraspTracker::new(cfg.approach.grasp_tracker),
             last_valid: None,
             tracked: None,
             range_m: f64::INFINITY,
             last_twist: Twist::ZERO,
             no_grasp_since_s: None,
-            velocity: VelocityEstimate::default(),
+            track,
             jaw_vote: JawVote::new(JAW_VOTE_DECAY),
             jaw_doubled: None,
             grasp_quality: 0.0,
@@ -215,14 +207,9 @@ impl Approach {
             &base_P_s,
             &ctx.cfg.approach.pbvs_gains,
         );
-        if ctx.cfg.controller == ControllerKind::SwitchingFf {
-            self.velocity.update(
-                input.now_s,
-                base_T_grasp.translation.vector,
-                ctx.cfg.ff_smoothing,
-            );
-            twist.linear_m_s += self.velocity.base_velocity_m_s;
-        }
+        twist.linear_m_s +=
+            self.track
+                .see_grasp(input.now_s, base_T_grasp.translation.vector, &ctx.cfg);
         // A grasp on an object cut by the image border is a guess: centre the object first.
         if let Some(view) = object_view(input, ctx).filter(|o| o.touches_border) {
             if let Some(t) = acquire_twist(input, ctx, &view) {
@@ -379,7 +366,7 @@ impl Approach {
         let baseline = ctx.cfg.controller == ControllerKind::PbvsOpenLoop;
         Step::Go(match (self.last_valid, self.tracked) {
             (Some(valid), _) if !baseline => {
-                Phase::Handover(Handover::new(valid, self.last_twist, self.velocity))
+                Phase::Handover(Handover::new(valid, self.last_twist, self.track))
             }
             (_, Some(tracked)) => {
                 let why = if baseline {
@@ -607,7 +594,7 @@ mod tests {
 
     #[test]
     fn jaw_direction_turns_no_faster_than_the_bound() {
-        let mut a = Approach::new(TrackerConfig::default());
+        let mut a = Approach::new(&ControllerConfig::default());
         let first = a.smooth_jaw(&Vector3::x(), 0.5, 1.0, 0.4, 0.0);
         let a0 = angle_mod_pi(&first);
         assert!(a0.min(std::f64::consts::PI - a0) < 1e-9, "{a0}");

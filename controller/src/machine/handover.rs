@@ -1,7 +1,8 @@
 //! Handover: at the last frame with valid depth, predict where the recorded features will be
 //! seen when the end-effector is at the grasp pose (paper §III-B.2), and start IBVS.
 
-use super::approach::{ValidDepthFrame, VelocityEstimate};
+use super::approach::ValidDepthFrame;
+use super::object_track::ObjectTrack;
 use super::servo::FeatureServo;
 use super::{AbortReason, Ctx, OpenLoop, Outcome, Phase, Servo, Step};
 use crate::control::predict_goal_features;
@@ -13,19 +14,15 @@ pub struct Handover {
     valid: ValidDepthFrame,
     /// The last PBVS command, which IBVS blends out of.
     pbvs_twist: Twist,
-    velocity: VelocityEstimate,
+    track: ObjectTrack,
 }
 
 impl Handover {
-    pub(crate) fn new(
-        valid: ValidDepthFrame,
-        pbvs_twist: Twist,
-        velocity: VelocityEstimate,
-    ) -> Self {
+    pub(crate) fn new(valid: ValidDepthFrame, pbvs_twist: Twist, track: ObjectTrack) -> Self {
         Self {
             valid,
             pbvs_twist,
-            velocity,
+            track,
         }
     }
 
@@ -69,7 +66,7 @@ impl Handover {
             &v.intrinsics,
             ctx,
             self.pbvs_twist,
-            self.velocity,
+            self.track,
         );
         Step::Go(Phase::Servo(Servo::new(servo, v.width_m)))
     }

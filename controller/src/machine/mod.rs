@@ -1,6 +1,7 @@
 //! The grasp controller as an explicit typed state machine (paper §III):
 //! **Approach** (PBVS on the synthesised grasp) → **Handover** (predict the goal features) →
-//! **Servo** (IBVS) → **Close** → **Verify**, ending in a named [`Outcome`].
+//! **Servo** (IBVS) → **Close** → **Verify**, ending in a named [`Outcome`]; with the features
+//! lost, `switching` goes Servo → **Reacquire** → Approach a bounded number of times.
 //!
 //! Each state is a struct owning only its own data; its `step` consumes it with one camera
 //! frame and returns a [`Step`]: stay (with the [`Decision`] for the command path) or go to
@@ -16,7 +17,9 @@ mod close;
 mod goal_path;
 mod handover;
 mod jaw_vote;
+mod object_track;
 mod open_loop;
+mod reacquire;
 mod servo;
 mod verify;
 
@@ -24,6 +27,7 @@ pub use approach::Approach;
 pub use close::Close;
 pub use handover::Handover;
 pub use open_loop::OpenLoop;
+pub use reacquire::Reacquire;
 pub use servo::Servo;
 pub use verify::Verify;
 
@@ -152,7 +156,8 @@ pub enum Step<S> {
     Go(Phase),
 }
 
-/// Most states one frame passes through: Approach → Handover → Servo → Close → Verify → Done.
+/// Most states one frame passes through: Approach → Handover → Servo → Close → Verify → Done
+/// (Reacquire → Approach → Handover → Servo → Reacquire is shorter).
 const MAX_STATES_PER_FRAME: usize = 6;
 
 /// The current state.
@@ -160,6 +165,7 @@ pub enum Phase {
     Approach(Approach),
     Handover(Handover),
     Servo(Servo),
+    Reacquire(Reacquire),
     OpenLoop(OpenLoop),
     Close(Close),
     Verify(Verify),
@@ -172,6 +178,7 @@ impl Phase {
             Phase::Approach(_) => "approach",
             Phase::Handover(_) => "handover",
             Phase::Servo(_) => "servo",
+            Phase::Reacquire(_) => "reacquire",
             Phase::OpenLoop(_) => "open_loop",
             Phase::Close(_) => "close",
             Phase::Verify(_) => "verify",
@@ -224,6 +231,7 @@ impl Phase {
             Phase::Approach(s) => settle(s.step(input, ctx, log), Phase::Approach),
             Phase::Handover(s) => settle(s.step(ctx), Phase::Handover),
             Phase::Servo(s) => settle(s.step(input, ctx, log), Phase::Servo),
+            Phase::Reacquire(s) => settle(s.step(input, ctx, log), Phase::Reacquire),
             Phase::OpenLoop(s) => settle(s.step(input, ctx, log), Phase::OpenLoop),
             Phase::Close(s) => settle(s.step(input, ctx, log), Phase::Close),
             Phase::Verify(s) => settle(s.step(input, ctx), Phase::Verify),

@@ -1,10 +1,12 @@
 //! Servo: IBVS on the features matched to Θᶠ, driving them to the predicted goal
 //! (paper §III-B.1 and §III-B.3), blended out of the last PBVS command.
 
-use super::approach::VelocityEstimate;
 use super::goal_path::{DescentRule, GoalPath};
-use super::{AbortReason, Close, Ctx, Decision, FrameInput, FrameLog, Outcome, Phase, Step};
-use crate::config::{ControllerKind, IbvsDepth};
+use super::object_track::ObjectTrack;
+use super::{
+    AbortReason, Close, Ctx, Decision, FrameInput, FrameLog, Outcome, Phase, Reacquire, Step,
+};
+use crate::config::{FeedForward, IbvsDepth};
 use crate::control::ibvs::{
     blend_at_switch, cam_twist_to_base_ee_twist, ibvs_velocity, FeaturePair,
 };
@@ -23,7 +25,10 @@ pub(crate) struct FeatureServo {
     pbvs_twist: Twist,
     /// Jump between the last PBVS and the first IBVS command, blended out from `switch_s`.
     blend: Option<(Twist, f64)>,
-    velocity: VelocityEstimate,
+    track: ObjectTrack,
+    /// The grasp point's planar position at Handover (base frame): the features' displacement
+    /// since is the object's.
+    handover_grasp_xy: nalgebra::Vector2<f64>,
     lost_since_s: Option<f64>,
 }
 
@@ -31,6 +36,8 @@ pub(crate) struct FeatureServo {
 pub(crate) struct FeatureServoStep {
     pub base_twist: Twist,
     pub mean_error_px: Option<f64>,
+    /// How long the features have been too few (s), while they are.
+    pub lost_for_s: Option<f64>,
 }
 
 impl FeatureServo {
@@ -45,7 +52,7 @@ impl FeatureServo {
         intrinsics: &hal::Intrinsics,
         ctx: &Ctx,
         pbvs_twist: Twist,
-        velocity: VelocityEstimate,
+        track: ObjectTrack,
     ) -> Self {
         let base_points: Vec<Point3<f64>> = prediction
             .features
@@ -66,9 +73,35 @@ impl FeatureServo {
             base_points,
             pbvs_twist,
             blend: None,
-            velocity,
+            track,
+            handover_grasp_xy: base_T_grasp.translation.vector.xy(),
             lost_since_s: None,
         }
+    }
+
+    /// Whether the trial may still re-acquire (the controller does, attempts are left).
+    pub fn may_reacquire(&self, cfg: &crate::config::ControllerConfig) -> bool {
+        self.track.may_reacquire(cfg)
+    }
+
+    /// The object's motion estimate, for re-acquisition.
+    pub fn into_track(self) -> ObjectTrack {
+        self.track
+    }
+
+    /// Whether the object's predicted grasp point (the motion filter's) projects into the image
+    /// seen from `base_T_cam`; true while nothing is predicted.
+    pub fn object_predicted_in_view(
+        &self,
+        input: &FrameInput<'_>,
+        base_T_cam: &Isometry3<f64>,
+    ) -> bool {
+        let Some(p) = self.track.predicted_grasp_point(input.now_s) else {
+            return true;
+        };
+        let intr = input.intrinsics();
+        intr.project(&(base_T_cam.inverse() * p))
+            .is_some_and(|uv| intr.contains(&uv))
     }
 
     /// Whether the first (pre-grasp) stage is still being servoed to.
@@ -105,12 +138,13 @@ impl FeatureServo {
             Err(_) => Vec::new(),
         };
         let goals_px = self.path.goals(&self.base_points, input.now_s);
+        let ibvs_depth = ctx.cfg.controller.ibvs_depth(ctx.cfg.servo.ibvs_depth);
         let pairs: Vec<FeaturePair> = matched
             .iter()
             .map(|(i, p)| FeaturePair {
                 current_px: *p,
                 goal_px: goals_px[*i],
-                depth_m: match ctx.cfg.servo.ibvs_depth {
+                depth_m: match ibvs_depth {
                     IbvsDepth::Fixed { depth_m } => depth_m,
                     IbvsDepth::Odometry => (cam_T_base * self.base_points[*i]).z.max(0.02),
                 },
@@ -136,31 +170,49 @@ impl FeatureServo {
             result.as_ref().ok().map(|s| s.mean_error_px),
             &rule,
         );
+        let feed_forward = c.controller.feed_forward();
+        if feed_forward == FeedForward::Kalman {
+            if let Some(d) = self.object_displacement(&matched, &base_T_cam, input, ctx) {
+                self.track
+                    .see_features(input.now_s, self.handover_grasp_xy + d.xy(), &ctx.cfg);
+            }
+        }
         match result {
             Ok(step) => {
                 self.lost_since_s = None;
                 let ee_twist =
                     cam_twist_to_base_ee_twist(&step.cam_twist, &base_T_cam, &input.base_T_ee);
-                let (jump, t0) = *self.blend.get_or_insert_with(|| {
-                    let j = Twist::new(
-                        self.pbvs_twist.linear_m_s - ee_twist.linear_m_s,
-                        self.pbvs_twist.angular_rad_s - ee_twist.angular_rad_s,
-                    );
-                    (j, input.now_s)
-                });
-                let mut twist =
-                    blend_at_switch(&ee_twist, &jump, input.now_s - t0, c.servo.blend_rate_per_s);
-                // Scaled as a whole (direction kept) into the servo speeds: a few bad matches
-                // must not whip the wrist around.
-                twist = twist.capped(c.servo.ibvs_max_linear_m_s, c.servo.ibvs_max_angular_rad_s);
-                twist.linear_m_s += descent_m_s;
-                if c.controller == ControllerKind::SwitchingFf {
-                    twist.linear_m_s += self.object_velocity(&matched, &base_T_cam, input, ctx);
-                }
+                let twist = match feed_forward {
+                    FeedForward::Kalman => {
+                        // The blend starts from the last PBVS command, feed-forward included, so
+                        // it blends the whole command.
+                        let mut command = ee_twist
+                            .capped(c.servo.ibvs_max_linear_m_s, c.servo.ibvs_max_angular_rad_s);
+                        command.linear_m_s += self.track.kalman_feed_forward();
+                        let mut twist =
+                            self.blended(&command, input.now_s, c.servo.blend_rate_per_s);
+                        twist.linear_m_s += descent_m_s;
+                        twist
+                    }
+                    FeedForward::Off | FeedForward::Smoothed => {
+                        let twist = self.blended(&ee_twist, input.now_s, c.servo.blend_rate_per_s);
+                        // Scaled as a whole (direction kept) into the servo speeds: a few bad
+                        // matches must not whip the wrist around.
+                        let mut twist = twist
+                            .capped(c.servo.ibvs_max_linear_m_s, c.servo.ibvs_max_angular_rad_s);
+                        twist.linear_m_s += descent_m_s;
+                        if feed_forward == FeedForward::Smoothed {
+                            twist.linear_m_s +=
+                                self.smoothed_velocity(&matched, &base_T_cam, input, ctx);
+                        }
+                        twist
+                    }
+                };
                 log.mean_error_px = Some(step.mean_error_px);
                 Ok(FeatureServoStep {
                     base_twist: twist,
                     mean_error_px: Some(step.mean_error_px),
+                    lost_for_s: None,
                 })
             }
             Err(_) => {
@@ -168,26 +220,48 @@ impl FeatureServo {
                 if input.now_s - since >= c.servo.lost_features_timeout_s {
                     Err(AbortReason::LostFeatures)
                 } else {
+                    // While the features are too few, follow the object's estimated motion
+                    // (nothing without the Kalman feed-forward): the command path decelerates
+                    // smoothly to it.
+                    let base_twist = match feed_forward {
+                        FeedForward::Kalman => {
+                            Twist::new(self.track.kalman_feed_forward(), nalgebra::Vector3::zeros())
+                        }
+                        _ => Twist::ZERO,
+                    };
                     Ok(FeatureServoStep {
-                        base_twist: Twist::ZERO,
+                        base_twist,
                         mean_error_px: None,
+                        lost_for_s: Some(input.now_s - since),
                     })
                 }
             }
         }
     }
 
-    /// Planar object velocity for feed-forward: where the matched features' Handover points must
-    /// have moved for the current view. Their mean image-plane offset from the static-object
-    /// prediction, lifted to metres at each point's depth, is the object's displacement since
-    /// Handover; its smoothed rate is the velocity.
-    fn object_velocity(
-        &mut self,
+    /// `command` plus the jump from the last PBVS command at the switch, decaying
+    /// ([`blend_at_switch`]); the jump is fixed on the first IBVS command.
+    fn blended(&mut self, command: &Twist, now_s: f64, rate_per_s: f64) -> Twist {
+        let (jump, t0) = *self.blend.get_or_insert_with(|| {
+            let j = Twist::new(
+                self.pbvs_twist.linear_m_s - command.linear_m_s,
+                self.pbvs_twist.angular_rad_s - command.angular_rad_s,
+            );
+            (j, now_s)
+        });
+        blend_at_switch(command, &jump, now_s - t0, rate_per_s)
+    }
+
+    /// The object's planar displacement since Handover (base frame): the matched features' mean
+    /// image-plane offset from where a static object would be, lifted to metres on each
+    /// Handover point's depth plane. None with fewer than `servo.min_features` features.
+    fn object_displacement(
+        &self,
         matched: &[(usize, Point2<f64>)],
         base_T_cam: &Isometry3<f64>,
         input: &FrameInput<'_>,
         ctx: &Ctx,
-    ) -> nalgebra::Vector3<f64> {
+    ) -> Option<nalgebra::Vector3<f64>> {
         let intr = input.frame.intrinsics;
         let cam_T_base = base_T_cam.inverse();
         let mut sum = nalgebra::Vector3::zeros();
@@ -203,13 +277,28 @@ impl FeatureServo {
             sum += base_T_cam.rotation * d_cam;
             n += 1.0;
         }
-        if n >= ctx.cfg.servo.min_features as f64 {
+        (n >= ctx.cfg.servo.min_features as f64).then(|| {
             let mut displacement = sum / n;
             displacement.z = 0.0;
-            self.velocity
+            displacement
+        })
+    }
+
+    /// `switching-ff`'s planar object velocity: the smoothed rate of [`Self::object_displacement`]
+    /// (its estimate carries the Approach's last grasp position, as in earlier rounds).
+    fn smoothed_velocity(
+        &mut self,
+        matched: &[(usize, Point2<f64>)],
+        base_T_cam: &Isometry3<f64>,
+        input: &FrameInput<'_>,
+        ctx: &Ctx,
+    ) -> nalgebra::Vector3<f64> {
+        if let Some(displacement) = self.object_displacement(matched, base_T_cam, input, ctx) {
+            self.track
+                .smoothed
                 .update(input.now_s, displacement, ctx.cfg.ff_smoothing);
         }
-        self.velocity.base_velocity_m_s
+        self.track.smoothed.base_velocity_m_s
     }
 }
 
@@ -233,6 +322,18 @@ impl Servo {
             Ok(s) => s,
             Err(reason) => return Step::Go(Phase::Done(Outcome::Aborted(reason))),
         };
+        let lost = step
+            .lost_for_s
+            .is_some_and(|s| s >= ctx.cfg.reacquire.lost_features_s);
+        let base_T_cam = input.base_T_cam(&ctx.ee_T_cam);
+        if (lost || !self.servo.object_predicted_in_view(input, &base_T_cam))
+            && self.servo.may_reacquire(&ctx.cfg)
+        {
+            return Step::Go(Phase::Reacquire(Reacquire::new(
+                self.servo.into_track(),
+                input.now_s,
+            )));
+        }
         match step.mean_error_px {
             Some(e) if e < ctx.cfg.servo.close_error_px => self.frames_below += 1,
             _ => self.frames_below = 0,

@@ -77,9 +77,7 @@ impl FrameController for Machine<'_> {
 /// The grasp state machine from its first state, as the runner drives it.
 pub fn grasp_machine(ctx: &mut Ctx) -> impl FrameController + '_ {
     Machine {
-        phase: Some(Phase::Approach(Approach::new(
-            ctx.cfg.approach.grasp_tracker,
-        ))),
+        phase: Some(Phase::Approach(Approach::new(&ctx.cfg))),
         ctx,
     }
 }

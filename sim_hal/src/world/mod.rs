@@ -153,6 +153,7 @@ impl SimWorld {
                     cfg.faults.occluder_height_m,
                     cfg.seed,
                 )
+                .and_then(|o| o.lasting(cfg.faults.occluder_for_s))
             })
             .transpose()?;
         let world_T_obj = planar_pose(motion.pose(0.0), cfg.table_height_m);
