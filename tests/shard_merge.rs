@@ -57,6 +57,20 @@ fn merged_equals_whole(command: &[&str], file: &str) {
         std::fs::read(merged.join(file)).unwrap(),
     );
     assert!(a == b, "merged {file} differs from the whole run's");
+    // The whole run's report alone is rewritten as it is (figures re-rendered), and a whole
+    // report among parts is refused.
+    let again = dir.join("again");
+    ok(&["merge".into(), "--out".into(), s(&again), s(&whole)]);
+    assert!(std::fs::read(again.join(file)).unwrap() == a);
+    let out = vsgrasp(&[
+        "merge",
+        "--out",
+        &s(&dir.join("mixed")),
+        &s(&whole),
+        &s(&parts[1]),
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("whole run's report"));
     // Two of the three parts: refused, naming the missing one.
     let out = vsgrasp(&[
         "merge",

@@ -1,11 +1,13 @@
 //! `vsgrasp merge`: the parts of a sharded `experiment2` or `sweep` (`--shard K/N`) combined
-//! into the report one unsharded run writes.
+//! into the report one unsharded run writes; one whole report alone is rewritten as it is, its
+//! tables and figures re-rendered.
 
 use std::path::PathBuf;
 
 #[derive(Debug, clap::Args)]
 pub struct MergeArgs {
-    /// The parts' output folders (or their `table1.json` / `sweep.json`), one per part.
+    /// The parts' output folders (or their `table1.json` / `sweep.json`), one per part; or one
+    /// whole run's, to re-render its tables and figures.
     #[arg(required = true)]
     pub parts: Vec<PathBuf>,
     /// Where to write the whole report.

@@ -331,7 +331,7 @@ pub fn rate_table_md(rows: &[RateRow], objects: &[String]) -> String {
     s += "\n";
     for r in rows {
         s += &format!(
-            "| {} | {} | {:.2} | {:.0} | **{:.2}%** ({}/{}) | {} |",
+            "| {} | {} | {:.3} | {:.0} | **{:.2}%** ({}/{}) | {} |",
             r.controller,
             r.condition,
             r.speed_m_s,

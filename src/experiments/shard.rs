@@ -119,6 +119,13 @@ pub fn in_part_order<T>(
     mut parts: Vec<(std::path::PathBuf, T)>,
     shard_of: impl Fn(&T) -> Option<Shard>,
 ) -> Result<Vec<(std::path::PathBuf, T)>, String> {
+    // One whole run's report on its own: merged, it is rewritten as it is (its tables and
+    // figures re-rendered by this version).
+    if let [(_, t)] = &parts[..] {
+        if shard_of(t).is_none() {
+            return Ok(parts);
+        }
+    }
     let shards = parts
         .iter()
         .map(|(p, t)| {

@@ -147,6 +147,9 @@ pub fn run(args: &SweepArgs) -> Result<(), String> {
     Ok(())
 }
 
+/// How far apart neighbouring controllers are drawn at one speed (cm/s).
+const DODGE_CM_S: f64 = 0.15;
+
 /// Write `sweep.json`, and for a whole sweep also `sweep.md` and the chart; the Markdown.
 pub fn write_report(out: &Path, report: &SweepReport) -> Result<String, String> {
     write(
@@ -182,10 +185,18 @@ pub fn write_report(out: &Path, report: &SweepReport) -> Result<String, String> 
         s.points.push(point);
         s.intervals.extend(bar);
     }
+    // The controllers' points and error bars side by side at each speed, not on top of each
+    // other: each series is drawn shifted by up to ±0.3 cm/s.
+    let n = series.len() as f64;
+    for (i, s) in series.iter_mut().enumerate() {
+        let dx = (i as f64 - (n - 1.0) / 2.0) * DODGE_CM_S;
+        s.points.iter_mut().for_each(|p| p.0 += dx);
+        s.intervals.iter_mut().for_each(|b| b.0 += dx);
+    }
     line_chart(
         &out.join("sweep"),
         &LineChart {
-            title: "Grasp rate vs object speed (bars: 95 % Wilson intervals)",
+            title: "Grasp rate vs object speed (bars: 95 % Wilson intervals; series shifted apart)",
             x_label: "peak object speed (cm/s)",
             y_label: "grasp rate (%)",
             series: &series,
