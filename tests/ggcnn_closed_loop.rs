@@ -50,6 +50,18 @@ fn held_of_eight(
     held
 }
 
+/// [`held_of_eight`] in the `d415` world, the controller on a hand-eye calibration made on it
+/// with the same seed (never the true mount).
+fn held_of_eight_in_d415(seed: u64, speed_m_s: f64) -> usize {
+    let world = parse_world("d415").unwrap();
+    let ee_T_cam = HandEye::resolve(&world, None, seed).unwrap().ee_T_cam();
+    assert!(
+        ee_T_cam.is_some(),
+        "the d415 world never hands over the true mount"
+    );
+    held_of_eight(&world, seed, speed_m_s, ee_T_cam)
+}
+
 /// The `ideal` world, seed 201: a CI set, neither a tuning nor a report seed of the README's
 /// tables. The floor is what the controller grasped on it when the test was written (6/8: the
 /// soup can closed on nothing, the cube off-centre); with the window fixed on the table it
@@ -73,14 +85,7 @@ fn switching_with_ggcnn_grasps_at_least_six_of_eight_moving_objects() {
 /// one below, as for the `ideal` set. The default `switching` passes it too.
 #[test]
 fn switching_with_ggcnn_grasps_moving_objects_in_the_d415_world() {
-    const SEED: u64 = 10201;
-    let world = parse_world("d415").unwrap();
-    let ee_T_cam = HandEye::resolve(&world, None, SEED).unwrap().ee_T_cam();
-    assert!(
-        ee_T_cam.is_some(),
-        "the d415 world never hands over the true mount"
-    );
-    let held = held_of_eight(&world, SEED, 0.05, ee_T_cam);
+    let held = held_of_eight_in_d415(10201, 0.05);
     assert!(
         held >= 6,
         "GG-CNN + switching grasped {held}/8 moving objects in the d415 world (floor 6)"
@@ -94,10 +99,7 @@ fn switching_with_ggcnn_grasps_moving_objects_in_the_d415_world() {
 /// --static-controllers`); the floor is one below.
 #[test]
 fn switching_with_ggcnn_grasps_fast_objects_in_the_d415_world() {
-    const SEED: u64 = 202;
-    let world = parse_world("d415").unwrap();
-    let ee_T_cam = HandEye::resolve(&world, None, SEED).unwrap().ee_T_cam();
-    let held = held_of_eight(&world, SEED, 0.15, ee_T_cam);
+    let held = held_of_eight_in_d415(202, 0.15);
     assert!(
         held >= 5,
         "GG-CNN + switching grasped {held}/8 objects moving at 15 cm/s in the d415 world (floor 5)"

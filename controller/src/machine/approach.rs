@@ -475,21 +475,38 @@ fn object_view(input: &FrameInput<'_>, ctx: &Ctx) -> Option<ObjectView> {
 /// Lateral camera motion that brings the object's centroid under the optical axis, keeping the
 /// height: a proportional planar translation, capped at the approach speed.
 fn acquire_twist(input: &FrameInput<'_>, ctx: &Ctx, view: &ObjectView) -> Option<Twist> {
-    let base_T_cam = input.base_T_cam(&ctx.ee_T_cam);
+    let gains = &ctx.cfg.approach.pbvs_gains;
+    centring_velocity(
+        &input.base_T_cam(&ctx.ee_T_cam),
+        &view.centroid,
+        gains.linear_per_s[0],
+        gains.max_linear_m_s,
+    )
+    .map(|v| Twist::new(v, Vector3::zeros()))
+}
+
+/// The planar velocity (base frame) that brings the point `base_p` under the optical axis:
+/// `gain_per_s` times its offset from where the axis meets the point's height, capped at
+/// `max_m_s`. None when the camera looks less than ~6° below the horizon.
+pub(crate) fn centring_velocity(
+    base_T_cam: &Isometry3<f64>,
+    base_p: &Vector3<f64>,
+    gain_per_s: f64,
+    max_m_s: f64,
+) -> Option<Vector3<f64>> {
     let axis = base_T_cam.rotation * Vector3::z();
     if axis.z > -0.1 {
         return None;
     }
-    // Where the optical axis meets the object's height.
-    let t = (view.centroid.z - base_T_cam.translation.z) / axis.z;
+    // Where the optical axis meets the point's height.
+    let t = (base_p.z - base_T_cam.translation.z) / axis.z;
     let seen = base_T_cam.translation.vector + axis * t;
-    let mut v = (view.centroid - seen) * ctx.cfg.approach.pbvs_gains.linear_per_s[0];
+    let mut v = (base_p - seen) * gain_per_s;
     v.z = 0.0;
-    let cap = ctx.cfg.approach.pbvs_gains.max_linear_m_s;
-    if v.norm() > cap {
-        v *= cap / v.norm();
+    if v.norm() > max_m_s {
+        v *= max_m_s / v.norm();
     }
-    Some(Twist::new(v, Vector3::zeros()))
+    Some(v)
 }
 
 /// Heading of a frame's y axis (the closing axis) in the base x–y plane.

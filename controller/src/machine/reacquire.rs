@@ -4,6 +4,7 @@
 //! object is valid again, and starts a new Approach (which re-detects the grasp, re-records Θ
 //! and hands over again). A bounded number of times per trial, then the named abort.
 
+use super::approach::centring_velocity;
 use super::object_track::ObjectTrack;
 use super::{AbortReason, Approach, Ctx, Decision, FrameInput, FrameLog, Outcome, Phase, Step};
 use crate::control::depth_validity::depth_validity;
@@ -78,18 +79,8 @@ fn back_off_twist(
     max_planar_m_s: f64,
 ) -> Twist {
     let approach_axis = base_T_ee.rotation * Vector3::z();
-    let optical_axis = base_T_cam.rotation * Vector3::z();
-    let mut centring = Vector3::zeros();
-    if optical_axis.z < -0.1 {
-        // Where the optical axis meets the grasp point's height.
-        let t = (base_p.z - base_T_cam.translation.z) / optical_axis.z;
-        let hit = base_T_cam.translation.vector + optical_axis * t;
-        centring = (base_p.coords - hit) * gain_per_s;
-        centring.z = 0.0;
-        if centring.norm() > max_planar_m_s {
-            centring *= max_planar_m_s / centring.norm();
-        }
-    }
+    let centring = centring_velocity(base_T_cam, &base_p.coords, gain_per_s, max_planar_m_s)
+        .unwrap_or_else(Vector3::zeros);
     Twist::new(
         -approach_axis * speed_m_s + centring + feed_forward_m_s,
         Vector3::zeros(),
