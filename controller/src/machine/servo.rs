@@ -325,9 +325,12 @@ impl Servo {
         let lost = step
             .lost_for_s
             .is_some_and(|s| s >= ctx.cfg.reacquire.lost_features_s);
-        let base_T_cam = input.base_T_cam(&ctx.ee_T_cam);
-        if (lost || !self.servo.object_predicted_in_view(input, &base_T_cam))
-            && self.servo.may_reacquire(&ctx.cfg)
+        // Only a controller that may still re-acquire projects the predicted object.
+        if self.servo.may_reacquire(&ctx.cfg)
+            && (lost
+                || !self
+                    .servo
+                    .object_predicted_in_view(input, &input.base_T_cam(&ctx.ee_T_cam)))
         {
             return Step::Go(Phase::Reacquire(Reacquire::new(
                 self.servo.into_track(),
