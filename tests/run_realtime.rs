@@ -137,10 +137,11 @@ fn connect() -> (PandaArm, PandaHand) {
 
 /// Bring the arm to `q_rad` (the simulated trial's start, not franka-sim's home with joints 1
 /// and 3 coaxial, a singularity no grasp should start at): the calibration routine's quintic
-/// joint move, through `Arm::run`. The move integrates joint velocities open-loop, and
-/// franka-sim's arm does not follow them exactly (the first pass landed 0.008–0.09 rad off,
-/// worst on joints 4, 6 and 7 after a grasp), so it is repeated from the measured pose, as
-/// often as twice, until it is within 5 mrad; one correction has sufficed.
+/// joint move, through `Arm::run`. franka-sim's arm does not follow joint velocities exactly
+/// (open-loop, a move landed 0.008–0.09 rad off, worst on joints 4, 6 and 7 after a grasp; on a
+/// loaded host up to 0.6 rad off its profile mid-move), so the move corrects itself onto the
+/// measured joints; should it still stop short (its correction gives up after 2 s), it is
+/// repeated from the measured pose, as often as twice, until it is within 5 mrad.
 fn move_to(arm: &mut PandaArm, q_rad: &[f64; DOF]) {
     for pass in 0..3 {
         let q0 = arm.read_state().unwrap().q_rad;

@@ -21,7 +21,9 @@ pub struct CaptureConfig {
     /// The mount as designed (CAD); the plan uses it to keep the board in view, the answer does
     /// not depend on it.
     pub nominal_ee_T_cam: Isometry3<f64>,
-    /// Moves stay within this fraction of every joint's velocity, acceleration and jerk limit.
+    /// Moves stay within this fraction of every joint's velocity, acceleration and jerk limit,
+    /// plus the small position correction that keeps them on track (at most 0.2 rad/s,
+    /// 2.5 rad/s², 250 rad/s³; see `motion::execute`), so at most 0.6.
     pub limit_fraction: f64,
     pub min_move_s: f64,
     /// Rest after each move before an image counts (s).
@@ -58,9 +60,9 @@ impl CaptureConfig {
         self.target.validate()?;
         self.plan.validate()?;
         let bad = |m: String| Err(CalibrationError::InvalidConfig(m));
-        if !(self.limit_fraction > 0.0 && self.limit_fraction <= 0.8) {
+        if !(self.limit_fraction > 0.0 && self.limit_fraction <= 0.6) {
             return bad(format!(
-                "limit_fraction = {} must be in (0, 0.8]",
+                "limit_fraction = {} must be in (0, 0.6]",
                 self.limit_fraction
             ));
         }

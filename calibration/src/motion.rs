@@ -5,7 +5,7 @@
 //! velocity, acceleration or jerk beyond their limits.
 
 use crate::CalibrationError;
-use hal::arm::{ArmCommand, ControlStep, DOF};
+use hal::arm::{ArmCommand, ControlStep, DOF, FCI_CYCLE_S};
 use hal::{panda, Arm};
 
 /// Peaks of s(τ)'s derivatives for a unit move over unit time: ṡ at τ = ½, s̈ at
@@ -62,18 +62,87 @@ impl JointMove {
     }
 }
 
-/// Follow `mv` inside the arm's control callback: each cycle commands the mean velocity over
-/// the coming period, (q(t + Δt) − q(t)) / Δt, with t the arm's own time since the start (a
-/// late cycle advances it by its real length, as the robot's does), so the integrated
-/// positions land on the profile. Then commands rest for `settle_s` so the arm (and, on the
-/// robot, its vibrations) settle. The motion ends at rest.
+/// Position feedback that keeps a move on its profile when the arm does not follow the commanded
+/// velocities exactly (a servo's tracking error, a late or lost 1 kHz cycle the robot filled by
+/// extrapolation, a simulator running behind real time): it follows
+/// `CORRECTION_GAIN_PER_S · (q_plan − q_measured)`, capped at `CORRECTION_MAX_RAD_S`, through
+/// an acceleration- and jerk-limited first-order approach, so what it adds to the profile
+/// never exceeds `CORRECTION_MAX_RAD_S`, `CORRECTION_MAX_RAD_S2` or `CORRECTION_MAX_RAD_S3`.
+const CORRECTION_GAIN_PER_S: f64 = 5.0;
+const CORRECTION_MAX_RAD_S: f64 = 0.2;
+const CORRECTION_MAX_RAD_S2: f64 = 2.5;
+const CORRECTION_MAX_RAD_S3: f64 = 250.0;
+const CORRECTION_TIME_CONSTANT_S: f64 = 0.04;
+/// After the profile, the correction runs until every joint is this close to the goal (rad)...
+const ARRIVED_RAD: f64 = 5e-4;
+/// ...or for at most this long (s); the pose a view is captured at is the measured one, so an
+/// arm that stops a little short costs nothing but the planned spread.
+const MAX_CONVERGE_S: f64 = 2.0;
+/// A faded correction below this (rad/s, and its acceleration below this per second) is
+/// commanded as exact rest.
+const REST_RAD_S: f64 = 1e-6;
+
+/// The correction's velocity and acceleration, per joint.
+#[derive(Debug, Default)]
+struct Correction {
+    velocity: [f64; DOF],
+    acceleration: [f64; DOF],
+}
+
+impl Correction {
+    /// Advance by `period_s` towards `target` (rad/s, capped at `CORRECTION_MAX_RAD_S`) and
+    /// return the correction to add. The acceleration moves by at most one robot cycle's worth
+    /// of jerk per command, whatever the period: over a late cycle the robot extrapolated at the
+    /// last acceleration, as this does.
+    fn step(&mut self, target: &[f64; DOF], period_s: f64) -> [f64; DOF] {
+        let max_change = CORRECTION_MAX_RAD_S3 * FCI_CYCLE_S;
+        let joints = self.velocity.iter_mut().zip(self.acceleration.iter_mut());
+        for ((v, a), t) in joints.zip(target) {
+            // The velocity still gained while the acceleration is brought to zero at full jerk.
+            let coasting = *a * a.abs() / (2.0 * CORRECTION_MAX_RAD_S3);
+            let goal = t.clamp(-CORRECTION_MAX_RAD_S, CORRECTION_MAX_RAD_S);
+            let wanted = ((goal - *v - coasting) / CORRECTION_TIME_CONSTANT_S)
+                .clamp(-CORRECTION_MAX_RAD_S2, CORRECTION_MAX_RAD_S2);
+            *a += (wanted - *a).clamp(-max_change, max_change);
+            *v = (*v + *a * period_s).clamp(-CORRECTION_MAX_RAD_S, CORRECTION_MAX_RAD_S);
+        }
+        self.velocity
+    }
+
+    fn is_at_rest(&self) -> bool {
+        self.velocity
+            .iter()
+            .chain(self.acceleration.iter())
+            .all(|v| v.abs() < REST_RAD_S)
+    }
+}
+
+/// Where a move is: on its profile, correcting onto the goal, fading the correction out, at rest.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Phase {
+    Profile,
+    Converge,
+    Fade,
+    Rest { since_s: f64 },
+}
+
+/// Follow `mv` inside the arm's control callback: each cycle commands the profile's mean
+/// velocity over the coming robot cycle, (q(t + 1 ms) − q(t)) / 1 ms, with t the arm's own time
+/// since the start (a late cycle advances it by its real length, as the robot's does, while the
+/// robot extrapolates the command; the next command is still one cycle from that), plus the
+/// smoothed position correction above, so the arm lands on the goal even where it does not
+/// follow velocities exactly. After the profile the correction brings the arm onto the goal
+/// (within 0.5 mrad, at most 2 s more), fades out, and then the arm is commanded to rest for
+/// `settle_s` so it (and, on the robot, its vibrations) settle. The motion ends at rest.
 pub fn execute<A: Arm + ?Sized>(
     arm: &mut A,
     mv: &JointMove,
     settle_s: f64,
 ) -> Result<(), CalibrationError> {
     let mut t_s = 0.0;
-    arm.run(&mut |_, period_s| {
+    let mut phase = Phase::Profile;
+    let mut correction = Correction::default();
+    arm.run(&mut |state, period_s| {
         let zero = ArmCommand::JointVelocity([0.0; DOF]);
         if period_s <= 0.0 {
             return ControlStep {
@@ -81,12 +150,37 @@ pub fn execute<A: Arm + ?Sized>(
                 finished: false,
             };
         }
-        let (q0, q1) = (mv.position(t_s), mv.position(t_s + period_s));
         t_s += period_s;
-        let dq: [f64; DOF] = std::array::from_fn(|i| (q1[i] - q0[i]) / period_s);
-        ControlStep {
-            command: ArmCommand::JointVelocity(dq),
-            finished: t_s >= mv.duration_s + settle_s && dq.iter().all(|v| *v == 0.0),
+        let q_plan = mv.position(t_s);
+        let q_next = mv.position(t_s + FCI_CYCLE_S);
+        let error: [f64; DOF] = std::array::from_fn(|i| q_plan[i] - state.q_rad[i]);
+        phase = match phase {
+            Phase::Profile if t_s >= mv.duration_s => Phase::Converge,
+            Phase::Converge
+                if error.iter().all(|e| e.abs() < ARRIVED_RAD)
+                    || t_s >= mv.duration_s + MAX_CONVERGE_S =>
+            {
+                Phase::Fade
+            }
+            Phase::Fade if correction.is_at_rest() => Phase::Rest { since_s: t_s },
+            p => p,
+        };
+        let target: [f64; DOF] = match phase {
+            Phase::Profile | Phase::Converge => error.map(|e| CORRECTION_GAIN_PER_S * e),
+            Phase::Fade | Phase::Rest { .. } => [0.0; DOF],
+        };
+        let added = correction.step(&target, period_s);
+        match phase {
+            Phase::Rest { since_s } => ControlStep {
+                command: zero,
+                finished: t_s - since_s >= settle_s,
+            },
+            _ => ControlStep {
+                command: ArmCommand::JointVelocity(std::array::from_fn(|i| {
+                    (q_next[i] - q_plan[i]) / FCI_CYCLE_S + added[i]
+                })),
+                finished: false,
+            },
         }
     })
     .map_err(|e| {
@@ -129,6 +223,42 @@ mod tests {
         assert!((mv.position(tiny)[0] / tiny.powi(3) * 6.0 - PEAK_JERK).abs() < 0.1);
         assert_eq!(mv.position(0.0), [0.0; DOF]);
         assert_eq!(mv.position(1.0), [1.0; DOF]);
+    }
+
+    /// A full-scale step in the correction's target, and back to zero: the correction gets
+    /// there without overshoot, inside its acceleration and jerk bounds, and comes to rest.
+    #[test]
+    fn the_correction_approaches_a_step_within_its_bounds_and_comes_to_rest() {
+        let mut c = Correction::default();
+        let mut target = [0.0; DOF];
+        target[0] = 10.0; // capped to CORRECTION_MAX_RAD_S
+        target[1] = -0.05;
+        let mut v = vec![[0.0; DOF]];
+        for k in 0..2000 {
+            if k == 1000 {
+                target = [0.0; DOF];
+            }
+            v.push(c.step(&target, FCI_CYCLE_S));
+        }
+        let (mut peak, mut a_max, mut j_max) = (0.0f64, 0.0f64, 0.0f64);
+        for w in v.windows(3) {
+            for ((v0, v1), v2) in w[0].iter().zip(&w[1]).zip(&w[2]) {
+                let (a0, a1) = ((v1 - v0) / FCI_CYCLE_S, (v2 - v1) / FCI_CYCLE_S);
+                a_max = a_max.max(a1.abs());
+                j_max = j_max.max(((a1 - a0) / FCI_CYCLE_S).abs());
+            }
+            peak = peak.max(w[2][0]);
+        }
+        assert!(a_max <= CORRECTION_MAX_RAD_S2 + 1e-9, "{a_max}");
+        assert!(j_max <= CORRECTION_MAX_RAD_S3 + 1e-6, "{j_max}");
+        assert!(peak <= CORRECTION_MAX_RAD_S + 1e-12);
+        assert!(
+            (v[1000][0] - CORRECTION_MAX_RAD_S).abs() < 1e-4,
+            "{}",
+            v[1000][0]
+        );
+        assert!((v[1000][1] + 0.05).abs() < 1e-4 && v.iter().all(|x| x[1] >= -0.05 - 1e-4));
+        assert!(c.is_at_rest(), "{:?}", c);
     }
 
     #[test]

@@ -10,7 +10,8 @@ use calibration::plan::{plan_poses, PlanConfig};
 use calibration::quality::{rotation_spread, ConditioningLimits};
 use calibration::ChessboardTarget;
 use common::{chessboard_world, obj_T_target};
-use hal::panda;
+use hal::arm::{ArmCommand, ArmState, ControlStep, DOF};
+use hal::{panda, Arm, ArmClock, HalError, RunEnd};
 use nalgebra::{Isometry3, Point3};
 use sim_hal::SimRig;
 
@@ -146,4 +147,118 @@ fn a_move_too_fast_for_the_arm_stops_with_the_arms_reason() {
         .to_string();
     assert!(e.contains("stopped itself"), "{e}");
     assert!(w.stats().limit_violations > 0);
+}
+
+/// An arm whose servo delivers only 90 % of each commanded joint velocity (franka-sim's landed
+/// 0.008–0.09 rad off an open-loop move), and whose every 500th cycle comes 20 ms late, as a
+/// loaded host's does: meanwhile the arm extrapolates the command at constant acceleration, as
+/// the FCI does for missed cycles. Keeps the commands it was given.
+struct Sluggish<A> {
+    inner: A,
+    commanded: Vec<([f64; DOF], f64)>,
+}
+
+impl<A: Arm> Arm for Sluggish<A> {
+    fn state(&mut self) -> Result<ArmState, HalError> {
+        self.inner.state()
+    }
+    fn run(
+        &mut self,
+        cycle: &mut dyn FnMut(&ArmState, f64) -> ControlStep,
+    ) -> Result<RunEnd, HalError> {
+        let commanded = &mut self.commanded;
+        let (mut prev, mut last) = ([0.0; DOF], [0.0; DOF]);
+        let mut late_s: Option<f64> = None;
+        self.inner.run(&mut |s, period_s| {
+            let given_s = late_s.map_or(period_s, |t| t + period_s);
+            let step = match late_s {
+                Some(t) if t + period_s < 0.02 => {
+                    late_s = Some(t + period_s);
+                    let dq: [f64; DOF] = std::array::from_fn(|i| 2.0 * last[i] - prev[i]);
+                    (prev, last) = (last, dq);
+                    return ControlStep {
+                        command: ArmCommand::JointVelocity(dq),
+                        finished: false,
+                    };
+                }
+                _ => {
+                    late_s = None;
+                    cycle(s, given_s)
+                }
+            };
+            let ArmCommand::JointVelocity(dq) = step.command else {
+                panic!("a calibration move commands joint velocities");
+            };
+            commanded.push((dq, given_s));
+            if commanded.len().is_multiple_of(500) {
+                late_s = Some(0.0);
+            }
+            (prev, last) = (last, dq.map(|v| 0.9 * v));
+            ControlStep {
+                command: ArmCommand::JointVelocity(last),
+                ..step
+            }
+        })
+    }
+    fn observe(&mut self, sample: &mut dyn FnMut(&ArmState) -> bool) -> Result<(), HalError> {
+        self.inner.observe(sample)
+    }
+    fn recover(&mut self) -> Result<(), HalError> {
+        self.inner.recover()
+    }
+    fn clock(&self) -> ArmClock {
+        self.inner.clock()
+    }
+}
+
+/// The same long move on the sluggish arm still arrives (within 0.5 mrad on every joint),
+/// because the move corrects its position: open-loop it would stop 10 % short. What it
+/// commands stays within the joint stream's limits throughout (differences over the real
+/// periods, the late ones included), and ends at rest.
+#[test]
+fn a_move_on_an_arm_that_lags_its_commands_still_arrives_within_limits() {
+    let mut w = chessboard_world(1);
+    let q0 = w.arm_state().q_rad;
+    let mut q1 = q0;
+    q1[0] += 0.6;
+    q1[3] -= 0.3;
+    q1[6] -= 1.2;
+    let mv = JointMove::new(q0, q1, 0.25, 1.0);
+    let rig = SimRig::new(&mut w);
+    let mut arm = Sluggish {
+        inner: rig.arm(),
+        commanded: Vec::new(),
+    };
+    execute(&mut arm, &mv, 0.1).unwrap();
+    let q = arm.state().unwrap().q_rad;
+    for i in 0..DOF {
+        assert!(
+            (q[i] - q1[i]).abs() < 5e-4,
+            "joint {}: {} vs {}",
+            i + 1,
+            q[i],
+            q1[i]
+        );
+    }
+    let c = &arm.commanded;
+    assert_eq!(c.last().unwrap().0, [0.0; DOF]);
+    let (mut worst_a, mut worst_j) = (0.0f64, 0.0f64);
+    for k in 2..c.len() {
+        for i in 0..DOF {
+            let a1 = (c[k].0[i] - c[k - 1].0[i]) / c[k].1;
+            let a0 = (c[k - 1].0[i] - c[k - 2].0[i]) / c[k - 1].1;
+            assert!(c[k].0[i].abs() <= 0.25 * panda::DQ_MAX_RAD_S[i] + 0.2 + 1e-9);
+            worst_a = worst_a.max(a1.abs() / panda::DDQ_STREAM_MAX_RAD_S2[i]);
+            worst_j = worst_j.max(((a1 - a0) / c[k].1).abs() / panda::DDDQ_STREAM_MAX_RAD_S3[i]);
+        }
+    }
+    println!("worst acceleration {worst_a:.3}, jerk {worst_j:.3} of the stream limits");
+    assert!(worst_a < 0.6 && worst_j < 0.6, "{worst_a} {worst_j}");
+    drop(arm);
+    assert_eq!(
+        w.stats().limit_violations,
+        0,
+        "{:?}",
+        w.stats().first_violation
+    );
 }

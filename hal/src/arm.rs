@@ -6,6 +6,11 @@ use nalgebra::Isometry3;
 /// Number of Panda joints.
 pub const DOF: usize = 7;
 
+/// The robot's control cycle (s). It differentiates successive commands at this fixed period,
+/// whatever the callback's period says: a late cycle is extrapolated by the robot, so the next
+/// command is still one cycle from the last it applied.
+pub const FCI_CYCLE_S: f64 = 0.001;
+
 /// A snapshot of the arm, as the robot reports it each control cycle.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ArmState {

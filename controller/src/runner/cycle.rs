@@ -7,16 +7,11 @@
 
 use crate::command::mailbox::Receiver;
 use crate::command::{CommandShaper, StateRing, StateSample};
-use hal::arm::{ArmCommand, ArmState, ControlStep, DOF};
+use hal::arm::{ArmCommand, ArmState, ControlStep, DOF, FCI_CYCLE_S};
 use hal::panda;
 use nalgebra::Vector3;
 use serde::Serialize;
 use std::sync::atomic::{AtomicBool, Ordering};
-
-/// The robot differentiates successive commands at its fixed 1 ms cycle, whatever the
-/// callback's period says (a late cycle is extrapolated by the robot and echoed back), so the
-/// shaper always steps one cycle per command, from the echo ([`hal::CommandEcho`]).
-const FCI_CYCLE_S: f64 = 0.001;
 
 /// The motion ends once the commands are at rest *and* the measured joint speeds are below
 /// this (rad/s), so the robot is never handed back while it still coasts on its servo lag...
@@ -137,6 +132,7 @@ impl<'a> CommandCycle<'a> {
             self.shaper.request_stop();
             self.stopping_since_s = Some(now_s);
         }
+        // One cycle per command, from the echo ([`hal::CommandEcho`]): see [`FCI_CYCLE_S`].
         let (command, status) = self.shaper.tick(now_s, FCI_CYCLE_S, state, &mut self.inbox);
         if status.watchdog_tripped {
             self.stats.watchdog_cycles += 1;
