@@ -54,8 +54,15 @@ inner() {
         exit 1
     fi
     cd "$ROOT"
+    local rc=0
     timeout 900 cargo test --offline --no-fail-fast --release --features "$FEATURES" "${TESTS[@]}" \
-        -- --test-threads=1 --nocapture "$@"
+        -- --test-threads=1 --nocapture "$@" || rc=$?
+    if [ "$rc" != 0 ]; then
+        # libfranka names a reflex but not the joint or value; the simulator's log does.
+        echo "franka_sim_peer: tests failed (exit $rc); the simulator's reflexes ($log):" >&2
+        grep -E "aborting the motion|motion limit violated" "$log" | tail -n 20 >&2 || true
+    fi
+    return "$rc"
 }
 
 case "${1:-}" in
