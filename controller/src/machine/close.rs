@@ -25,15 +25,24 @@ fn grasp_width_and_epsilon(rule: CloseRule, synth_width_m: f64, epsilon_m: f64) 
 pub struct Close {
     /// Present when closing after IBVS: the servo continues while features allow.
     servo: Option<FeatureServo>,
+    /// The twist decided on the frame Close began, by the state that handed over (its servo
+    /// step already ran on that frame, so it is not run again); `None` once used.
+    entry_twist: Option<Twist>,
     width_m: f64,
     started_s: f64,
     commanded: bool,
 }
 
 impl Close {
-    pub(crate) fn new(servo: Option<FeatureServo>, width_m: f64, started_s: f64) -> Self {
+    pub(crate) fn new(
+        servo: Option<FeatureServo>,
+        entry_twist: Twist,
+        width_m: f64,
+        started_s: f64,
+    ) -> Self {
         Self {
             servo,
+            entry_twist: Some(entry_twist),
             width_m,
             started_s,
             commanded: false,
@@ -41,10 +50,14 @@ impl Close {
     }
 
     pub fn step(mut self, input: &FrameInput<'_>, ctx: &mut Ctx, log: &mut FrameLog) -> Step<Self> {
-        let twist = match self.servo.as_mut().map(|v| v.step(input, ctx, log)) {
-            Some(Ok(step)) => step.base_twist,
-            // Features lost while closing: hold still and let the fingers finish.
-            Some(Err(_)) | None => Twist::ZERO,
+        let twist = match (self.entry_twist.take(), self.servo.as_mut()) {
+            (Some(twist), _) => twist,
+            (None, Some(servo)) => match servo.step(input, ctx, log) {
+                Ok(step) => step.base_twist,
+                // Features lost while closing: hold still and let the fingers finish.
+                Err(_) => Twist::ZERO,
+            },
+            (None, None) => Twist::ZERO,
         };
         let mut decision = Decision::moving(twist);
         if !self.commanded {

@@ -5,6 +5,7 @@
 use super::{Close, Ctx, Decision, FrameInput, FrameLog, Phase, Step};
 use crate::control::pbvs::pbvs_velocity;
 use hal::panda::pose_error;
+use hal::Twist;
 use nalgebra::Isometry3;
 
 pub struct OpenLoop {
@@ -29,7 +30,12 @@ impl OpenLoop {
         if dp.norm() < ctx.cfg.open_loop.open_loop_close_m
             && dr.norm() < ctx.cfg.open_loop.open_loop_close_rad
         {
-            return Step::Go(Phase::Close(Close::new(None, self.width_m, input.now_s)));
+            return Step::Go(Phase::Close(Close::new(
+                None,
+                Twist::ZERO,
+                self.width_m,
+                input.now_s,
+            )));
         }
         let twist = pbvs_velocity(
             &input.base_T_ee,

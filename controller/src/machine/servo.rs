@@ -352,6 +352,7 @@ impl Servo {
             } else {
                 return Step::Go(Phase::Close(Close::new(
                     Some(self.servo),
+                    step.base_twist,
                     self.width_m,
                     input.now_s,
                 )));
