@@ -106,17 +106,24 @@ fn bad_plan_settings_are_refused() {
     assert!(mm.validate().unwrap_err().to_string().contains("metres"));
 }
 
-/// A long move at a quarter of the limits: the simulated Panda records no limit violation and
-/// ends where the profile ends (checked on the true camera pose).
-#[test]
-fn a_quintic_move_stays_within_the_pandas_limits_and_arrives() {
-    let mut w = chessboard_world(1);
+/// A long move at a quarter of the limits (joints 1, 4 and 7 by 0.6, -0.3 and -1.2 rad) from
+/// the start of the chessboard world of seed 1.
+fn long_move() -> (sim_hal::SimWorld, JointMove) {
+    let w = chessboard_world(1);
     let q0 = w.arm_state().q_rad;
     let mut q1 = q0;
     q1[0] += 0.6;
     q1[3] -= 0.3;
     q1[6] -= 1.2;
-    let mv = JointMove::new(q0, q1, 0.25, 1.0);
+    (w, JointMove::new(q0, q1, 0.25, 1.0))
+}
+
+/// A long move at a quarter of the limits: the simulated Panda records no limit violation and
+/// ends where the profile ends (checked on the true camera pose).
+#[test]
+fn a_quintic_move_stays_within_the_pandas_limits_and_arrives() {
+    let (mut w, mv) = long_move();
+    let q1 = mv.q_goal;
     execute(&mut SimRig::new(&mut w).arm(), &mv, 0.1).unwrap();
     assert_eq!(
         w.stats().limit_violations,
@@ -217,13 +224,8 @@ impl<A: Arm> Arm for Sluggish<A> {
 /// periods, the late ones included), and ends at rest.
 #[test]
 fn a_move_on_an_arm_that_lags_its_commands_still_arrives_within_limits() {
-    let mut w = chessboard_world(1);
-    let q0 = w.arm_state().q_rad;
-    let mut q1 = q0;
-    q1[0] += 0.6;
-    q1[3] -= 0.3;
-    q1[6] -= 1.2;
-    let mv = JointMove::new(q0, q1, 0.25, 1.0);
+    let (mut w, mv) = long_move();
+    let q1 = mv.q_goal;
     let rig = SimRig::new(&mut w);
     let mut arm = Sluggish {
         inner: rig.arm(),
