@@ -78,7 +78,7 @@ const ARRIVED_RAD: f64 = 5e-4;
 /// ...or for at most this long (s); the pose a view is captured at is the measured one, so an
 /// arm that stops a little short costs nothing but the planned spread.
 const MAX_CONVERGE_S: f64 = 2.0;
-/// A faded correction below this (rad/s, and its acceleration below this per second) is
+/// A faded correction whose velocity (rad/s) and acceleration (rad/s²) are both below this is
 /// commanded as exact rest.
 const REST_RAD_S: f64 = 1e-6;
 
