@@ -186,7 +186,7 @@ pub fn write_report(out: &Path, report: &SweepReport) -> Result<String, String> 
         s.intervals.extend(bar);
     }
     // The controllers' points and error bars side by side at each speed, not on top of each
-    // other: each series is drawn shifted by up to ±0.3 cm/s.
+    // other: series i of n is drawn shifted by (i − (n − 1)/2) · DODGE_CM_S (±0.3 cm/s for 5).
     let n = series.len() as f64;
     for (i, s) in series.iter_mut().enumerate() {
         let dx = (i as f64 - (n - 1.0) / 2.0) * DODGE_CM_S;
