@@ -28,12 +28,23 @@ fn check(world: &SimWorld, grasp: &Grasp, surface_on_object: bool) -> (bool, f64
     let obj_p: Point3<f64> = obj_T_cam * grasp.cam_P_s;
     let obj_axis: Vector3<f64> = obj_T_cam * grasp.cam_jaw_axis();
     let horizontal = Vector3::new(obj_axis.x, obj_axis.y, 0.0).normalize();
-    let chord = world
-        .object()
-        .shape
-        .horizontal_chord(&obj_p, &horizontal)
-        .map_or(f64::INFINITY, |(lo, hi)| hi - lo);
-    (surface_on_object, chord)
+    (
+        surface_on_object,
+        horizontal_chord_m(world, &obj_p, &horizontal),
+    )
+}
+
+/// Length of the object's horizontal cross-section along the line through `obj_p` along `dir`
+/// (object frame, at `obj_p`'s height), by rays from 1 m out on either side; infinite when the
+/// line misses it.
+fn horizontal_chord_m(world: &SimWorld, obj_p: &Point3<f64>, dir: &Vector3<f64>) -> f64 {
+    use parry3d_f64::query::{Ray, RayCast};
+    let surface = &world.object().collider.surface;
+    let toi = |d: Vector3<f64>| surface.cast_local_ray(&Ray::new(obj_p - d, d), 2.0, false);
+    match (toi(*dir), toi(-dir)) {
+        (Some(a), Some(b)) => 2.0 - a - b,
+        _ => f64::INFINITY,
+    }
 }
 
 #[test]

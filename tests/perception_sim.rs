@@ -205,6 +205,9 @@ fn ray_cast_object(
                 return None;
             }
         }
+        sim_hal::objects::Shape::Mesh(_) => {
+            panic!("this analytic truth covers the catalogue's boxes and cylinders")
+        }
     };
     Some(w.object_pose() * Point3::from(o + d * t))
 }

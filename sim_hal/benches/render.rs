@@ -1,6 +1,8 @@
 //! One 640×480 RGB + depth render on one core (the renderer is single-threaded), and one full
 //! camera frame as the controller receives it (render + noise), from the start height and from
-//! the Handover distance.
+//! the Handover distance; and the same renders of two triangle-mesh objects (pybullet's
+//! `random:0` and mug, `scripts/meshes.sh setup`), also from 15 cm where the mesh fills most of
+//! the frame.
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use hal::RgbdCamera;
@@ -26,6 +28,23 @@ fn bench_render(c: &mut Criterion) {
         c.bench_function(&format!("render_640x480_rgbd_from_{height:.2}m"), |b| {
             b.iter(|| render(world.scene(), &cam, &intr, &opts, &mut out))
         });
+    }
+    for name in ["random:0", "mesh:mug"] {
+        let world = SimWorld::new(SimConfig {
+            object: name.into(),
+            ..SimConfig::default()
+        })
+        .unwrap();
+        for height in [0.40, 0.25, 0.15] {
+            let cam = world.camera_above_object(height);
+            let id = format!(
+                "render_640x480_rgbd_{}_from_{height:.2}m",
+                name.replace(':', "_")
+            );
+            c.bench_function(&id, |b| {
+                b.iter(|| render(world.scene(), &cam, &intr, &opts, &mut out))
+            });
+        }
     }
     let mut live = SimWorld::new(SimConfig::default()).unwrap();
     c.bench_function("camera_frame_640x480_with_noise", |b| {

@@ -17,6 +17,7 @@
 pub mod config;
 pub mod gripper;
 pub mod limits;
+pub mod mesh;
 pub mod motion;
 pub mod objects;
 pub mod occluder;
@@ -28,7 +29,7 @@ pub mod texture;
 pub mod world;
 
 pub use config::{default_ee_T_cam, FaultConfig, PoseConfig, SimConfig};
-pub use gripper::GraspVerdict;
+pub use gripper::{no_grasp_fits, GraspVerdict, NoGraspFits};
 pub use limits::LimitViolation;
 pub use motion::MotionConfig;
 pub use rig::{SimArm, SimCamera, SimHand, SimRig};

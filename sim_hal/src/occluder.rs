@@ -46,10 +46,8 @@ impl Occluder {
                 "occluder_height_m = {height_m} must be in (0, 0.2] m above the object"
             ));
         }
-        let half = match object.shape {
-            Shape::Box { size_m } => [size_m[0] * 0.5, size_m[1] * 0.5],
-            Shape::Cylinder { radius_m, .. } => [radius_m, radius_m],
-        };
+        let [lo, hi] = object.shape.local_aabb_m();
+        let half = [lo.x.abs().max(hi.x.abs()), lo.y.abs().max(hi.y.abs())];
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x0cc1_0de5);
         let axis = rng.gen_range(0..2usize);
         let sign = if rng.gen_bool(0.5) { 1.0 } else { -1.0 };
@@ -64,18 +62,18 @@ impl Occluder {
         let t = |k: u64, w: f64, h: f64| {
             texture::generate(TextureStyle::Plain, w, h, 2000.0, seed ^ (k << 40))
         };
-        let card = Object {
-            name: "occluder".into(),
-            shape: Shape::Box { size_m },
-            faces: vec![
+        let card = Object::new(
+            "occluder",
+            Shape::Box { size_m },
+            vec![
                 t(1, size_m[0], size_m[1]),
                 t(2, size_m[1], size_m[2]),
                 t(3, size_m[1], size_m[2]),
                 t(4, size_m[0], size_m[2]),
                 t(5, size_m[0], size_m[2]),
             ],
-            graspable: false,
-        };
+            false,
+        );
         Ok(Self {
             from_s,
             until_s: f64::INFINITY,

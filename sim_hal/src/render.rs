@@ -8,6 +8,7 @@ use crate::objects::{Placed, Shape};
 use crate::texture::{MipLevel, Texture};
 use hal::{DepthImage, Intrinsics, RgbImage};
 use nalgebra::{Isometry3, Matrix3, Point3, Vector3};
+use parry3d_f64::query::{Ray, RayCast};
 
 /// The table: a horizontal plane at `height_m`. Its texture covers a square of the texture's
 /// size with its top-left corner (−x, +y) at `texture_origin_m`; beyond it the edge texels
@@ -95,10 +96,7 @@ struct Prepared<'a> {
 /// Image-space bounds of a shape's bounding box, padded by a pixel; the whole plane when a
 /// corner is behind the camera.
 fn screen_bounds(shape: &Shape, cam_T_obj: &Isometry3<f64>, intr: &Intrinsics) -> [f64; 4] {
-    let (hx, hy, hz) = match *shape {
-        Shape::Box { size_m } => (size_m[0] * 0.5, size_m[1] * 0.5, size_m[2]),
-        Shape::Cylinder { radius_m, height_m } => (radius_m, radius_m, height_m),
-    };
+    let [lo, hi] = shape.local_aabb_m();
     let mut b = [
         f64::INFINITY,
         f64::INFINITY,
@@ -107,9 +105,9 @@ fn screen_bounds(shape: &Shape, cam_T_obj: &Isometry3<f64>, intr: &Intrinsics) -
     ];
     for k in 0..8 {
         let p = Point3::new(
-            if k & 1 == 0 { -hx } else { hx },
-            if k & 2 == 0 { -hy } else { hy },
-            if k & 4 == 0 { 0.0 } else { hz },
+            if k & 1 == 0 { lo.x } else { hi.x },
+            if k & 2 == 0 { lo.y } else { hi.y },
+            if k & 4 == 0 { lo.z } else { hi.z },
         );
         match intr.project(&(cam_T_obj * p)) {
             Some(uv) => {
@@ -144,11 +142,13 @@ struct Hit {
     texture: Option<(usize, usize)>,
 }
 
-/// Ray / solid intersection in the object frame; returns the nearest entry hit with `t > 0`.
+/// Ray / solid intersection in the object frame; returns the nearest entry hit with `t > 0` (a
+/// mesh is only searched up to `max_t`).
 fn intersect_shape(
     shape: &Shape,
     o: &Vector3<f64>,
     d: &Vector3<f64>,
+    max_t: f64,
 ) -> Option<(f64, usize, Vector3<f64>, f64, f64)> {
     match *shape {
         Shape::Box { size_m } => {
@@ -228,6 +228,25 @@ fn intersect_shape(
             }
             best
         }
+        Shape::Mesh(ref m) => {
+            let ray = Ray::new(Point3::from(*o), *d);
+            let hit = m.visual.cast_local_ray_and_get_normal(&ray, max_t, false)?;
+            // The face towards the camera (a back face's normal is flipped).
+            let mut n = hit.normal.normalize();
+            if n.dot(d) > 0.0 {
+                n = -n;
+            }
+            let p = o + d * hit.time_of_impact;
+            let [lo, hi] = m.aabb_m;
+            // Triplanar: the projection along the axis the normal is nearest.
+            let axis = n.iamax();
+            let (s_m, t_m) = match axis {
+                0 => (p.y - lo.y, hi.z - p.z),
+                1 => (p.x - lo.x, hi.z - p.z),
+                _ => (p.x - lo.x, hi.y - p.y),
+            };
+            Some((hit.time_of_impact, axis, n, s_m, t_m))
+        }
     }
 }
 
@@ -239,31 +258,11 @@ fn cast(
     wd: &Vector3<f64>,
     uv: (f64, f64),
 ) -> Option<Hit> {
+    // The table first: nothing behind it needs testing.
     let mut best: Option<Hit> = None;
-    for (i, pr) in prepared.iter().enumerate() {
-        let b = &pr.screen_bounds;
-        if uv.0 < b[0] || uv.0 > b[2] || uv.1 < b[1] || uv.1 > b[3] {
-            continue;
-        }
-        let d = pr.obj_R_cam * cam_dir;
-        if let Some((t, face, n, s_m, t_m)) =
-            intersect_shape(&pr.placed.object.shape, &pr.obj_origin, &d)
-        {
-            if best.as_ref().is_none_or(|b| t < b.t) {
-                best = Some(Hit {
-                    t,
-                    surface: object_surface_id(i, face),
-                    s_m,
-                    t_m,
-                    world_normal: pr.world_R_obj * n,
-                    texture: Some((i, face)),
-                });
-            }
-        }
-    }
     if wd.z.abs() > 1e-12 {
         let t = (scene.table.height_m - world_origin.z) / wd.z;
-        if t > 0.0 && best.as_ref().is_none_or(|b| t < b.t) {
+        if t > 0.0 {
             let p = world_origin + wd * t;
             let e = scene.table.half_extent_m;
             if p.x.abs() <= e && p.y.abs() <= e {
@@ -274,6 +273,41 @@ fn cast(
                     t_m: scene.table.texture_origin_m[1] - p.y,
                     world_normal: Vector3::z(),
                     texture: None,
+                });
+            }
+        }
+    }
+    for (i, pr) in prepared.iter().enumerate() {
+        let b = &pr.screen_bounds;
+        if uv.0 < b[0] || uv.0 > b[2] || uv.1 < b[1] || uv.1 > b[3] {
+            continue;
+        }
+        let d = pr.obj_R_cam * cam_dir;
+        let max_t = best.as_ref().map_or(f64::MAX, |b| b.t);
+        if let Some((t, face, n, s_m, t_m)) =
+            intersect_shape(&pr.placed.object.shape, &pr.obj_origin, &d, max_t)
+        {
+            // An object wins a tie with the table, the first object one with a later one.
+            let wins = best
+                .as_ref()
+                .is_none_or(|b| t < b.t || (b.texture.is_none() && t == b.t));
+            if wins {
+                best = Some(Hit {
+                    t,
+                    // A mesh is one surface: its facets' projections are not silhouettes to
+                    // supersample.
+                    surface: object_surface_id(
+                        i,
+                        if matches!(pr.placed.object.shape, Shape::Mesh(_)) {
+                            0
+                        } else {
+                            face
+                        },
+                    ),
+                    s_m,
+                    t_m,
+                    world_normal: pr.world_R_obj * n,
+                    texture: Some((i, face)),
                 });
             }
         }

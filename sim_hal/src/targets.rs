@@ -92,20 +92,20 @@ fn sheet(name: &str, size_m: [f64; 2], canvas: Canvas) -> Object {
         .into_texture(TEXELS_PER_M)
     };
     let t = SHEET_THICKNESS_M;
-    Object {
-        name: name.to_string(),
-        shape: Shape::Box {
+    Object::new(
+        name,
+        Shape::Box {
             size_m: [size_m[0], size_m[1], t],
         },
-        faces: vec![
+        vec![
             canvas.into_texture(TEXELS_PER_M),
             white(size_m[1], t),
             white(size_m[1], t),
             white(size_m[0], t),
             white(size_m[0], t),
         ],
-        graspable: false,
-    }
+        false,
+    )
 }
 
 /// The blob sheet (white A4 with black blobs). `seed` is unused by the print itself (it is the

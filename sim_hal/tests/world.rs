@@ -110,12 +110,20 @@ fn grasp_outcome_rule_rejects_bad_grasps() {
     assert_eq!(grasp_at(0.0, 0.0, 0.04), (GraspVerdict::Held, true));
     // 4.5 cm along the 14 cm box: both pads still on the long faces, it holds.
     assert_eq!(grasp_at(0.045, 0.0, 0.04), (GraspVerdict::Held, true));
-    // 6.5 cm: a pad hangs over the end.
-    assert_eq!(grasp_at(0.065, 0.0, 0.04).0, GraspVerdict::OffCentre);
-    // Closing 30° off the face normal: outside the friction cone.
+    // 6.5 cm: the pads hang 4 mm over the end; 14 mm of each is still on the face, it holds.
+    assert_eq!(grasp_at(0.065, 0.0, 0.04), (GraspVerdict::Held, true));
+    // 7.5 cm: only 4 mm of each pad is on the face.
+    assert_eq!(grasp_at(0.075, 0.0, 0.04).0, GraspVerdict::OffCentre);
+    // Closing 24° off the face normal: outside the friction cone (21.8°).
+    assert_eq!(
+        grasp_at(0.0, 24f64.to_radians(), 0.04).0,
+        GraspVerdict::OffCentre
+    );
+    // 30° off: the pads' far corners are already in the 6.5 cm box (4 cos 30° − 0.9 sin 30°
+    // < 3.25 cm), a finger came down on it.
     assert_eq!(
         grasp_at(0.0, 30f64.to_radians(), 0.04).0,
-        GraspVerdict::OffCentre
+        GraspVerdict::WiderThanOpening
     );
     // Long side (14 cm) across the fingers.
     assert_eq!(

@@ -6,7 +6,7 @@
 use crate::config::SimConfig;
 use crate::gripper::{self, GraspVerdict, GripperSim, Mode};
 use crate::motion::PlanarMotion;
-use crate::objects::{make_object, Placed, Shape};
+use crate::objects::{named_object, Placed};
 use crate::occluder::Occluder;
 use crate::render::{self, RenderBuffers, Scene, Table};
 use crate::targets;
@@ -122,17 +122,11 @@ impl SimWorld {
         let object = match cfg.object.as_str() {
             "blob_target" => targets::blob_target(cfg.seed),
             "chessboard" => targets::chessboard(&cfg.chessboard),
-            name => make_object(name, cfg.seed).ok_or_else(|| {
-                format!(
-                    "unknown object '{name}'; choose one of {:?}, blob_target, chessboard",
-                    crate::objects::OBJECT_NAMES
-                )
-            })?,
+            name => {
+                named_object(name, cfg.seed).map_err(|e| format!("{e}, blob_target, chessboard"))?
+            }
         };
-        let radius = match object.shape {
-            Shape::Box { size_m } => 0.5 * size_m[0].hypot(size_m[1]),
-            Shape::Cylinder { radius_m, .. } => radius_m,
-        };
+        let radius = object.shape.footprint_radius_m();
         let motion = PlanarMotion::new(&cfg.motion, radius, cfg.seed);
         // One metre of wood grain around the object zone, at 1 mm per texel.
         let zc = cfg.motion.zone_centre_m;
