@@ -16,7 +16,8 @@ use std::path::PathBuf;
 #[derive(Debug, Clone, clap::Args)]
 pub struct SimArgs {
     /// Object to grasp (tea_box, soup_can, cube, wallet, mug, soap_box, pill_bottle, sponge,
-    /// white_block).
+    /// white_block), or one of pybullet's meshes: random:0 … random:999, mesh:mug, toys:cube,
+    /// toys:cylinder, toys:prism (`scripts/meshes.sh setup` fetches them).
     #[arg(long, default_value = "tea_box")]
     pub object: String,
     /// Peak planar speed of the object (m/s); 0 = static.

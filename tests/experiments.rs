@@ -106,6 +106,48 @@ fn experiment2_reduced_has_table1_schema_and_is_independent_of_jobs() {
     assert!(timing["mean_trial"]["render_s"].as_f64().expect("render_s") > 0.0);
 }
 
+/// A mesh object through the whole experiment (`scripts/meshes.sh setup` provides it), and the
+/// report's account of an object no grasp fits: pybullet's random:295 is 0.4 mm tall.
+#[test]
+fn experiment2_runs_on_meshes_and_names_the_objects_no_grasp_fits() {
+    let dir = scratch("experiment2_meshes");
+    vsgrasp(&[
+        "experiment2",
+        "--trials-per-object",
+        "1",
+        "--objects",
+        "random:42,random:295",
+        "--controllers",
+        "switching",
+        "--static-controllers",
+        "--seed",
+        "3",
+        "--out",
+        dir.to_str().expect("utf-8 path"),
+    ]);
+    let md = std::fs::read_to_string(dir.join("table1.md")).expect("table1.md");
+    assert!(
+        md.contains("1 of 2 objects fit no grasp of the hand"),
+        "{md}"
+    );
+    assert!(
+        md.contains("- random:295: 0.4 mm tall, too flat for the pads"),
+        "{md}"
+    );
+    assert!(md.contains("| switching | moving | "), "{md}");
+    let t: Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("table1.json")).expect("table1.json"),
+    )
+    .expect("valid JSON");
+    let trials = t["trials"].as_array().expect("trials");
+    assert_eq!(trials.len(), 2);
+    assert_eq!(trials[1]["object"], "random:295");
+    assert_eq!(
+        trials[1]["truth_held"], false,
+        "a 0.4 mm sliver cannot be held"
+    );
+}
+
 #[test]
 fn experiment1_static_converges_to_the_predicted_goal() {
     let dir = scratch("experiment1");

@@ -4,8 +4,8 @@
 
 use super::shard::{absorb_row, empty_like, in_part_order, read_part, Shard};
 use super::{
-    error_series, failure_table_md, objects, out_dir, rate_table_md, records, state_changes, write,
-    CommonArgs, RateRow,
+    error_series, failure_table_md, no_fit_md, objects, out_dir, rate_table_md, records,
+    state_changes, write, CommonArgs, RateRow,
 };
 use crate::batch::{run_batch, TrialRecord, TrialSpec};
 use crate::plot::{line_chart, LineChart};
@@ -41,7 +41,8 @@ pub struct Experiment2Args {
         default_value = "pbvs-open-loop"
     )]
     pub static_controllers: Vec<ControllerKind>,
-    /// Objects (default: the eight textured household objects).
+    /// Objects (default: the eight textured household objects); also pybullet's meshes:
+    /// `random:A-B` (0–999), `mesh:mug`, `toys` (`scripts/meshes.sh setup` fetches them).
     #[arg(long, value_delimiter = ',')]
     pub objects: Option<Vec<String>>,
     #[command(flatten)]
@@ -213,7 +214,7 @@ pub fn run(args: &Experiment2Args) -> Result<(), String> {
             markers: &markers,
         },
     )?;
-    let md = report_md(&table, &timing, true);
+    let md = report_md(&table, &timing, true)?;
     write(&args.out, "table1.md", &md)?;
     println!("{md}");
     Ok(())
@@ -330,12 +331,12 @@ pub fn merge(parts: &[PathBuf], out: &Path) -> Result<String, String> {
     };
     out_dir(out)?;
     write_tables(out, &whole, &timing)?;
-    let md = report_md(&whole, &timing, false);
+    let md = report_md(&whole, &timing, false)?;
     write(out, "table1.md", &md)?;
     Ok(md)
 }
 
-fn report_md<T>(t: &Table1<T>, timing: &Timing, figures: bool) -> String {
+fn report_md<T>(t: &Table1<T>, timing: &Timing, figures: bool) -> Result<String, String> {
     let m = &timing.mean_trial;
     let figures = if figures {
         "## Figures\n\n- [fig6_feature_error.png](fig6_feature_error.png) \
@@ -344,11 +345,12 @@ fn report_md<T>(t: &Table1<T>, timing: &Timing, figures: bool) -> String {
     } else {
         "Merged from parts (`vsgrasp merge`): Fig. 6 is drawn by a whole run only.\n\n"
     };
-    format!(
+    Ok(format!(
         "# Experiment 2: grasping trials (simulated Panda + D415)\n\n\
          {}\n\n{} objects × {} trials each (seeds {}–{}), moving objects at up to {} m/s, grasp \
          synthesiser: {}. Success = the object is in the hand after the lift (simulator \
-         truth).\n\n## Table 1\n\n{}\n## Failure modes\n\n{}\n{figures}\
+         truth).\n\n## Table 1\n\n{}\n## Failure modes\n\n{}\n## Objects no grasp fits\n\n{}\n\
+         {figures}\
          ## Benchmark\n\n{} trials in {:.1} s wall with `--jobs {}` on this machine; per trial \
          (mean) {:.2} s: render {:.2} s, grasp synthesis {:.2} s, perception {:.2} s, control \
          and simulation {:.2} s.\n\nEvery trial is in `table1.json`; rerun one with `vsgrasp \
@@ -362,6 +364,7 @@ fn report_md<T>(t: &Table1<T>, timing: &Timing, figures: bool) -> String {
         t.synthesizer,
         rate_table_md(&t.rows, &t.objects),
         failure_table_md(&t.rows),
+        no_fit_md(&t.rows, &t.objects)?,
         timing.trials,
         timing.wall_s,
         timing.jobs,
@@ -370,5 +373,5 @@ fn report_md<T>(t: &Table1<T>, timing: &Timing, figures: bool) -> String {
         m.grasp_s,
         m.perception_s,
         m.control_s,
-    )
+    ))
 }

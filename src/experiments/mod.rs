@@ -125,25 +125,52 @@ impl CommonArgs {
     }
 }
 
-/// The objects to use: the given list, checked, or the textured household set.
+/// The objects to use: the given list, expanded and checked, or the textured household set.
+/// Besides the catalogue's names a list takes the pybullet meshes (`scripts/meshes.sh setup`):
+/// `random:K` or a range `random:A-B` (0–999), `mesh:mug`, `toys:cube|cylinder|prism`, and
+/// `toys` for all three.
 pub fn objects(list: &Option<Vec<String>>) -> Result<Vec<String>, String> {
-    let textured: Vec<String> = sim_hal::objects::textured_objects()
-        .map(String::from)
-        .collect();
-    match list {
-        None => Ok(textured),
-        Some(l) => {
-            for o in l {
-                if !sim_hal::objects::OBJECT_NAMES.contains(&o.as_str()) {
-                    return Err(format!(
-                        "unknown object '{o}'; choose from {:?}",
-                        sim_hal::objects::OBJECT_NAMES
-                    ));
-                }
-            }
-            Ok(l.clone())
-        }
+    let Some(list) = list else {
+        return Ok(sim_hal::objects::textured_objects()
+            .map(String::from)
+            .collect());
+    };
+    let mut out = Vec::new();
+    for item in list {
+        out.extend(expand_object(item)?);
     }
+    if out.is_empty() {
+        return Err("--objects names no object".into());
+    }
+    Ok(out)
+}
+
+/// One `--objects` item as object names.
+fn expand_object(item: &str) -> Result<Vec<String>, String> {
+    if item == "toys" {
+        return Ok(["toys:cube", "toys:cylinder", "toys:prism"]
+            .map(String::from)
+            .to_vec());
+    }
+    if let Some((a, b)) = item.strip_prefix("random:").and_then(|r| r.split_once('-')) {
+        let range = a.parse::<u16>().ok().zip(b.parse::<u16>().ok());
+        return match range {
+            Some((a, b)) if a <= b && b < 1000 => {
+                Ok((a..=b).map(|k| format!("random:{k}")).collect())
+            }
+            _ => Err(format!(
+                "'{item}': a range is random:A-B with 0 ≤ A ≤ B ≤ 999"
+            )),
+        };
+    }
+    if sim_hal::objects::OBJECT_NAMES.contains(&item) || sim_hal::mesh::is_mesh_name(item) {
+        return Ok(vec![item.to_string()]);
+    }
+    Err(format!(
+        "unknown object '{item}'; choose from {:?}, or a mesh: random:0 … random:999, a range \
+         random:A-B, mesh:mug, toys (toys:cube, toys:cylinder, toys:prism)",
+        sim_hal::objects::OBJECT_NAMES
+    ))
 }
 
 /// Check a speed given on the command line.
@@ -318,8 +345,17 @@ pub fn write(dir: &Path, name: &str, text: &str) -> Result<PathBuf, String> {
     Ok(p)
 }
 
-/// A Markdown table of grasp rates with one column per object.
+/// More objects than this and the rate table leaves out the per-object columns (the JSON
+/// beside it keeps them).
+const MAX_OBJECT_COLUMNS: usize = 12;
+
+/// A Markdown table of grasp rates with one column per object (up to [`MAX_OBJECT_COLUMNS`]).
 pub fn rate_table_md(rows: &[RateRow], objects: &[String]) -> String {
+    let objects = if objects.len() > MAX_OBJECT_COLUMNS {
+        &[]
+    } else {
+        objects
+    };
     let mut s = String::from(
         "| controller | objects | speed (m/s) | latency (ms) | grasp rate | 95 % CI (Wilson) |",
     );
@@ -354,6 +390,62 @@ pub fn rate_table_md(rows: &[RateRow], objects: &[String]) -> String {
     s
 }
 
+/// The objects no grasp of the hand fits (from the simulator's geometry, which the controller
+/// never sees: too flat for the pads, or no vertical grasp of the open hand holds them by the
+/// simulator's rule, see `sim_hal::no_grasp_fits`), and each row's grasp rate on the other
+/// objects. Their trials stay in the rates above.
+pub fn no_fit_md(rows: &[RateRow], objects: &[String]) -> Result<String, String> {
+    let mut unfit = Vec::new();
+    for o in objects {
+        if let Some(why) = sim_hal::no_grasp_fits(&sim_hal::objects::named_object(o, 0)?) {
+            unfit.push((o, why));
+        }
+    }
+    if unfit.is_empty() {
+        return Ok(
+            "Every object fits the 80 mm hand at some jaw yaw and is tall enough for the pads.\n"
+                .into(),
+        );
+    }
+    let mut s = format!(
+        "{} of {} objects fit no grasp of the hand; their trials count as failures above:\n\n",
+        unfit.len(),
+        objects.len()
+    );
+    for (o, why) in &unfit {
+        s += &match why {
+            sim_hal::NoGraspFits::NoVerticalGraspHolds { min_width_m } => format!(
+                "- {o}: no vertical grasp of the open 80 mm hand holds it ({:.1} mm across at \
+                 its narrowest)\n",
+                min_width_m * 1e3
+            ),
+            sim_hal::NoGraspFits::TooFlat { height_m } => format!(
+                "- {o}: {:.1} mm tall, too flat for the pads (8 mm of overlap 3 mm above the \
+                 table)\n",
+                height_m * 1e3
+            ),
+        };
+    }
+    s += "\n| controller | objects | grasp rate on the objects a grasp fits |\n|---|---|---|\n";
+    for r in rows {
+        let [g, n] = r
+            .per_object
+            .iter()
+            .filter(|(o, _)| !unfit.iter().any(|(u, _)| u == o))
+            .fold([0, 0], |[g, n], (_, [gi, ni])| [g + gi, n + ni]);
+        let rate = if n == 0 {
+            0.0
+        } else {
+            100.0 * g as f64 / n as f64
+        };
+        s += &format!(
+            "| {} | {} | {rate:.2}% ({g}/{n}) |\n",
+            r.controller, r.condition
+        );
+    }
+    Ok(s)
+}
+
 /// A Markdown table of failures by cause.
 pub fn failure_table_md(rows: &[RateRow]) -> String {
     let mut causes: Vec<&String> = rows.iter().flat_map(|r| r.failures.keys()).collect();
@@ -378,7 +470,35 @@ pub fn failure_table_md(rows: &[RateRow]) -> String {
 
 #[cfg(test)]
 mod tests {
-    use super::wilson_interval_95;
+    use super::{objects, wilson_interval_95};
+
+    #[test]
+    fn object_lists_expand_ranges_and_sets_and_refuse_bad_names() {
+        let l = |v: &[&str]| objects(&Some(v.iter().map(|s| s.to_string()).collect()));
+        assert_eq!(
+            l(&["random:98-100", "mesh:mug", "toys", "cube"]).unwrap(),
+            [
+                "random:98",
+                "random:99",
+                "random:100",
+                "mesh:mug",
+                "toys:cube",
+                "toys:cylinder",
+                "toys:prism",
+                "cube"
+            ]
+        );
+        for bad in [
+            "random:5-3",
+            "random:0-1000",
+            "random:x",
+            "toys:ball",
+            "teapot",
+        ] {
+            let e = l(&[bad]).unwrap_err();
+            assert!(e.contains(bad), "{e}");
+        }
+    }
 
     #[test]
     fn wilson_interval_matches_closed_forms_and_a_textbook_value() {

@@ -29,7 +29,8 @@ pub struct SweepArgs {
     pub latencies_ms: Option<Vec<f64>>,
     #[arg(long, default_value_t = 2)]
     pub trials_per_object: u64,
-    /// Objects (default: the eight textured household objects).
+    /// Objects (default: the eight textured household objects); also pybullet's meshes:
+    /// `random:A-B` (0–999), `mesh:mug`, `toys` (`scripts/meshes.sh setup` fetches them).
     #[arg(long, value_delimiter = ',')]
     pub objects: Option<Vec<String>>,
     #[command(flatten)]
