@@ -6,8 +6,9 @@
 //! across, its first 20 mm above the fingertip) casts a 19 × 21 grid of rays (1 mm apart) along
 //! the jaw axis towards the other finger; the first hit on each pad is its contact.
 //! 1. the hand points down (approach within 20° of vertical);
-//! 2. the pads overlap the object: on both pads the rays that hit it reach at least 8 mm above
-//!    the fingertip (else too high), and the fingertip is at least 3 mm above the table;
+//! 2. the pads overlap the object: on both pads the rays that hit it (or start in it) reach at
+//!    least 8 mm above the fingertip (else too high), and the fingertip is at least 3 mm above
+//!    the table;
 //! 3. no pad ray starts inside the object: the object is no wider than the opening there (else
 //!    a finger came down on top of it);
 //! 4. the contacts are stable: the surface normal at each pad's first contact is within the
@@ -209,6 +210,8 @@ fn cast_pad(
     let dir = -jaw * side;
     let mut hits = [[None; PAD_COLUMNS]; PAD_ROWS];
     let mut inside = false;
+    // Rows where a ray hits the object or starts in it: the pad overlaps the object there.
+    let mut row_on_object = [false; PAD_ROWS];
     for (i, row) in hits.iter_mut().enumerate() {
         for (j, hit) in row.iter_mut().enumerate() {
             let c = (j as f64 / (PAD_COLUMNS - 1) as f64 * 2.0 - 1.0) * PAD_HALF_WIDTH_M;
@@ -221,24 +224,34 @@ fn cast_pad(
                     let n = h.normal.normalize();
                     (h.time_of_impact, if n.dot(&dir) > 0.0 { -n } else { n })
                 });
-            inside |= collider.solid.contains_point(&collider.obj_T_solid, &o);
+            let starts_in = collider.solid.contains_point(&collider.obj_T_solid, &o);
+            inside |= starts_in;
+            row_on_object[i] |= starts_in || hit.is_some();
         }
     }
-    let (travel_m, normal) = hits.iter().flatten().flatten().fold(
-        None,
-        |best: Option<(f64, Vector3<f64>)>, &(t, n)| match best {
-            Some((bt, _)) if bt <= t => best,
-            _ => Some((t, n)),
-        },
-    )?;
+    let first =
+        hits.iter()
+            .flatten()
+            .flatten()
+            .fold(
+                None,
+                |best: Option<(f64, Vector3<f64>)>, &(t, n)| match best {
+                    Some((bt, _)) if bt <= t => best,
+                    _ => Some((t, n)),
+                },
+            );
+    // A pad that starts in the object touches it at once (rays from inside may see no face).
+    let (travel_m, normal) = match first {
+        _ if inside => (0.0, Vector3::zeros()),
+        Some(hit) => hit,
+        None => return None,
+    };
     let cone_cos = FRICTION_COEFFICIENT.atan().cos();
     let in_patch =
         |h: &Option<(f64, Vector3<f64>)>| h.is_some_and(|(_, n)| -n.dot(&dir) >= cone_cos);
-    let patch_top_m = hits
-        .iter()
-        .enumerate()
-        .filter(|(_, row)| row.iter().any(Option::is_some))
-        .map(|(i, _)| (i as f64 + 0.5) * PAD_ROW_SPACING_M)
+    let patch_top_m = (0..PAD_ROWS)
+        .filter(|&i| row_on_object[i])
+        .map(|i| (i as f64 + 0.5) * PAD_ROW_SPACING_M)
         .fold(0.0, f64::max);
     let columns: Vec<usize> = (0..PAD_COLUMNS)
         .filter(|&j| hits.iter().any(|row| in_patch(&row[j])))
