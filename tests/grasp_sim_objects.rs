@@ -34,12 +34,14 @@ fn check(world: &SimWorld, grasp: &Grasp, surface_on_object: bool) -> (bool, f64
     )
 }
 
-/// Length of the object's horizontal cross-section along the line through `obj_p` along `dir`
-/// (object frame, at `obj_p`'s height), by rays from 1 m out on either side; infinite when the
-/// line misses it.
+/// Length of the object's horizontal cross-section at half its height along the line through
+/// `obj_p` along `dir` (object frame; the catalogue's solids have one cross-section), by rays
+/// from 1 m out on either side; infinite when the line misses it.
 fn horizontal_chord_m(world: &SimWorld, obj_p: &Point3<f64>, dir: &Vector3<f64>) -> f64 {
     use parry3d_f64::query::{Ray, RayCast};
-    let surface = &world.object().collider.surface;
+    let object = world.object();
+    let obj_p = Point3::new(obj_p.x, obj_p.y, object.shape.height_m() * 0.5);
+    let surface = &object.collider.surface;
     let toi = |d: Vector3<f64>| surface.cast_local_ray(&Ray::new(obj_p - d, d), 2.0, false);
     match (toi(*dir), toi(-dir)) {
         (Some(a), Some(b)) => 2.0 - a - b,

@@ -9,15 +9,15 @@
 //! 2. the pads overlap the object: on both pads the rays that hit it (or start in it) reach at
 //!    least 8 mm above the fingertip (else too high), and the fingertip is at least 3 mm above
 //!    the table;
-//! 3. no pad ray starts inside the object: the object is no wider than the opening there (else
-//!    a finger came down on top of it);
+//! 3. no pad ray starts inside the object (by more than a 1 mm graze): the object is no wider
+//!    than the opening there (else a finger came down on top of it);
 //! 4. the contacts are stable: the surface normal at each pad's first contact is within the
 //!    friction cone (μ = 0.4, 21.8°) of the closing direction (otherwise the object twists
 //!    out), and on both pads the rays that hit a surface facing it so (normal within that cone)
 //!    span at least 8 mm across the pad (otherwise the pad hangs over an end or a corner);
 //! 5. no finger or the palm touched the object before the grasp (it would have been knocked
 //!    away): the knock rule intersects the whole finger and palm volumes with the collider
-//!    every tick the open hand moves, a sweep at 1 kHz.
+//!    every tick the open hand moves, a sweep at 1 kHz (a sideways graze under 1 mm is allowed).
 //!
 //! When all hold, the fingers stop at the distance between the contacts and the object is
 //! rigidly attached to the hand (re-centred between the fingers); otherwise the fingers close on
@@ -182,6 +182,10 @@ const FINGER_HALF_M: [f64; 3] = [0.010, 0.004, 0.0225];
 /// The hand body above the fingers: 63 × 204 × 58.4 mm.
 const PALM_HALF_M: [f64; 3] = [0.0315, 0.102, 0.0292];
 const FINGER_LENGTH_M: f64 = 0.045;
+/// How far the hand may overlap the object sideways before it counts as a knock: a graze under
+/// a millimetre slides off or nudges the object, it does not knock it away. The fingertips'
+/// and the hand body's undersides count in full (coming down on the object's top).
+const KNOCK_GRAZE_M: f64 = 0.001;
 
 /// One pad's rays: how far the finger travels to its first contact, the surface normal there,
 /// how high above the fingertip the rays hit, how wide the part of the pad over a surface facing
@@ -215,14 +219,17 @@ fn cast_pad(
     for (i, row) in hits.iter_mut().enumerate() {
         for (j, hit) in row.iter_mut().enumerate() {
             let c = (j as f64 / (PAD_COLUMNS - 1) as f64 * 2.0 - 1.0) * PAD_HALF_WIDTH_M;
-            let o = tip + across * c + up * (i as f64 * PAD_ROW_SPACING_M);
+            // From a graze behind the pad: a pad less than that into the object touches it at
+            // once (travel 0) on the face it grazes, as the knock rule lets it.
+            let o = tip + across * c + up * (i as f64 * PAD_ROW_SPACING_M) - dir * KNOCK_GRAZE_M;
             *hit = collider
                 .surface
-                .cast_local_ray_and_get_normal(&Ray::new(o, dir), opening_m, false)
+                .cast_local_ray_and_get_normal(&Ray::new(o, dir), opening_m + KNOCK_GRAZE_M, false)
                 .map(|h| {
                     // The outward normal, whichever side of the triangle was hit.
                     let n = h.normal.normalize();
-                    (h.time_of_impact, if n.dot(&dir) > 0.0 { -n } else { n })
+                    let travel_m = (h.time_of_impact - KNOCK_GRAZE_M).max(0.0);
+                    (travel_m, if n.dot(&dir) > 0.0 { -n } else { n })
                 });
             let starts_in = collider.solid.contains_point(&collider.obj_T_solid, &o);
             inside |= starts_in;
@@ -360,8 +367,9 @@ pub(crate) fn finger_inside(world_T_ee: &Isometry3<f64>, width_m: f64, placed: &
 
 /// [`finger_inside`] in the object frame.
 fn hand_in_object(collider: &Collider, obj_T_ee: &Isometry3<f64>, width_m: f64) -> bool {
-    let finger = Cuboid::new(Vector3::from(FINGER_HALF_M));
-    let palm = Cuboid::new(Vector3::from(PALM_HALF_M));
+    let graze = Vector3::new(KNOCK_GRAZE_M, KNOCK_GRAZE_M, 0.0);
+    let finger = Cuboid::new(Vector3::from(FINGER_HALF_M) - graze);
+    let palm = Cuboid::new(Vector3::from(PALM_HALF_M) - graze);
     let y = width_m * 0.5 + FINGER_HALF_M[1];
     let parts: [(&Cuboid, Vector3<f64>); 3] = [
         (&finger, Vector3::new(0.0, y, -FINGER_HALF_M[2])),
@@ -662,7 +670,7 @@ mod tests {
             assert!(finger_inside(&low, HAND_OPENING_M, &placed), "{name}: palm");
             // An opening narrower than the object puts the fingers in it.
             assert!(
-                finger_inside(&ee, narrow_m - 0.002, &placed),
+                finger_inside(&ee, narrow_m - 0.004, &placed),
                 "{name}: fingers"
             );
         }
