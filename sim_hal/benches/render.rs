@@ -1,8 +1,8 @@
 //! One 640×480 RGB + depth render on one core (the renderer is single-threaded), and one full
-//! camera frame as the controller receives it (render + noise), from the start height and from
-//! the Handover distance; and the same renders of two triangle-mesh objects (pybullet's
-//! `random:0` and mug, `scripts/meshes.sh setup`), also from 15 cm where the mesh fills most of
-//! the frame.
+//! camera frame as the controller receives it (render + noise), from the start height, from
+//! the Handover distance and from 15 cm (where the object fills most of the frame); and the same
+//! renders of two triangle-mesh objects (pybullet's `random:0` and mug, `scripts/meshes.sh
+//! setup`).
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use hal::RgbdCamera;
@@ -23,7 +23,7 @@ fn bench_render(c: &mut Criterion) {
         antialias: true,
     };
     let mut out = RenderBuffers::new(&intr);
-    for height in [0.40, 0.25] {
+    for height in [0.40, 0.25, 0.15] {
         let cam = world.camera_above_object(height);
         c.bench_function(&format!("render_640x480_rgbd_from_{height:.2}m"), |b| {
             b.iter(|| render(world.scene(), &cam, &intr, &opts, &mut out))

@@ -15,6 +15,7 @@
 #![allow(non_snake_case)]
 
 pub mod config;
+pub mod coverage;
 pub mod gripper;
 pub mod limits;
 pub mod mesh;

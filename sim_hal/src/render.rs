@@ -4,6 +4,7 @@
 //! Rays are cast as `origin + t · d` with `d` the pixel ray scaled to unit z in the camera frame,
 //! so the hit parameter `t` *is* the depth Z that an RGB-D camera reports.
 
+use crate::coverage::{Coverage, Guess};
 use crate::objects::{Placed, Shape};
 use crate::texture::{MipLevel, Texture};
 use hal::{DepthImage, Intrinsics, RgbImage};
@@ -91,6 +92,8 @@ struct Prepared<'a> {
     world_R_obj: Matrix3<f64>,
     /// Image rectangle (u0, v0, u1, v1) outside which no ray can hit the object.
     screen_bounds: [f64; 4],
+    /// For a mesh, the frame's guess of the triangle each pixel centre sees.
+    coverage: Option<Coverage>,
 }
 
 /// Image-space bounds of a shape's bounding box, padded by a pixel; the whole plane when a
@@ -143,12 +146,13 @@ struct Hit {
 }
 
 /// Ray / solid intersection in the object frame; returns the nearest entry hit with `t > 0` (a
-/// mesh is only searched up to `max_t`).
+/// mesh is only searched up to `max_t`, with parry's BVH where `guess` does not settle it).
 fn intersect_shape(
     shape: &Shape,
     o: &Vector3<f64>,
     d: &Vector3<f64>,
     max_t: f64,
+    guess: Guess,
 ) -> Option<(f64, usize, Vector3<f64>, f64, f64)> {
     match *shape {
         Shape::Box { size_m } => {
@@ -230,7 +234,16 @@ fn intersect_shape(
         }
         Shape::Mesh(ref m) => {
             let ray = Ray::new(Point3::from(*o), *d);
-            let hit = m.visual.cast_local_ray_and_get_normal(&ray, max_t, false)?;
+            let search = || m.visual.cast_local_ray_and_get_normal(&ray, max_t, false);
+            let hit = match guess {
+                Guess::Miss => return None,
+                Guess::Triangle(k) => m
+                    .visual
+                    .triangle(k)
+                    .cast_local_ray_and_get_normal(&ray, max_t, false)
+                    .or_else(search),
+                Guess::Unknown => search(),
+            }?;
             // The face towards the camera (a back face's normal is flipped).
             let mut n = hit.normal.normalize();
             if n.dot(d) > 0.0 {
@@ -284,8 +297,13 @@ fn cast(
         }
         let d = pr.obj_R_cam * cam_dir;
         let max_t = best.as_ref().map_or(f64::MAX, |b| b.t);
+        // Pixel centres have a guess; anti-aliasing's sub-samples do not.
+        let guess = match (&pr.coverage, uv.0.fract() == 0.0 && uv.1.fract() == 0.0) {
+            (Some(c), true) => c.at(uv.0 as i64, uv.1 as i64),
+            _ => Guess::Unknown,
+        };
         if let Some((t, face, n, s_m, t_m)) =
-            intersect_shape(&pr.placed.object.shape, &pr.obj_origin, &d, max_t)
+            intersect_shape(&pr.placed.object.shape, &pr.obj_origin, &d, max_t, guess)
         {
             // An object wins a tie with the table, the first object one with a later one.
             let wins = best
@@ -373,12 +391,18 @@ impl<'a> Tracer<'a> {
             .iter()
             .map(|p| {
                 let obj_T_cam = p.world_T_obj.inverse() * world_T_cam;
+                let bounds = screen_bounds(&p.object.shape, &obj_T_cam.inverse(), intr);
+                let coverage = match &p.object.shape {
+                    Shape::Mesh(m) => Coverage::new(&m.visual, &obj_T_cam.inverse(), intr, bounds),
+                    _ => None,
+                };
                 Prepared {
                     placed: p,
                     obj_R_cam: obj_T_cam.rotation.to_rotation_matrix().into_inner(),
                     obj_origin: obj_T_cam.translation.vector,
                     world_R_obj: p.world_T_obj.rotation.to_rotation_matrix().into_inner(),
-                    screen_bounds: screen_bounds(&p.object.shape, &obj_T_cam.inverse(), intr),
+                    screen_bounds: bounds,
+                    coverage,
                 }
             })
             .collect();

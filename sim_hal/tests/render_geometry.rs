@@ -126,3 +126,56 @@ fn pixels_nearer_than_the_minimum_range_are_nan() {
     }
     assert!(near > 1000 && far > 1000, "{near} near, {far} far");
 }
+
+/// A mesh's depth is parry's: at every pixel centre where parry's BVH ray cast meets the mesh
+/// nearer than the table, the render shows the object at exactly that depth, and nowhere else
+/// (the per-frame triangle guess only chooses which triangle parry tests). Four pybullet meshes
+/// (`scripts/meshes.sh setup`), from above at three heights and from an oblique pose.
+#[test]
+fn mesh_depth_is_parrys_ray_cast_at_every_pixel() {
+    use parry3d_f64::query::{Ray, RayCast};
+    for name in ["random:0", "random:7", "mesh:mug", "toys:prism"] {
+        let w = SimWorld::new(SimConfig {
+            object: name.into(),
+            ..SimConfig::default()
+        })
+        .unwrap();
+        let Shape::Mesh(m) = &w.object().shape else {
+            panic!("{name} is a mesh");
+        };
+        let intr = w.config().intrinsics;
+        let oblique = Isometry3::from_parts(
+            Translation3::new(-0.06, 0.05, 0.0),
+            UnitQuaternion::from_euler_angles(0.3, -0.25, 0.4),
+        ) * w.camera_above_object(0.3);
+        let cams = [0.4, 0.25, 0.15].map(|h| w.camera_above_object(h));
+        let mut seen = 0usize;
+        for cam in cams.iter().chain([&oblique]) {
+            let view = w.render_view(cam);
+            let obj_T_cam = w.object_pose().inverse() * cam;
+            for v in 0..intr.height_px {
+                for u in 0..intr.width_px {
+                    let i = (v * intr.width_px + u) as usize;
+                    let d = obj_T_cam.rotation * intr.pixel_ray(u as f64, v as f64);
+                    let ray = Ray::new(Point3::from(obj_T_cam.translation.vector), d);
+                    let truth = m.visual.cast_local_ray(&ray, f64::MAX, false);
+                    let on_mesh = surface_object(view.surface[i]) == Some(0);
+                    // The table is at z = 0 of the object frame: a hit below it is hidden.
+                    let visible = truth.filter(|t| ray.point_at(*t).z >= -1e-12);
+                    match visible {
+                        Some(t) if on_mesh => {
+                            let z = view.depth.data_m[i];
+                            assert!(z.is_nan() || z == t as f32, "{name} ({u}, {v}): {z} vs {t}");
+                            seen += 1;
+                        }
+                        Some(t) => {
+                            panic!("{name} ({u}, {v}): parry meets the mesh at {t}, not drawn")
+                        }
+                        None => assert!(!on_mesh, "{name} ({u}, {v}): drawn where parry misses"),
+                    }
+                }
+            }
+        }
+        assert!(seen > 100_000, "{name}: only {seen} mesh pixels");
+    }
+}
