@@ -154,16 +154,32 @@ fn expand_object(item: &str) -> Result<Vec<String>, String> {
     }
     if let Some((a, b)) = item.strip_prefix("random:").and_then(|r| r.split_once('-')) {
         let range = a.parse::<u16>().ok().zip(b.parse::<u16>().ok());
-        return match range {
-            Some((a, b)) if a <= b && b < 1000 => {
-                Ok((a..=b).map(|k| format!("random:{k}")).collect())
-            }
-            _ => Err(format!(
+        let Some((a, b)) = range.filter(|(a, b)| a <= b && *b < 1000) else {
+            return Err(format!(
                 "'{item}': a range is random:A-B with 0 ≤ A ≤ B ≤ 999"
-            )),
+            ));
         };
+        // A range leaves out the set's broken files (random:168 is all `nan`), saying so.
+        let dir = sim_hal::mesh::mesh_dir();
+        let mut names = Vec::new();
+        for k in a..=b {
+            let name = format!("random:{k}");
+            match sim_hal::mesh::MeshSolid::load(&name, &dir) {
+                Ok(_) => names.push(name),
+                Err(e) if e.contains("non-finite") => {
+                    tracing::warn!("{item}: leaving out {name}: {e}")
+                }
+                Err(e) => return Err(e),
+            }
+        }
+        return Ok(names);
     }
-    if sim_hal::objects::OBJECT_NAMES.contains(&item) || sim_hal::mesh::is_mesh_name(item) {
+    if sim_hal::objects::OBJECT_NAMES.contains(&item) {
+        return Ok(vec![item.to_string()]);
+    }
+    if sim_hal::mesh::is_mesh_name(item) {
+        // Loaded once here so a missing or broken file stops the run before any trial.
+        sim_hal::mesh::MeshSolid::load(item, &sim_hal::mesh::mesh_dir())?;
         return Ok(vec![item.to_string()]);
     }
     Err(format!(
@@ -498,6 +514,14 @@ mod tests {
             let e = l(&[bad]).unwrap_err();
             assert!(e.contains(bad), "{e}");
         }
+        // The broken file: named alone it is refused, in a range it is left out.
+        assert!(l(&["random:168"])
+            .unwrap_err()
+            .contains("non-finite vertex"));
+        assert_eq!(
+            l(&["random:167-169"]).unwrap(),
+            ["random:167", "random:169"]
+        );
     }
 
     #[test]
