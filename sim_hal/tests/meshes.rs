@@ -1,5 +1,5 @@
 //! The pybullet mesh set (fetched by `scripts/meshes.sh setup`): every object loads, rests on the
-//! table in a stable pose, and its collision solid covers what the camera sees.
+//! table, and its collision solid is as tall as what the camera sees.
 
 use sim_hal::mesh::{mesh_dir, MeshSolid};
 
@@ -33,8 +33,8 @@ fn every_mesh_loads_and_rests_on_the_table() {
             "{name}: lowest point {} m off the table",
             lo.z
         );
-        // The collision solid spans the visual mesh's footprint (a point just inside the
-        // visual box's bottom centre region is not required; its top is reached).
+        // The collision solid reaches the visual mesh's top (within 2 mm: the mug's two files
+        // differ) and rests on the table too.
         let c = m.collision.local_aabb();
         assert!(
             (c.maxs.z - hi.z).abs() < 2e-3,
@@ -47,9 +47,6 @@ fn every_mesh_loads_and_rests_on_the_table() {
             "{name}: collision solid {} m off the table",
             c.mins.z
         );
-        if hi.z - lo.z < 0.01 || name.contains(':') && !name.starts_with("random") {
-            eprintln!("{name}: {:.4?}", m.size_m());
-        }
         heights.push(hi.z - lo.z);
     }
     heights.sort_by(f64::total_cmp);
