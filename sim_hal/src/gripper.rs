@@ -122,7 +122,6 @@ pub fn no_grasp_fits(object: &Object) -> Option<NoGraspFits> {
     let [lo, hi] = object.shape.local_aabb_m();
     let steps = |a: f64, b: f64| ((b - a) / 0.005).ceil().max(1.0) as usize;
     let (nx, ny) = (steps(lo.x, hi.x), steps(lo.y, hi.y));
-    let down = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
     let collider = &object.collider;
     for k in 0..3 {
         let z = z_lo + (z_hi - z_lo) * k as f64 / 2.0;
@@ -132,10 +131,7 @@ pub fn no_grasp_fits(object: &Object) -> Option<NoGraspFits> {
                 let y = lo.y + (hi.y - lo.y) * iy as f64 / ny as f64;
                 for yaw_step in 0..18 {
                     let yaw = (yaw_step as f64 * 10.0).to_radians();
-                    let obj_T_ee = Isometry3::from_parts(
-                        Translation3::new(x, y, z),
-                        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw) * down,
-                    );
+                    let obj_T_ee = vertical_hand(&Point3::new(x, y, z), yaw);
                     if hand_in_object(collider, &obj_T_ee, opening) {
                         continue;
                     }
@@ -166,6 +162,16 @@ pub fn no_grasp_fits(object: &Object) -> Option<NoGraspFits> {
         })
         .fold(f64::INFINITY, f64::min);
     Some(NoGraspFits::NoVerticalGraspHolds { min_width_m })
+}
+
+/// A hand pointing straight down with its TCP at `tcp` and its jaw at `yaw` about z (in the
+/// object frame, z up).
+fn vertical_hand(tcp: &Point3<f64>, yaw: f64) -> Isometry3<f64> {
+    let down = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+    Isometry3::from_parts(
+        tcp.coords.into(),
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw) * down,
+    )
 }
 
 /// Coulomb friction between pads and objects.
@@ -512,16 +518,6 @@ mod tests {
         }
     }
 
-    /// A hand pointing straight down with its TCP at `tcp` (object frame = world frame here) and
-    /// its jaw at `yaw` about z.
-    fn hand(tcp: &Point3<f64>, yaw: f64) -> Isometry3<f64> {
-        let down = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
-        Isometry3::from_parts(
-            tcp.coords.into(),
-            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw) * down,
-        )
-    }
-
     /// Both rules over a grid of vertical grasps (TCP positions over the object and 1 cm
     /// around it, 12 jaw yaws, at 2 mm, 2 cm and 7.5 mm below the top) on every catalogue
     /// object. Where neither knock rule finds the open hand in the object (the new one, on the
@@ -559,7 +555,7 @@ mod tests {
                         }
                         for k in 0..12 {
                             let yaw = k as f64 * std::f64::consts::PI / 12.0;
-                            let ee = hand(&p, yaw);
+                            let ee = vertical_hand(&p, yaw);
                             // A hand whose open fingers are in the object was knocked on the
                             // way down under either knock rule: no grasp to compare.
                             let old_knock =
@@ -649,7 +645,7 @@ mod tests {
                 object,
                 world_T_obj: Isometry3::identity(),
             };
-            let ee = hand(&Point3::new(0.0, 0.0, h - 0.02), yaw);
+            let ee = vertical_hand(&Point3::new(0.0, 0.0, h - 0.02), yaw);
             assert!(!finger_inside(&ee, HAND_OPENING_M, &placed), "{name}");
             match contact(&ee, HAND_OPENING_M, 0.0, &placed, false) {
                 Contact::Held { width_m, .. } => {
@@ -666,7 +662,7 @@ mod tests {
                 ),
                 Contact::None => panic!("{name}: no contact"),
             }
-            let low = hand(&Point3::new(0.0, 0.0, h - FINGER_LENGTH_M - 0.001), yaw);
+            let low = vertical_hand(&Point3::new(0.0, 0.0, h - FINGER_LENGTH_M - 0.001), yaw);
             assert!(finger_inside(&low, HAND_OPENING_M, &placed), "{name}: palm");
             // An opening narrower than the object puts the fingers in it.
             assert!(

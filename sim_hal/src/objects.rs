@@ -231,14 +231,15 @@ fn mesh_faces(solid: &MeshSolid, styles: [TextureStyle; 2], seed: u64) -> Vec<Te
 pub fn make_mesh_object(name: &str, seed: u64) -> Result<Object, String> {
     use TextureStyle::*;
     let solid = MeshSolid::load(name, &mesh_dir())?;
-    let seed = seed ^ name_seed(name);
+    let ns = name_seed(name);
+    let seed = seed ^ ns;
     const PAIRS: [[TextureStyle; 2]; 4] = [
         [Print, Stripes],
         [Photo, Glyphs],
         [Glyphs, Print],
         [Photo, Photo],
     ];
-    let faces = mesh_faces(&solid, PAIRS[(name_seed(name) % 4) as usize], seed);
+    let faces = mesh_faces(&solid, PAIRS[(ns % 4) as usize], seed);
     Ok(Object::new(name, Shape::Mesh(Arc::new(solid)), faces, true))
 }
 
