@@ -2,6 +2,7 @@
 //! it changes, and unknown or out-of-range fields are refused with a message saying which.
 
 use crate::command::ShaperConfig;
+use crate::control::hand_fit::HandFitConfig;
 use crate::control::object_motion::ObjectMotionConfig;
 use crate::control::pbvs::PbvsGains;
 pub use crate::error::ConfigError;
@@ -189,6 +190,9 @@ pub struct ApproachConfig {
     /// Start extracting Θ with depth once the object is nearer than this (m): only the last
     /// valid frame's Θ is used, so earlier frames need no SIFT.
     pub feature_range_m: f64,
+    /// The open hand laid over each grasp on the depth frame's height map, and the nearest
+    /// grasp it fits taken instead (not in the paper; docs/meshes.md).
+    pub hand_fit: HandFitConfig,
     /// Grasp tracking across frames (GG-CNN authors' rule).
     pub grasp_tracker: GraspTrackerConfig,
     /// GG-CNN's window: the metric scale it was trained at (default) or the authors' fixed crop.
@@ -211,6 +215,7 @@ impl Default for ApproachConfig {
             table_height_tolerance_m: 0.02,
             no_grasp_timeout_s: 2.0,
             feature_range_m: 0.32,
+            hand_fit: HandFitConfig::default(),
             grasp_tracker: GraspTrackerConfig::default(),
             ggcnn_crop: GgCnnCrop::default(),
             extraction: ExtractionConfig::default(),
@@ -589,6 +594,15 @@ impl ControllerConfig {
                 "approach.table_height_tolerance_m",
                 self.approach.table_height_tolerance_m,
             ),
+            ("approach.hand_fit.cell_m", self.approach.hand_fit.cell_m),
+            (
+                "approach.hand_fit.turn_step_rad",
+                self.approach.hand_fit.turn_step_rad,
+            ),
+            (
+                "approach.hand_fit.max_face_slope",
+                self.approach.hand_fit.max_face_slope,
+            ),
         ];
         for (name, v) in positive {
             if !(v.is_finite() && v > 0.0) {
@@ -605,6 +619,18 @@ impl ControllerConfig {
             ),
             ("verify.min_held_width_m", self.verify.min_held_width_m),
             ("servo.pregrasp_height_m", self.servo.pregrasp_height_m),
+            (
+                "approach.hand_fit.clearance_m",
+                self.approach.hand_fit.clearance_m,
+            ),
+            (
+                "approach.hand_fit.max_turn_rad",
+                self.approach.hand_fit.max_turn_rad,
+            ),
+            (
+                "approach.hand_fit.max_side_shift_m",
+                self.approach.hand_fit.max_side_shift_m,
+            ),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(ConfigError::refused(
@@ -617,6 +643,12 @@ impl ControllerConfig {
             return Err(ConfigError::refused(
                 "table_height_m",
                 "table_height_m must be a finite number of metres",
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.approach.hand_fit.min_seen_fraction) {
+            return Err(ConfigError::refused(
+                "approach.hand_fit.min_seen_fraction",
+                "approach.hand_fit.min_seen_fraction must be in [0, 1]",
             ));
         }
         if !(0.0..=1.0).contains(&self.handover.max_invalid_depth_fraction) {
@@ -823,6 +855,14 @@ mod tests {
         assert_eq!(
             refused("[approach]\nggcnn_crop = { metric = { px_per_m = 5.0 } }"),
             "approach.ggcnn_crop.metric.px_per_m"
+        );
+        assert_eq!(
+            refused("[approach.hand_fit]\ncell_m = 0.0"),
+            "approach.hand_fit.cell_m"
+        );
+        assert_eq!(
+            refused("[approach.hand_fit]\nmin_seen_fraction = 1.5"),
+            "approach.hand_fit.min_seen_fraction"
         );
         assert_eq!(
             refused("[close]\ngripper_force_n = 90.0"),

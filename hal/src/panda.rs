@@ -45,6 +45,13 @@ pub const EE_ANGULAR_JERK_MAX_RAD_S3: f64 = 12500.0;
 
 /// Franka Hand stroke.
 pub const HAND_MAX_WIDTH_M: f64 = 0.08;
+/// A Franka Hand finger: 20 mm across the jaw (the hand's x), 8 mm thick outward from its pad
+/// (along the jaw), 45 mm from the fingertip up to the hand body.
+pub const FINGER_WIDTH_M: f64 = 0.020;
+pub const FINGER_THICKNESS_M: f64 = 0.008;
+pub const FINGER_LENGTH_M: f64 = 0.045;
+/// The hand body above the fingers: across the jaw (x), along it (y), height (z).
+pub const HAND_BODY_SIZE_M: [f64; 3] = [0.063, 0.204, 0.0584];
 /// Flange to TCP (between the fingertips) along the flange z axis.
 pub const FLANGE_TO_TCP_M: f64 = 0.1034;
 

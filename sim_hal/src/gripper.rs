@@ -182,12 +182,19 @@ const PAD_HALF_WIDTH_M: f64 = 0.009;
 const PAD_COLUMNS: usize = 19;
 const PAD_ROWS: usize = 21;
 const PAD_ROW_SPACING_M: f64 = 0.001;
-/// A finger: 20 mm across (x), 8 mm thick outward from its inner face (y), 45 mm from the
-/// fingertip up to the hand body (−z in the hand frame, z pointing along the approach).
-const FINGER_HALF_M: [f64; 3] = [0.010, 0.004, 0.0225];
-/// The hand body above the fingers: 63 × 204 × 58.4 mm.
-const PALM_HALF_M: [f64; 3] = [0.0315, 0.102, 0.0292];
-const FINGER_LENGTH_M: f64 = 0.045;
+/// Half a finger's extents (x across, y outward from the pad, z up the finger) and half the hand
+/// body's, from the hand's published geometry in [`hal::panda`].
+const FINGER_HALF_M: [f64; 3] = [
+    hal::panda::FINGER_WIDTH_M / 2.0,
+    hal::panda::FINGER_THICKNESS_M / 2.0,
+    hal::panda::FINGER_LENGTH_M / 2.0,
+];
+const PALM_HALF_M: [f64; 3] = [
+    hal::panda::HAND_BODY_SIZE_M[0] / 2.0,
+    hal::panda::HAND_BODY_SIZE_M[1] / 2.0,
+    hal::panda::HAND_BODY_SIZE_M[2] / 2.0,
+];
+const FINGER_LENGTH_M: f64 = hal::panda::FINGER_LENGTH_M;
 /// How far the hand may overlap the object sideways before it counts as a knock: a graze under
 /// a millimetre slides off or nudges the object, it does not knock it away. The fingertips'
 /// and the hand body's undersides count in full (coming down on the object's top).

@@ -3,6 +3,7 @@
 
 pub mod depth_validity;
 pub mod goal_prediction;
+pub mod hand_fit;
 pub mod ibvs;
 pub mod object_motion;
 pub mod pbvs;

@@ -10,6 +10,7 @@ use super::{
 use crate::config::{ControllerConfig, ControllerKind};
 use crate::control::depth_validity::{depth_validity, DepthValidity};
 use crate::control::goal_footprint;
+use crate::control::hand_fit::{fit_hand, open_reach_m, HandFit, HeightMap};
 use crate::control::pbvs::{desired_camera_pose, grasp_pose, pbvs_camera_velocity};
 use crate::control::table_height::estimate_table_height_m;
 use crate::control::vertical_depth::{depth_along_normal, point_from_normal_depth};
@@ -60,6 +61,86 @@ pub struct Approach {
     /// [`image_yaw_of_base_x`] on the first frame: the synthesiser's window keeps the
     /// orientation on the table it had then.
     start_image_yaw_rad: Option<f64>,
+    /// The jaw direction of the last grasp the hand fitted (base frame, rad): of two equal
+    /// turns, the one towards it is taken, so the fit does not flip between them.
+    last_fit_yaw_rad: Option<f64>,
+    /// The last fit's move of the synthesiser's grasp (base x, y in m; jaw turn in rad), carried
+    /// onto grasps the map cannot judge.
+    last_fit_correction: Option<(nalgebra::Vector2<f64>, f64)>,
+}
+
+/// What the hand fit did to this frame's grasp.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum FitOutcome {
+    Off,
+    Kept,
+    Moved,
+    /// Not judged or no fit this frame: the last fit's correction applied.
+    Carried,
+    /// Nothing near it fits and nothing fitted before: the synthesiser's grasp is kept.
+    NoFit,
+}
+
+/// The height map covers what the camera sees within this of it horizontally (m).
+const FIT_MAP_REACH_M: f64 = 0.4;
+/// Far up, the hand is tried on this many of the synthesiser's strongest peaks.
+const FIT_CANDIDATES: usize = 10;
+
+/// The grasp's surface point in the base frame and its image jaw axis carried onto the
+/// horizontal plane through it (a tilted camera foreshortens image angles, so the axis is
+/// intersected, not rotated).
+fn jaw_on_table(
+    g: &Grasp,
+    base_T_cam: &Isometry3<f64>,
+    intr: &Intrinsics,
+) -> Option<(nalgebra::Point3<f64>, Vector3<f64>)> {
+    let base_P_s = base_T_cam * g.cam_P_s;
+    let axis = g.cam_jaw_axis();
+    let uv2 = g.image_uv_px + nalgebra::Vector2::new(axis.x, axis.y) * 10.0;
+    let ray = base_T_cam.rotation * intr.pixel_ray(uv2.x, uv2.y);
+    if ray.z.abs() < 1e-9 {
+        return None;
+    }
+    let t = (base_P_s.z - base_T_cam.translation.z) / ray.z;
+    let base_P_2 = base_T_cam.translation.vector + ray * t;
+    Some((base_P_s, base_P_2 - base_P_s.coords))
+}
+
+/// Whether the open hand fits over the synthesiser's grasp `g` (as it stands, or turned or
+/// shifted a little, [`fit_hand`]); `cam_down` given when `g` came from depth along the normal.
+fn hand_fits(
+    g: &Grasp,
+    map: &HeightMap,
+    base_T_cam: &Isometry3<f64>,
+    intr: &Intrinsics,
+    cam_down: Option<&Vector3<f64>>,
+    cfg: &ControllerConfig,
+) -> bool {
+    let mut g = *g;
+    if let Some(down) = cam_down {
+        match point_from_normal_depth(&g.cam_P_s, down) {
+            Some(p) => g.cam_P_s = p,
+            None => return false,
+        }
+    }
+    let Some((base_P_s, axis)) = jaw_on_table(&g, base_T_cam, intr) else {
+        return false;
+    };
+    let tcp_z_m =
+        (base_P_s.z - cfg.approach.grasp_depth_below_surface_m).max(cfg.shaper.workspace.floor_z_m);
+    let centre = nalgebra::Vector2::new(base_P_s.x, base_P_s.y);
+    let fit_cfg = &cfg.approach.hand_fit;
+    // What the map cannot judge, it does not refuse.
+    map.seen_fraction(&centre, open_reach_m()) < fit_cfg.min_seen_fraction
+        || fit_hand(
+            map,
+            &centre,
+            axis.y.atan2(axis.x),
+            tcp_z_m,
+            None,
+            &cfg.approach.hand_fit,
+        )
+        .is_some()
 }
 
 impl Approach {
@@ -90,6 +171,8 @@ impl Approach {
             grasp_quality: 0.0,
             table_checked: false,
             start_image_yaw_rad: None,
+            last_fit_yaw_rad: None,
+            last_fit_correction: None,
         }
     }
 
@@ -135,15 +218,37 @@ impl Approach {
         });
         // The authors switch from the global maximum to tracking by the gripper's height.
         let tcp_height_m = input.base_T_ee.translation.z - ctx.cfg.table_height_m;
-        let grasp = crate::profile::timed(Section::Grasp, || {
+        let height_map = ctx.cfg.approach.hand_fit.enabled.then(|| {
+            HeightMap::from_depth(
+                &frame.depth,
+                &intr,
+                &base_T_cam,
+                FIT_MAP_REACH_M,
+                ctx.cfg.approach.hand_fit.cell_m,
+                ctx.cfg.table_height_m,
+            )
+        });
+        let maps = crate::profile::timed(Section::Grasp, || {
             ctx.synthesizer.grasp_maps(synth_depth, &intr)
         })
-        .ok()
-        .and_then(|maps| {
-            self.tracker
-                .track(&maps, &intr, tcp_height_m)
-                .ok()
-                .flatten()
+        .ok();
+        let along_normal = ctx
+            .cfg
+            .approach
+            .synthesizer_depth_along_normal
+            .then_some(&cam_down);
+        let grasp = maps.and_then(|maps| {
+            match &height_map {
+                Some(map) => {
+                    self.tracker
+                        .track_fitting(&maps, &intr, tcp_height_m, FIT_CANDIDATES, |g| {
+                            hand_fits(g, map, &base_T_cam, &intr, along_normal, &ctx.cfg)
+                        })
+                }
+                None => self.tracker.track(&maps, &intr, tcp_height_m),
+            }
+            .ok()
+            .flatten()
         });
         let usable = |g: &Grasp| {
             g.quality >= ctx.cfg.approach.min_grasp_quality
@@ -165,8 +270,16 @@ impl Approach {
         }
         self.no_grasp_since_s = None;
         self.range_m = grasp.cam_P_s.z;
-        let Some(raw_T_grasp) = self.base_T_grasp(&grasp, &base_T_cam, input, ctx) else {
+        let Some((raw_T_grasp, fit)) =
+            self.base_T_grasp(&grasp, &base_T_cam, input, ctx, height_map.as_ref())
+        else {
             return self.no_grasp(input, ctx);
+        };
+        log.note = match fit {
+            FitOutcome::Moved => Some("grasp moved to where the open hand fits"),
+            FitOutcome::Carried => Some("the last hand fit's correction carried over"),
+            FitOutcome::NoFit => Some("the open hand fits no grasp near the synthesiser's"),
+            FitOutcome::Kept | FitOutcome::Off => None,
         };
         let near = v
             .object_depth_m
@@ -237,40 +350,88 @@ impl Approach {
         )
     }
 
-    /// The grasp as an end-effector pose in the base frame: the surface point lifted from the
-    /// camera frame, and the image jaw axis carried onto the horizontal plane through it (a
-    /// tilted camera foreshortens image angles, so the axis is intersected, not rotated).
+    /// The grasp as an end-effector pose in the base frame: its surface point and jaw on the
+    /// table ([`jaw_on_table`]), the jaw direction voted and smoothed over frames, then moved to
+    /// where the open hand fits ([`Approach::apply_hand_fit`]).
     fn base_T_grasp(
         &mut self,
         g: &Grasp,
         base_T_cam: &Isometry3<f64>,
         input: &FrameInput<'_>,
         ctx: &Ctx,
-    ) -> Option<Isometry3<f64>> {
-        let base_P_s = base_T_cam * g.cam_P_s;
-        let axis = g.cam_jaw_axis();
-        let uv2 = g.image_uv_px + nalgebra::Vector2::new(axis.x, axis.y) * 10.0;
-        let ray = base_T_cam.rotation * input.frame.intrinsics.pixel_ray(uv2.x, uv2.y);
-        if ray.z.abs() < 1e-9 {
-            return None;
-        }
-        let t = (base_P_s.z - base_T_cam.translation.z) / ray.z;
-        let base_P_2 = base_T_cam.translation.vector + ray * t;
+        height_map: Option<&HeightMap>,
+    ) -> Option<(Isometry3<f64>, FitOutcome)> {
+        let (base_P_s, seen_axis) = jaw_on_table(g, base_T_cam, &input.frame.intrinsics)?;
         let base_axis = self.smooth_jaw(
-            &(base_P_2 - base_P_s.coords),
+            &seen_axis,
             g.quality,
             ctx.cfg.approach.jaw_smoothing,
             ctx.cfg.approach.max_jaw_rate_rad_s,
             input.now_s,
         );
         let floor = ctx.cfg.shaper.workspace.floor_z_m;
-        grasp_pose(
+        let depth_below_m = ctx.cfg.approach.grasp_depth_below_surface_m;
+        let (mut base_P_s, mut base_axis) = (base_P_s, base_axis);
+        let outcome = match height_map {
+            Some(map) => self.apply_hand_fit(map, &mut base_P_s, &mut base_axis, ctx),
+            None => FitOutcome::Off,
+        };
+        let pose = grasp_pose(
             &base_P_s,
             &base_axis,
             &input.base_T_ee,
-            ctx.cfg.approach.grasp_depth_below_surface_m,
+            depth_below_m,
             floor,
-        )
+        )?;
+        Some((pose, outcome))
+    }
+
+    /// Moves the grasp (surface point `base_P_s`, jaw axis `base_axis`) to the nearest one the
+    /// open hand fits on `map` ([`fit_hand`]); where this frame cannot judge (too little seen: a
+    /// top nearer than the depth range) or finds no fit (the map's noise at a threshold), the
+    /// last fit's correction is carried onto it.
+    fn apply_hand_fit(
+        &mut self,
+        map: &HeightMap,
+        base_P_s: &mut nalgebra::Point3<f64>,
+        base_axis: &mut Vector3<f64>,
+        ctx: &Ctx,
+    ) -> FitOutcome {
+        let fit_cfg = &ctx.cfg.approach.hand_fit;
+        let floor = ctx.cfg.shaper.workspace.floor_z_m;
+        let depth_below_m = ctx.cfg.approach.grasp_depth_below_surface_m;
+        let centre = nalgebra::Vector2::new(base_P_s.x, base_P_s.y);
+        let yaw = base_axis.y.atan2(base_axis.x);
+        let unseen = map.seen_fraction(&centre, open_reach_m()) < fit_cfg.min_seen_fraction;
+        let tcp_z_m = (base_P_s.z - depth_below_m).max(floor);
+        let carried = self.last_fit_correction.map(|(d_xy, d_yaw)| HandFit {
+            centre_xy_m: centre + d_xy,
+            jaw_yaw_rad: yaw + d_yaw,
+            chord_m: f64::NAN,
+        });
+        let fresh = if unseen {
+            None
+        } else {
+            fit_hand(map, &centre, yaw, tcp_z_m, self.last_fit_yaw_rad, fit_cfg)
+        };
+        let outcome = match (fresh, carried) {
+            (Some(fit), _) if fit.jaw_yaw_rad == yaw && fit.centre_xy_m == centre => {
+                FitOutcome::Kept
+            }
+            (Some(_), _) => FitOutcome::Moved,
+            (None, Some(_)) => FitOutcome::Carried,
+            (None, None) => FitOutcome::NoFit,
+        };
+        if let Some(fit) = fresh {
+            self.last_fit_yaw_rad = Some(fit.jaw_yaw_rad);
+            self.last_fit_correction = Some((fit.centre_xy_m - centre, fit.jaw_yaw_rad - yaw));
+        }
+        if let Some(fit) = fresh.or(carried) {
+            base_P_s.x = fit.centre_xy_m.x;
+            base_P_s.y = fit.centre_xy_m.y;
+            *base_axis = Vector3::new(fit.jaw_yaw_rad.cos(), fit.jaw_yaw_rad.sin(), 0.0);
+        }
+        outcome
     }
 
     /// The jaw direction on the table plane: the strongest of the directions proposed lately

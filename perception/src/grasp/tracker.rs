@@ -171,6 +171,66 @@ impl GraspTracker {
         Ok(Some(best))
     }
 
+    /// [`GraspTracker::select`] among the peaks `fits` accepts (e.g. those the hand fits over):
+    /// far up, the strongest of the `candidates` strongest peaks it accepts; low down, the one
+    /// nearest the previous point of the peaks it accepts. Where it accepts none, `select`'s
+    /// choice.
+    pub fn select_fitting(
+        &mut self,
+        maps: &GraspMaps,
+        tcp_height_m: f64,
+        candidates: usize,
+        mut fits: impl FnMut((usize, usize)) -> bool,
+    ) -> Result<Option<(usize, usize)>, GraspError> {
+        let image = |(c, r): (usize, usize)| maps.crop.map_to_image(c as f64, r as f64);
+        let cfg = self.config;
+        let near = self.prev_px.filter(|_| tcp_height_m <= cfg.switch_height_m);
+        let mut peaks = local_maxima(
+            &maps.quality,
+            maps.size,
+            cfg.min_distance_px,
+            cfg.threshold,
+            if near.is_some() {
+                cfg.num_peaks
+            } else {
+                candidates
+            },
+        )?;
+        if let Some(prev) = near {
+            let dist2 = |&p: &(usize, usize)| (image(p) - prev).norm_squared();
+            peaks.sort_by(|a, b| dist2(a).total_cmp(&dist2(b)));
+        }
+        let Some(best) = peaks.into_iter().find(|&p| fits(p)) else {
+            return self.select(maps, tcp_height_m);
+        };
+        let new = image(best);
+        self.prev_px = Some(match near {
+            Some(prev) => {
+                Point2::from(new.coords * cfg.new_weight + prev.coords * (1.0 - cfg.new_weight))
+            }
+            None => new,
+        });
+        Ok(Some(best))
+    }
+
+    /// [`GraspTracker::select_fitting`] lifted to a [`Grasp`]; `fits` sees each candidate's.
+    pub fn track_fitting(
+        &mut self,
+        maps: &GraspMaps,
+        intrinsics: &Intrinsics,
+        tcp_height_m: f64,
+        candidates: usize,
+        mut fits: impl FnMut(&Grasp) -> bool,
+    ) -> Result<Option<Grasp>, GraspError> {
+        let pick = self.select_fitting(maps, tcp_height_m, candidates, |(c, r)| {
+            maps.grasp_at(c, r, intrinsics).is_ok_and(|g| fits(&g))
+        })?;
+        match pick {
+            Some((c, r)) => maps.grasp_at(c, r, intrinsics).map(Some),
+            None => Ok(None),
+        }
+    }
+
     /// [`GraspTracker::select`] lifted to a [`Grasp`].
     pub fn track(
         &mut self,
@@ -260,6 +320,33 @@ mod tests {
         }
         // Far again: back to the global maximum.
         assert_eq!(t.select(&near, 0.5).unwrap(), Some((220, 140)));
+    }
+
+    /// Far up, the strongest peak the filter accepts; low down, the nearest it accepts; when it
+    /// accepts none, the unfiltered choice.
+    #[test]
+    fn the_filter_passes_over_refused_peaks() {
+        let (a, b) = ((220.0, 140.0), (80.0, 150.0));
+        let maps = two_peaks((a, 0.9), (b, 0.6));
+        let mut t = GraspTracker::new(TrackerConfig::default());
+        let not_a = |p: (usize, usize)| p != (220, 140);
+        assert_eq!(
+            t.select_fitting(&maps, 0.5, 10, not_a).unwrap(),
+            Some((80, 150))
+        );
+        assert_eq!(t.previous_px(), Some(Point2::new(80.0, 150.0)));
+        // Low down, the nearest peak (b) is refused: the accepted one, a, though farther.
+        let not_b = |p: (usize, usize)| p != (80, 150);
+        assert_eq!(
+            t.select_fitting(&maps, 0.2, 10, not_b).unwrap(),
+            Some((220, 140))
+        );
+        // Everything refused: what `select` picks (low down, the nearest to the smoothed
+        // previous point).
+        let mut plain = t.clone();
+        let refused = t.select_fitting(&maps, 0.2, 10, |_| false).unwrap();
+        assert_eq!(refused, plain.select(&maps, 0.2).unwrap());
+        assert_eq!(t, plain);
     }
 
     #[test]

@@ -1,0 +1,512 @@
+//! Whether the open hand fits over a grasp, checked on the height map of the depth frame.
+//!
+//! Not in the paper: GG-CNN scores a grasp by the local shape of the depth image and knows
+//! nothing of the hand. A Franka Hand's fingers are 8 mm thick and open to 80 mm; a finger that
+//! comes down on the object knocks it away, and a jaw laid along an object's long side closes on
+//! nothing. Before a grasp is approached, the hand is laid over the height map: the fingers must
+//! come down beside the object (with clearance), the hand body must clear it, the object's chord
+//! between the fingers must be centred, and the faces the pads close on must lie within the
+//! friction cone. Where GG-CNN's grasp fails that, the nearest jaw direction (and a small
+//! sideways shift) that passes is taken; where none does, GG-CNN's grasp is kept as it is.
+//!
+//! Limits: the map holds the top surface seen from the camera, so overhangs and undercut walls
+//! are not seen, and what the camera cannot see (the shadow beside a tall object) counts as
+//! table.
+
+use hal::panda::{
+    FINGER_LENGTH_M, FINGER_THICKNESS_M, FINGER_WIDTH_M, HAND_BODY_SIZE_M, HAND_MAX_WIDTH_M,
+};
+use hal::{DepthImage, Intrinsics};
+use nalgebra::{Isometry3, Point3, Vector2};
+use serde::{Deserialize, Serialize};
+
+/// How the hand is fitted over a grasp.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HandFitConfig {
+    /// Check (and mend) each grasp against the hand; off: GG-CNN's grasp as it is.
+    pub enabled: bool,
+    /// Room each finger needs between its pad and the object, and around its other sides (m).
+    pub clearance_m: f64,
+    /// Cell of the height map (m).
+    pub cell_m: f64,
+    /// Largest turn of the jaw away from the synthesiser's direction tried, and the step (rad).
+    pub max_turn_rad: f64,
+    pub turn_step_rad: f64,
+    /// Largest shift of the grasp across the jaw tried (m), in steps of a third of it.
+    pub max_side_shift_m: f64,
+    /// Steepest face the pads may close on, as a slope against the jaw's normal plane (below the
+    /// friction coefficient, 0.4 for the Franka Hand's pads, to leave a margin for the map's
+    /// noise).
+    pub max_face_slope: f64,
+    /// Least share of the open hand's square (of half side [`open_reach_m`]) seen in the depth
+    /// frame for the map to judge a grasp.
+    pub min_seen_fraction: f64,
+}
+
+/// Half the span of the fully open hand, outer face to outer face (m).
+pub fn open_reach_m() -> f64 {
+    HAND_MAX_WIDTH_M / 2.0 + FINGER_THICKNESS_M
+}
+
+impl Default for HandFitConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            clearance_m: 0.004,
+            cell_m: 0.001,
+            max_turn_rad: std::f64::consts::FRAC_PI_2,
+            turn_step_rad: 10f64.to_radians(),
+            max_side_shift_m: 0.006,
+            max_face_slope: 0.3,
+            min_seen_fraction: 0.7,
+        }
+    }
+}
+
+/// Height of a part that the fingers may brush without it counting as in the way (m).
+const GRAZE_M: f64 = 0.001;
+/// How far up the pads must overlap the object at the contacts (m).
+const PAD_OVERLAP_M: f64 = 0.008;
+/// Offsets across the jaw at which the pads' contact faces are sampled (m): the middle and
+/// either side of the middle 12 mm of the 20 mm finger.
+const FACE_OFFSETS_M: [f64; 3] = [-0.006, 0.0, 0.006];
+
+/// The highest surface point seen in each cell of a horizontal grid in the base frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HeightMap {
+    /// Base-frame x, y of the grid's first cell corner (m).
+    origin_xy_m: Vector2<f64>,
+    cell_m: f64,
+    /// Cells along base x and y.
+    nx: usize,
+    ny: usize,
+    /// Highest z per cell (m), row-major in y, NaN where nothing was seen.
+    z_m: Vec<f32>,
+    /// The height of what was not seen: the table (m).
+    floor_z_m: f64,
+}
+
+impl HeightMap {
+    /// The grid of `cell_m` cells over what `depth` sees within `reach_m` (horizontally) of the
+    /// camera, filled from every valid pixel lifted to the base frame; cells nothing fell in
+    /// read as `floor_z_m`.
+    pub fn from_depth(
+        depth: &DepthImage,
+        intr: &Intrinsics,
+        base_T_cam: &Isometry3<f64>,
+        reach_m: f64,
+        cell_m: f64,
+        floor_z_m: f64,
+    ) -> Self {
+        let w = depth.width as usize;
+        let cam_xy = base_T_cam.translation.vector.xy();
+        let points = || {
+            depth
+                .data_m
+                .iter()
+                .enumerate()
+                .filter(|(_, d)| d.is_finite() && **d > 0.0)
+                .map(move |(i, &d)| {
+                    let ray = intr.pixel_ray((i % w) as f64, (i / w) as f64);
+                    base_T_cam * Point3::from(ray * d as f64)
+                })
+        };
+        let (mut lo, mut hi) = (cam_xy, cam_xy);
+        for p in points() {
+            lo = lo.inf(&p.coords.xy());
+            hi = hi.sup(&p.coords.xy());
+        }
+        let lo = lo.sup(&(cam_xy - Vector2::repeat(reach_m)));
+        let hi = hi.inf(&(cam_xy + Vector2::repeat(reach_m)));
+        let nx = (((hi.x - lo.x) / cell_m).ceil() as usize).max(1);
+        let ny = (((hi.y - lo.y) / cell_m).ceil() as usize).max(1);
+        let mut map = Self {
+            origin_xy_m: lo,
+            cell_m,
+            nx,
+            ny,
+            z_m: vec![f32::NAN; nx * ny],
+            floor_z_m,
+        };
+        for p in points() {
+            if let Some(i) = map.cell(&p.coords.xy()) {
+                let cell = &mut map.z_m[i];
+                // NaN (nothing yet) or lower: this point is the cell's highest so far.
+                if cell.is_nan() || *cell < p.z as f32 {
+                    *cell = p.z as f32;
+                }
+            }
+        }
+        map
+    }
+
+    fn cell(&self, xy_m: &Vector2<f64>) -> Option<usize> {
+        let c = (xy_m - self.origin_xy_m) / self.cell_m;
+        let (cx, cy) = (c.x.floor(), c.y.floor());
+        (cx >= 0.0 && cy >= 0.0 && cx < self.nx as f64 && cy < self.ny as f64)
+            .then(|| cy as usize * self.nx + cx as usize)
+    }
+
+    /// The share of the cells within `half_m` (Chebyshev) of `xy_m` that something was seen
+    /// in: below [`HandFitConfig::min_seen_fraction`] the map cannot judge a grasp there (a
+    /// top nearer the camera than its depth range reads as nothing, i.e. as table).
+    pub fn seen_fraction(&self, xy_m: &Vector2<f64>, half_m: f64) -> f64 {
+        let (mut seen, mut all) = (0usize, 0usize);
+        for dy in samples(-half_m, half_m, self.cell_m) {
+            for dx in samples(-half_m, half_m, self.cell_m) {
+                all += 1;
+                let i = self.cell(&(xy_m + Vector2::new(dx, dy)));
+                seen += usize::from(i.is_some_and(|i| !self.z_m[i].is_nan()));
+            }
+        }
+        seen as f64 / all.max(1) as f64
+    }
+
+    /// The surface height at base-frame `xy_m`: the cell's highest point, or the floor where
+    /// nothing was seen (or outside the grid).
+    pub fn z_at(&self, xy_m: &Vector2<f64>) -> f64 {
+        match self.cell(xy_m).map(|i| self.z_m[i]) {
+            Some(z) if !z.is_nan() => z as f64,
+            _ => self.floor_z_m,
+        }
+    }
+}
+
+/// A vertical grasp the open hand fits over: its centre (base x, y), its jaw direction (the
+/// angle of the jaw axis from base x, rad, modulo π) and the object's chord between the fingers.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HandFit {
+    pub centre_xy_m: Vector2<f64>,
+    pub jaw_yaw_rad: f64,
+    pub chord_m: f64,
+}
+
+/// The fit nearest the grasp at `centre_xy_m` with jaw direction `jaw_yaw_rad` and the TCP at
+/// `tcp_z_m`: jaw turns in order of size (of equal ones, the one nearer `prefer_yaw_rad`, e.g.
+/// last frame's fit, first), then sideways shifts, each centred on the object's chord; `None` if
+/// nothing tried fits.
+pub fn fit_hand(
+    map: &HeightMap,
+    centre_xy_m: &Vector2<f64>,
+    jaw_yaw_rad: f64,
+    tcp_z_m: f64,
+    prefer_yaw_rad: Option<f64>,
+    cfg: &HandFitConfig,
+) -> Option<HandFit> {
+    let steps = (cfg.max_turn_rad / cfg.turn_step_rad).round() as i64;
+    let mut turns: Vec<f64> = (-steps..=steps)
+        .map(|k| k as f64 * cfg.turn_step_rad)
+        .collect();
+    let off_preferred = |t: f64| {
+        prefer_yaw_rad.map_or(0.0, |p| {
+            let d = (jaw_yaw_rad + t - p).rem_euclid(std::f64::consts::PI);
+            d.min(std::f64::consts::PI - d)
+        })
+    };
+    turns.sort_by(|a, b| {
+        let key = |t: f64| {
+            (
+                ((t.abs() / cfg.turn_step_rad).round()) as i64,
+                off_preferred(t),
+            )
+        };
+        let (ka, kb) = (key(*a), key(*b));
+        ka.0.cmp(&kb.0).then(ka.1.total_cmp(&kb.1))
+    });
+    let shift = cfg.max_side_shift_m / 3.0;
+    let sides = [
+        0.0,
+        shift,
+        -shift,
+        2.0 * shift,
+        -2.0 * shift,
+        3.0 * shift,
+        -3.0 * shift,
+    ];
+    for turn in turns {
+        let yaw = jaw_yaw_rad + turn;
+        let jaw = Vector2::new(yaw.cos(), yaw.sin());
+        let across = Vector2::new(-jaw.y, jaw.x);
+        for side in sides {
+            let start = centre_xy_m + across * side;
+            let Some((lo, hi)) = chord(map, &start, &jaw, &across, tcp_z_m, cfg) else {
+                continue;
+            };
+            let centre = start + jaw * ((lo + hi) / 2.0);
+            if hi - lo + 2.0 * cfg.clearance_m > HAND_MAX_WIDTH_M {
+                continue;
+            }
+            if hand_clear(map, &centre, &jaw, &across, tcp_z_m, cfg)
+                && faces_hold(map, &centre, &jaw, &across, tcp_z_m, cfg)
+            {
+                return Some(HandFit {
+                    centre_xy_m: centre,
+                    jaw_yaw_rad: yaw,
+                    chord_m: hi - lo,
+                });
+            }
+        }
+    }
+    None
+}
+
+/// Samples from `a` to `b` (inclusive) a map cell apart.
+fn samples(a: f64, b: f64, step: f64) -> impl Iterator<Item = f64> {
+    let n = ((b - a) / step).ceil().max(0.0) as usize;
+    (0..=n).map(move |k| a + (b - a) * k as f64 / n.max(1) as f64)
+}
+
+/// The extent along the jaw (from `centre`) of what stands higher than the TCP plus a graze
+/// within the open hand's reach, over the finger's width; `None` if nothing does.
+fn chord(
+    map: &HeightMap,
+    centre: &Vector2<f64>,
+    jaw: &Vector2<f64>,
+    across: &Vector2<f64>,
+    tcp_z_m: f64,
+    cfg: &HandFitConfig,
+) -> Option<(f64, f64)> {
+    let reach = HAND_MAX_WIDTH_M / 2.0 + FINGER_THICKNESS_M;
+    let mut extent: Option<(f64, f64)> = None;
+    for t in samples(-FINGER_WIDTH_M / 2.0, FINGER_WIDTH_M / 2.0, cfg.cell_m) {
+        for s in samples(-reach, reach, cfg.cell_m) {
+            if map.z_at(&(centre + jaw * s + across * t)) > tcp_z_m + GRAZE_M {
+                extent = Some(extent.map_or((s, s), |(lo, hi)| (lo.min(s), hi.max(s))));
+            }
+        }
+    }
+    extent
+}
+
+/// Whether the fingers of the fully open hand come down beside the object with clearance, and
+/// the hand body stays above it.
+fn hand_clear(
+    map: &HeightMap,
+    centre: &Vector2<f64>,
+    jaw: &Vector2<f64>,
+    across: &Vector2<f64>,
+    tcp_z_m: f64,
+    cfg: &HandFitConfig,
+) -> bool {
+    let c = cfg.clearance_m;
+    let half_open = HAND_MAX_WIDTH_M / 2.0;
+    let finger_free = samples(
+        -FINGER_WIDTH_M / 2.0 - c,
+        FINGER_WIDTH_M / 2.0 + c,
+        cfg.cell_m,
+    )
+    .all(|t| {
+        samples(
+            half_open - c,
+            half_open + FINGER_THICKNESS_M + c,
+            cfg.cell_m,
+        )
+        .all(|s| {
+            [s, -s]
+                .iter()
+                .all(|&s| map.z_at(&(centre + jaw * s + across * t)) <= tcp_z_m + GRAZE_M)
+        })
+    });
+    let body_step = 2.0 * cfg.cell_m;
+    let body_free = finger_free
+        && samples(
+            -HAND_BODY_SIZE_M[0] / 2.0,
+            HAND_BODY_SIZE_M[0] / 2.0,
+            body_step,
+        )
+        .all(|t| {
+            samples(
+                -HAND_BODY_SIZE_M[1] / 2.0,
+                HAND_BODY_SIZE_M[1] / 2.0,
+                body_step,
+            )
+            .all(|s| {
+                map.z_at(&(centre + jaw * s + across * t)) <= tcp_z_m + FINGER_LENGTH_M - GRAZE_M
+            })
+        });
+    finger_free && body_free
+}
+
+/// Whether the faces the pads close on reach the pads' overlap above the TCP and lie within
+/// `max_face_slope` of square to the jaw, both across it (the chord's ends over the pad's
+/// width) and upwards (the ends at the TCP's height against the pads' overlap above it).
+fn faces_hold(
+    map: &HeightMap,
+    centre: &Vector2<f64>,
+    jaw: &Vector2<f64>,
+    across: &Vector2<f64>,
+    tcp_z_m: f64,
+    cfg: &HandFitConfig,
+) -> bool {
+    let reach = HAND_MAX_WIDTH_M / 2.0;
+    // The chord's ends along the line `t` across the jaw, of what stands above `z`.
+    let ends = |t: f64, z: f64| {
+        samples(-reach, reach, cfg.cell_m)
+            .filter(|&s| map.z_at(&(centre + jaw * s + across * t)) > z)
+            .fold(None, |e: Option<(f64, f64)>, s| {
+                Some(e.map_or((s, s), |(lo, hi)| (lo.min(s), hi.max(s))))
+            })
+    };
+    let low = tcp_z_m + GRAZE_M;
+    let high = tcp_z_m + PAD_OVERLAP_M;
+    let mut rows = Vec::with_capacity(FACE_OFFSETS_M.len());
+    for &t in &FACE_OFFSETS_M {
+        match (ends(t, low), ends(t, high)) {
+            (Some(l), Some(h)) => rows.push((t, l, h)),
+            _ => return false,
+        }
+    }
+    // Upwards: a face leaning away from the pad narrows the chord higher up.
+    let rise = PAD_OVERLAP_M - GRAZE_M;
+    let upright = rows.iter().all(|(_, l, h)| {
+        (h.0 - l.0) <= cfg.max_face_slope * rise + cfg.cell_m
+            && (l.1 - h.1) <= cfg.max_face_slope * rise + cfg.cell_m
+    });
+    // Across: each end at the pad's sides against its middle (one map cell of slack).
+    let (mid, sides) = (&rows[1], [&rows[0], &rows[2]]);
+    let square = sides.iter().all(|r| {
+        let allowed = cfg.max_face_slope * r.0.abs() + cfg.cell_m;
+        (r.1 .0 - mid.1 .0).abs() <= allowed && (r.1 .1 - mid.1 .1).abs() <= allowed
+    });
+    upright && square
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Translation3, UnitQuaternion, Vector3};
+
+    /// A camera 0.3 m above a table at z = 0 looking straight down at (0.5, 0), and the depth it
+    /// sees of boxes given as (centre x, y, half x, y, height, yaw) in the base frame.
+    fn view(boxes: &[(f64, f64, f64, f64, f64, f64)]) -> (DepthImage, Intrinsics, Isometry3<f64>) {
+        let intr = Intrinsics::d415_640x480();
+        let base_T_cam = Isometry3::from_parts(
+            Translation3::new(0.5, 0.0, 0.3),
+            UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0),
+        );
+        let mut depth = DepthImage::new(intr.width_px, intr.height_px);
+        for v in 0..intr.height_px {
+            for u in 0..intr.width_px {
+                let ray = base_T_cam.rotation * intr.pixel_ray(u as f64, v as f64);
+                let o = base_T_cam.translation.vector;
+                // Nearest hit among the boxes' tops and the table (tops only: a top-down view).
+                let mut best = o.z / -ray.z;
+                for &(x, y, hx, hy, h, yaw) in boxes {
+                    let t = (o.z - h) / -ray.z;
+                    let p = o + ray * t - Vector3::new(x, y, 0.0);
+                    let (s, c) = (-yaw).sin_cos();
+                    let (lx, ly) = (c * p.x - s * p.y, s * p.x + c * p.y);
+                    if lx.abs() <= hx && ly.abs() <= hy && t < best {
+                        best = t;
+                    }
+                }
+                // Depth is z in the camera frame: the ray has unit camera z.
+                depth.data_m[(v * intr.width_px + u) as usize] = best as f32;
+            }
+        }
+        (depth, intr, base_T_cam)
+    }
+
+    fn map_of(boxes: &[(f64, f64, f64, f64, f64, f64)]) -> HeightMap {
+        let (depth, intr, base_T_cam) = view(boxes);
+        HeightMap::from_depth(&depth, &intr, &base_T_cam, 0.5, 0.001, 0.0)
+    }
+
+    #[test]
+    fn the_map_holds_the_tops_seen() {
+        let map = map_of(&[(0.5, 0.0, 0.02, 0.03, 0.05, 0.0)]);
+        assert!((map.z_at(&Vector2::new(0.5, 0.0)) - 0.05).abs() < 1e-4);
+        assert!((map.z_at(&Vector2::new(0.51, 0.02)) - 0.05).abs() < 1e-4);
+        assert!(map.z_at(&Vector2::new(0.5, 0.06)).abs() < 1e-4);
+        // Outside the grid: the floor.
+        assert_eq!(map.z_at(&Vector2::new(2.0, 0.0)), 0.0);
+    }
+
+    /// A 40 × 120 mm box, 50 mm tall: a jaw along its long side does not fit and is turned to
+    /// across it; one across it, off-centre by 15 mm, is centred; the same jaw over a box
+    /// 90 mm wide both ways fits nowhere.
+    #[test]
+    fn a_jaw_along_the_long_side_is_turned_across_and_centred() {
+        let cfg = HandFitConfig::default();
+        let map = map_of(&[(0.5, 0.0, 0.02, 0.06, 0.05, 0.0)]);
+        let z = 0.05 - 0.018;
+        // Jaw along y (the 120 mm side).
+        let fit = fit_hand(&map, &Vector2::new(0.5, 0.0), 1.5, z, None, &cfg).unwrap();
+        let d = fit.jaw_yaw_rad.rem_euclid(std::f64::consts::PI);
+        assert!(
+            d.min(std::f64::consts::PI - d) < 0.3,
+            "turned to across: {d}"
+        );
+        // The chord over the finger's 20 mm width, of a jaw turned d from across.
+        let d = d.min(std::f64::consts::PI - d);
+        let expect = 0.04 / d.cos() + 0.02 * d.tan();
+        assert!(
+            (fit.chord_m - expect).abs() < 0.003,
+            "{} vs {expect}",
+            fit.chord_m
+        );
+        assert!((fit.centre_xy_m - Vector2::new(0.5, 0.0)).norm() < 0.002);
+        // Across it, 15 mm off-centre: centred, not turned.
+        let fit = fit_hand(&map, &Vector2::new(0.515, 0.01), 0.0, z, None, &cfg).unwrap();
+        assert_eq!(fit.jaw_yaw_rad, 0.0);
+        assert!(
+            (fit.centre_xy_m.x - 0.5).abs() < 0.002,
+            "{}",
+            fit.centre_xy_m
+        );
+        // 90 mm square: too wide at every yaw.
+        let wide = map_of(&[(0.5, 0.0, 0.045, 0.045, 0.05, 0.0)]);
+        assert!(fit_hand(&wide, &Vector2::new(0.5, 0.0), 0.0, z, None, &cfg).is_none());
+    }
+
+    /// A jaw across a box's diagonal closes on its corners (faces at 45° to the jaw, outside the
+    /// friction cone): it is turned square to the faces. A finger that would come down on a
+    /// taller neighbour beside the object makes that grasp fail.
+    #[test]
+    fn corners_and_neighbours_are_refused() {
+        let cfg = HandFitConfig::default();
+        let z = 0.05 - 0.018;
+        let cube = map_of(&[(0.5, 0.0, 0.025, 0.025, 0.05, 0.0)]);
+        let diagonal = std::f64::consts::FRAC_PI_4;
+        let fit = fit_hand(&cube, &Vector2::new(0.5, 0.0), diagonal, z, None, &cfg).unwrap();
+        let d = fit.jaw_yaw_rad.rem_euclid(std::f64::consts::FRAC_PI_2);
+        assert!(d.min(std::f64::consts::FRAC_PI_2 - d) < 0.3, "square: {d}");
+        let no_turn = HandFitConfig {
+            max_turn_rad: 0.0,
+            ..cfg
+        };
+        assert!(fit_hand(&cube, &Vector2::new(0.5, 0.0), diagonal, z, None, &no_turn).is_none());
+        // A 30 mm cube with a taller box 45 mm away along the jaw: the finger lands on it.
+        let pair = map_of(&[
+            (0.5, 0.0, 0.015, 0.015, 0.05, 0.0),
+            (0.545, 0.0, 0.01, 0.05, 0.08, 0.0),
+        ]);
+        assert!(fit_hand(&pair, &Vector2::new(0.5, 0.0), 0.0, z, None, &no_turn).is_none());
+        // Turned a quarter, the jaw runs along the neighbour, clear of it.
+        assert!(fit_hand(&pair, &Vector2::new(0.5, 0.0), 0.0, z, None, &cfg).is_some());
+    }
+
+    /// Of two equal turns, the one nearer the preferred direction comes first: from the
+    /// diagonal, 30° either way is the smallest turn that fits (10° steps).
+    #[test]
+    fn equal_turns_go_to_the_preferred_side() {
+        let cfg = HandFitConfig::default();
+        let z = 0.05 - 0.018;
+        let cube = map_of(&[(0.5, 0.0, 0.025, 0.025, 0.05, 0.0)]);
+        let diagonal = std::f64::consts::FRAC_PI_4;
+        for (prefer, expect) in [(0.0, 15f64), (std::f64::consts::FRAC_PI_2, 75.0)] {
+            let fit = fit_hand(
+                &cube,
+                &Vector2::new(0.5, 0.0),
+                diagonal,
+                z,
+                Some(prefer),
+                &cfg,
+            )
+            .unwrap();
+            let got = fit.jaw_yaw_rad.to_degrees();
+            assert!((got - expect).abs() < 1e-6, "{prefer}: {got}");
+        }
+    }
+}
