@@ -65,7 +65,7 @@ pub struct Approach {
     /// turns, the one towards it is taken, so the fit does not flip between them.
     last_fit_yaw_rad: Option<f64>,
     /// The last fit's move of the synthesiser's grasp (base x, y in m; jaw turn in rad), carried
-    /// onto grasps the map cannot judge.
+    /// onto grasps the map cannot judge or finds no fit for.
     last_fit_correction: Option<(nalgebra::Vector2<f64>, f64)>,
 }
 
@@ -132,15 +132,7 @@ fn hand_fits(
     let fit_cfg = &cfg.approach.hand_fit;
     // What the map cannot judge, it does not refuse.
     map.seen_fraction(&centre, open_reach_m()) < fit_cfg.min_seen_fraction
-        || fit_hand(
-            map,
-            &centre,
-            axis.y.atan2(axis.x),
-            tcp_z_m,
-            None,
-            &cfg.approach.hand_fit,
-        )
-        .is_some()
+        || fit_hand(map, &centre, axis.y.atan2(axis.x), tcp_z_m, None, fit_cfg).is_some()
 }
 
 impl Approach {
