@@ -5,6 +5,8 @@
 //! the `d415` world on its own hand-eye calibration, 33 ms latency; success by the simulator's
 //! truth after the lift.
 
+#![allow(non_snake_case)] // `ee_T_cam` style pose names are the project convention.
+
 use controller::config::{ControllerConfig, ControllerKind};
 use sim_hal::GraspVerdict;
 use vsgrasp::batch::{run_batch, TrialSpec};
