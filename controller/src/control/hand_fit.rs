@@ -163,6 +163,12 @@ impl HeightMap {
         seen as f64 / all.max(1) as f64
     }
 
+    /// Whether enough of the open hand's square about `xy_m` was seen for the map to judge a
+    /// grasp there ([`HandFitConfig::min_seen_fraction`]).
+    pub fn can_judge(&self, xy_m: &Vector2<f64>, cfg: &HandFitConfig) -> bool {
+        self.seen_fraction(xy_m, open_reach_m()) >= cfg.min_seen_fraction
+    }
+
     /// The surface height at base-frame `xy_m`: the cell's highest point, or the floor where
     /// nothing was seen (or outside the grid).
     pub fn z_at(&self, xy_m: &Vector2<f64>) -> f64 {

@@ -10,7 +10,7 @@ use super::{
 use crate::config::{ControllerConfig, ControllerKind};
 use crate::control::depth_validity::{depth_validity, DepthValidity};
 use crate::control::goal_footprint;
-use crate::control::hand_fit::{fit_hand, open_reach_m, HandFit, HeightMap};
+use crate::control::hand_fit::{fit_hand, HandFit, HeightMap};
 use crate::control::pbvs::{desired_camera_pose, grasp_pose, pbvs_camera_velocity};
 use crate::control::table_height::estimate_table_height_m;
 use crate::control::vertical_depth::{depth_along_normal, point_from_normal_depth};
@@ -106,6 +106,12 @@ fn jaw_on_table(
     Some((base_P_s, base_P_2 - base_P_s.coords))
 }
 
+/// The TCP height the hand is fitted at: where [`grasp_pose`] will put it for the surface point
+/// `base_P_s`.
+fn fit_tcp_z_m(base_P_s: &nalgebra::Point3<f64>, cfg: &ControllerConfig) -> f64 {
+    (base_P_s.z - cfg.approach.grasp_depth_below_surface_m).max(cfg.shaper.workspace.floor_z_m)
+}
+
 /// Whether the open hand fits over the synthesiser's grasp `g` (as it stands, or turned or
 /// shifted a little, [`fit_hand`]); `cam_down` given when `g` came from depth along the normal.
 fn hand_fits(
@@ -126,12 +132,11 @@ fn hand_fits(
     let Some((base_P_s, axis)) = jaw_on_table(&g, base_T_cam, intr) else {
         return false;
     };
-    let tcp_z_m =
-        (base_P_s.z - cfg.approach.grasp_depth_below_surface_m).max(cfg.shaper.workspace.floor_z_m);
     let centre = nalgebra::Vector2::new(base_P_s.x, base_P_s.y);
     let fit_cfg = &cfg.approach.hand_fit;
+    let tcp_z_m = fit_tcp_z_m(&base_P_s, cfg);
     // What the map cannot judge, it does not refuse.
-    map.seen_fraction(&centre, open_reach_m()) < fit_cfg.min_seen_fraction
+    !map.can_judge(&centre, fit_cfg)
         || fit_hand(map, &centre, axis.y.atan2(axis.x), tcp_z_m, None, fit_cfg).is_some()
 }
 
@@ -390,12 +395,10 @@ impl Approach {
         ctx: &Ctx,
     ) -> FitOutcome {
         let fit_cfg = &ctx.cfg.approach.hand_fit;
-        let floor = ctx.cfg.shaper.workspace.floor_z_m;
-        let depth_below_m = ctx.cfg.approach.grasp_depth_below_surface_m;
         let centre = nalgebra::Vector2::new(base_P_s.x, base_P_s.y);
         let yaw = base_axis.y.atan2(base_axis.x);
-        let unseen = map.seen_fraction(&centre, open_reach_m()) < fit_cfg.min_seen_fraction;
-        let tcp_z_m = (base_P_s.z - depth_below_m).max(floor);
+        let unseen = !map.can_judge(&centre, fit_cfg);
+        let tcp_z_m = fit_tcp_z_m(base_P_s, &ctx.cfg);
         let carried = self.last_fit_correction.map(|(d_xy, d_yaw)| HandFit {
             centre_xy_m: centre + d_xy,
             jaw_yaw_rad: yaw + d_yaw,
