@@ -378,8 +378,9 @@ fn faces_hold(
     upright && square
 }
 
+/// Top-down views of boxes on a table, for the tests here and in the approach.
 #[cfg(test)]
-mod tests {
+pub(crate) mod test_views {
     use super::*;
     use nalgebra::{Translation3, UnitQuaternion, Vector3};
 
@@ -414,9 +415,24 @@ mod tests {
         (depth, intr, base_T_cam)
     }
 
-    fn map_of(boxes: &[(f64, f64, f64, f64, f64, f64)]) -> HeightMap {
+    /// The height map of [`view`] (1 mm cells, the table at z = 0).
+    pub(crate) fn map_of(boxes: &[(f64, f64, f64, f64, f64, f64)]) -> HeightMap {
         let (depth, intr, base_T_cam) = view(boxes);
         HeightMap::from_depth(&depth, &intr, &base_T_cam, 0.5, 0.001, 0.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::test_views::map_of;
+    use super::*;
+
+    /// The TCP height of a grasp on the 50 mm tall boxes of these tests (18 mm below the top).
+    const TCP_Z_M: f64 = 0.05 - 0.018;
+
+    /// A 50 mm cube at (0.5, 0), square to base x.
+    fn cube_50mm() -> HeightMap {
+        map_of(&[(0.5, 0.0, 0.025, 0.025, 0.05, 0.0)])
     }
 
     #[test]
@@ -436,7 +452,7 @@ mod tests {
     fn a_jaw_along_the_long_side_is_turned_across_and_centred() {
         let cfg = HandFitConfig::default();
         let map = map_of(&[(0.5, 0.0, 0.02, 0.06, 0.05, 0.0)]);
-        let z = 0.05 - 0.018;
+        let z = TCP_Z_M;
         // Jaw along y (the 120 mm side).
         let fit = fit_hand(&map, &Vector2::new(0.5, 0.0), 1.5, z, None, &cfg).unwrap();
         let d = fit.jaw_yaw_rad.rem_euclid(std::f64::consts::PI);
@@ -472,8 +488,8 @@ mod tests {
     #[test]
     fn corners_and_neighbours_are_refused() {
         let cfg = HandFitConfig::default();
-        let z = 0.05 - 0.018;
-        let cube = map_of(&[(0.5, 0.0, 0.025, 0.025, 0.05, 0.0)]);
+        let z = TCP_Z_M;
+        let cube = cube_50mm();
         let diagonal = std::f64::consts::FRAC_PI_4;
         let fit = fit_hand(&cube, &Vector2::new(0.5, 0.0), diagonal, z, None, &cfg).unwrap();
         let d = fit.jaw_yaw_rad.rem_euclid(std::f64::consts::FRAC_PI_2);
@@ -498,8 +514,8 @@ mod tests {
     #[test]
     fn equal_turns_go_to_the_preferred_side() {
         let cfg = HandFitConfig::default();
-        let z = 0.05 - 0.018;
-        let cube = map_of(&[(0.5, 0.0, 0.025, 0.025, 0.05, 0.0)]);
+        let z = TCP_Z_M;
+        let cube = cube_50mm();
         let diagonal = std::f64::consts::FRAC_PI_4;
         for (prefer, expect) in [(0.0, 15f64), (std::f64::consts::FRAC_PI_2, 75.0)] {
             let fit = fit_hand(

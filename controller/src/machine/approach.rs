@@ -10,7 +10,7 @@ use super::{
 use crate::config::{ControllerConfig, ControllerKind};
 use crate::control::depth_validity::{depth_validity, DepthValidity};
 use crate::control::goal_footprint;
-use crate::control::hand_fit::{fit_hand, HandFit, HeightMap};
+use crate::control::hand_fit::{fit_hand, HeightMap};
 use crate::control::pbvs::{desired_camera_pose, grasp_pose, pbvs_camera_velocity};
 use crate::control::table_height::estimate_table_height_m;
 use crate::control::vertical_depth::{depth_along_normal, point_from_normal_depth};
@@ -61,12 +61,18 @@ pub struct Approach {
     /// [`image_yaw_of_base_x`] on the first frame: the synthesiser's window keeps the
     /// orientation on the table it had then.
     start_image_yaw_rad: Option<f64>,
-    /// The jaw direction of the last grasp the hand fitted (base frame, rad): of two equal
-    /// turns, the one towards it is taken, so the fit does not flip between them.
-    last_fit_yaw_rad: Option<f64>,
-    /// The last fit's move of the synthesiser's grasp (base x, y in m; jaw turn in rad), carried
-    /// onto grasps the map cannot judge or finds no fit for.
-    last_fit_correction: Option<(nalgebra::Vector2<f64>, f64)>,
+    /// The last grasp the hand fitted and when (s): of two equal turns, the one towards its jaw
+    /// is taken, so the fit does not flip between them; it stands in for grasps the map cannot
+    /// judge or finds no fit for.
+    last_fit: Option<LastFit>,
+}
+
+/// A grasp the open hand fitted: its surface point and jaw direction in the base frame.
+#[derive(Debug, Clone, Copy)]
+struct LastFit {
+    base_P_s: nalgebra::Point3<f64>,
+    jaw_yaw_rad: f64,
+    t_s: f64,
 }
 
 /// What the hand fit did to this frame's grasp.
@@ -75,7 +81,7 @@ enum FitOutcome {
     Off,
     Kept,
     Moved,
-    /// Not judged or no fit this frame: the last fit's correction applied.
+    /// Not judged or no fit this frame: the last fit, moved with the object's estimated motion.
     Carried,
     /// Nothing near it fits and nothing fitted before: the synthesiser's grasp is kept.
     NoFit,
@@ -168,8 +174,7 @@ impl Approach {
             grasp_quality: 0.0,
             table_checked: false,
             start_image_yaw_rad: None,
-            last_fit_yaw_rad: None,
-            last_fit_correction: None,
+            last_fit: None,
         }
     }
 
@@ -274,7 +279,7 @@ impl Approach {
         };
         log.note = match fit {
             FitOutcome::Moved => Some("grasp moved to where the open hand fits"),
-            FitOutcome::Carried => Some("the last hand fit's correction carried over"),
+            FitOutcome::Carried => Some("the last hand fit carried over"),
             FitOutcome::NoFit => Some("the open hand fits no grasp near the synthesiser's"),
             FitOutcome::Kept | FitOutcome::Off => None,
         };
@@ -370,7 +375,9 @@ impl Approach {
         let depth_below_m = ctx.cfg.approach.grasp_depth_below_surface_m;
         let (mut base_P_s, mut base_axis) = (base_P_s, base_axis);
         let outcome = match height_map {
-            Some(map) => self.apply_hand_fit(map, &mut base_P_s, &mut base_axis, ctx),
+            Some(map) => {
+                self.apply_hand_fit(map, &mut base_P_s, &mut base_axis, input.now_s, &ctx.cfg)
+            }
             None => FitOutcome::Off,
         };
         let pose = grasp_pose(
@@ -385,31 +392,29 @@ impl Approach {
 
     /// Moves the grasp (surface point `base_P_s`, jaw axis `base_axis`) to the nearest one the
     /// open hand fits on `map` ([`fit_hand`]); where this frame cannot judge (too little seen: a
-    /// top nearer than the depth range) or finds no fit (the map's noise at a threshold), the
-    /// last fit's correction is carried onto it.
+    /// top nearer than the depth range) or finds no fit near the synthesiser's grasp (which
+    /// jumps between peaks on a round top), the last fit stands in, moved on at the object's
+    /// estimated velocity (what `switching`'s filter feeds forward; none without it).
     fn apply_hand_fit(
         &mut self,
         map: &HeightMap,
         base_P_s: &mut nalgebra::Point3<f64>,
         base_axis: &mut Vector3<f64>,
-        ctx: &Ctx,
+        now_s: f64,
+        cfg: &ControllerConfig,
     ) -> FitOutcome {
-        let fit_cfg = &ctx.cfg.approach.hand_fit;
+        let fit_cfg = &cfg.approach.hand_fit;
         let centre = nalgebra::Vector2::new(base_P_s.x, base_P_s.y);
         let yaw = base_axis.y.atan2(base_axis.x);
         let unseen = !map.can_judge(&centre, fit_cfg);
-        let tcp_z_m = fit_tcp_z_m(base_P_s, &ctx.cfg);
-        let carried = self.last_fit_correction.map(|(d_xy, d_yaw)| HandFit {
-            centre_xy_m: centre + d_xy,
-            jaw_yaw_rad: yaw + d_yaw,
-            chord_m: f64::NAN,
-        });
+        let tcp_z_m = fit_tcp_z_m(base_P_s, cfg);
         let fresh = if unseen {
             None
         } else {
-            fit_hand(map, &centre, yaw, tcp_z_m, self.last_fit_yaw_rad, fit_cfg)
+            let prefer = self.last_fit.map(|f| f.jaw_yaw_rad);
+            fit_hand(map, &centre, yaw, tcp_z_m, prefer, fit_cfg)
         };
-        let outcome = match (fresh, carried) {
+        let outcome = match (fresh, self.last_fit) {
             (Some(fit), _) if fit.jaw_yaw_rad == yaw && fit.centre_xy_m == centre => {
                 FitOutcome::Kept
             }
@@ -417,14 +422,25 @@ impl Approach {
             (None, Some(_)) => FitOutcome::Carried,
             (None, None) => FitOutcome::NoFit,
         };
-        if let Some(fit) = fresh {
-            self.last_fit_yaw_rad = Some(fit.jaw_yaw_rad);
-            self.last_fit_correction = Some((fit.centre_xy_m - centre, fit.jaw_yaw_rad - yaw));
+        match fresh {
+            Some(fit) => {
+                base_P_s.x = fit.centre_xy_m.x;
+                base_P_s.y = fit.centre_xy_m.y;
+                self.last_fit = Some(LastFit {
+                    base_P_s: *base_P_s,
+                    jaw_yaw_rad: fit.jaw_yaw_rad,
+                    t_s: now_s,
+                });
+            }
+            None => {
+                if let Some(last) = self.last_fit {
+                    let v = self.track.kalman_feed_forward();
+                    *base_P_s = last.base_P_s + v * (now_s - last.t_s);
+                }
+            }
         }
-        if let Some(fit) = fresh.or(carried) {
-            base_P_s.x = fit.centre_xy_m.x;
-            base_P_s.y = fit.centre_xy_m.y;
-            *base_axis = Vector3::new(fit.jaw_yaw_rad.cos(), fit.jaw_yaw_rad.sin(), 0.0);
+        if let Some(last) = self.last_fit {
+            *base_axis = Vector3::new(last.jaw_yaw_rad.cos(), last.jaw_yaw_rad.sin(), 0.0);
         }
         outcome
     }
@@ -787,6 +803,42 @@ mod tests {
             "{}",
             turned.to_degrees()
         );
+    }
+
+    /// A jaw along a 40 × 120 mm box's long side is turned across it; on a later frame the map
+    /// cannot judge (nothing seen) and the synthesiser's grasp has jumped 20 mm along the box:
+    /// the last fit stands in where it was (the object is not moving: nothing fed forward),
+    /// not the last frame's correction added to the jumped grasp.
+    #[test]
+    fn the_last_fit_stands_in_where_the_map_cannot_judge() {
+        use crate::control::hand_fit::test_views::map_of;
+        // The table at z = 0, as in the views.
+        let cfg = ControllerConfig::default();
+        assert_eq!(cfg.table_height_m, 0.0);
+        let mut a = Approach::new(&cfg);
+        let map = map_of(&[(0.5, 0.0, 0.02, 0.06, 0.05, 0.0)]);
+        let (mut p, mut axis) = (nalgebra::Point3::new(0.5, 0.004, 0.05), Vector3::y());
+        let outcome = a.apply_hand_fit(&map, &mut p, &mut axis, 0.0, &cfg);
+        assert_eq!(outcome, FitOutcome::Moved);
+        let across = angle_mod_pi(&axis);
+        // The smallest turn (10° steps) that fits: within 25° of across.
+        assert!(
+            across.min(std::f64::consts::PI - across) < 25f64.to_radians(),
+            "{axis:?}"
+        );
+        let fitted = (p, axis);
+        let unseen = HeightMap::from_depth(
+            &hal::DepthImage::new(640, 480),
+            &Intrinsics::d415_640x480(),
+            &Isometry3::translation(0.5, 0.0, 0.3),
+            0.5,
+            0.001,
+            0.0,
+        );
+        let (mut p, mut axis) = (nalgebra::Point3::new(0.5, 0.024, 0.05), Vector3::y());
+        let outcome = a.apply_hand_fit(&unseen, &mut p, &mut axis, 0.033, &cfg);
+        assert_eq!(outcome, FitOutcome::Carried);
+        assert_eq!((p, axis), fitted);
     }
 
     fn at(x: f64) -> Isometry3<f64> {
