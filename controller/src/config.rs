@@ -603,6 +603,10 @@ impl ControllerConfig {
                 "approach.hand_fit.max_face_slope",
                 self.approach.hand_fit.max_face_slope,
             ),
+            (
+                "approach.hand_fit.map_reach_m",
+                self.approach.hand_fit.map_reach_m,
+            ),
         ];
         for (name, v) in positive {
             if !(v.is_finite() && v > 0.0) {
@@ -643,6 +647,12 @@ impl ControllerConfig {
             return Err(ConfigError::refused(
                 "table_height_m",
                 "table_height_m must be a finite number of metres",
+            ));
+        }
+        if self.approach.hand_fit.candidates == 0 {
+            return Err(ConfigError::refused(
+                "approach.hand_fit.candidates",
+                "approach.hand_fit.candidates must be at least 1 (the synthesiser's strongest peak)",
             ));
         }
         if !(0.0..=1.0).contains(&self.approach.hand_fit.min_seen_fraction) {
@@ -863,6 +873,14 @@ mod tests {
         assert_eq!(
             refused("[approach.hand_fit]\nmin_seen_fraction = 1.5"),
             "approach.hand_fit.min_seen_fraction"
+        );
+        assert_eq!(
+            refused("[approach.hand_fit]\ncandidates = 0"),
+            "approach.hand_fit.candidates"
+        );
+        assert_eq!(
+            refused("[approach.hand_fit]\nmap_reach_m = -0.4"),
+            "approach.hand_fit.map_reach_m"
         );
         assert_eq!(
             refused("[close]\ngripper_force_n = 90.0"),

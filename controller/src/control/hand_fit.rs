@@ -42,6 +42,10 @@ pub struct HandFitConfig {
     /// Least share of the open hand's square (of half side [`open_reach_m`]) seen in the depth
     /// frame for the map to judge a grasp.
     pub min_seen_fraction: f64,
+    /// The height map covers what the camera sees within this of it horizontally (m).
+    pub map_reach_m: f64,
+    /// Far up, the hand is tried on this many of the synthesiser's strongest peaks (≥ 1).
+    pub candidates: usize,
 }
 
 /// Half the span of the fully open hand, outer face to outer face (m).
@@ -60,6 +64,8 @@ impl Default for HandFitConfig {
             max_side_shift_m: 0.006,
             max_face_slope: 0.3,
             min_seen_fraction: 0.7,
+            map_reach_m: 0.4,
+            candidates: 10,
         }
     }
 }
@@ -452,9 +458,8 @@ mod tests {
     fn a_jaw_along_the_long_side_is_turned_across_and_centred() {
         let cfg = HandFitConfig::default();
         let map = map_of(&[(0.5, 0.0, 0.02, 0.06, 0.05, 0.0)]);
-        let z = TCP_Z_M;
         // Jaw along y (the 120 mm side).
-        let fit = fit_hand(&map, &Vector2::new(0.5, 0.0), 1.5, z, None, &cfg).unwrap();
+        let fit = fit_hand(&map, &Vector2::new(0.5, 0.0), 1.5, TCP_Z_M, None, &cfg).unwrap();
         let d = fit.jaw_yaw_rad.rem_euclid(std::f64::consts::PI);
         assert!(
             d.min(std::f64::consts::PI - d) < 0.3,
@@ -470,7 +475,7 @@ mod tests {
         );
         assert!((fit.centre_xy_m - Vector2::new(0.5, 0.0)).norm() < 0.002);
         // Across it, 15 mm off-centre: centred, not turned.
-        let fit = fit_hand(&map, &Vector2::new(0.515, 0.01), 0.0, z, None, &cfg).unwrap();
+        let fit = fit_hand(&map, &Vector2::new(0.515, 0.01), 0.0, TCP_Z_M, None, &cfg).unwrap();
         assert_eq!(fit.jaw_yaw_rad, 0.0);
         assert!(
             (fit.centre_xy_m.x - 0.5).abs() < 0.002,
@@ -479,7 +484,7 @@ mod tests {
         );
         // 90 mm square: too wide at every yaw.
         let wide = map_of(&[(0.5, 0.0, 0.045, 0.045, 0.05, 0.0)]);
-        assert!(fit_hand(&wide, &Vector2::new(0.5, 0.0), 0.0, z, None, &cfg).is_none());
+        assert!(fit_hand(&wide, &Vector2::new(0.5, 0.0), 0.0, TCP_Z_M, None, &cfg).is_none());
     }
 
     /// A jaw across a box's diagonal closes on its corners (faces at 45° to the jaw, outside the
@@ -488,25 +493,40 @@ mod tests {
     #[test]
     fn corners_and_neighbours_are_refused() {
         let cfg = HandFitConfig::default();
-        let z = TCP_Z_M;
         let cube = cube_50mm();
         let diagonal = std::f64::consts::FRAC_PI_4;
-        let fit = fit_hand(&cube, &Vector2::new(0.5, 0.0), diagonal, z, None, &cfg).unwrap();
+        let fit = fit_hand(
+            &cube,
+            &Vector2::new(0.5, 0.0),
+            diagonal,
+            TCP_Z_M,
+            None,
+            &cfg,
+        )
+        .unwrap();
         let d = fit.jaw_yaw_rad.rem_euclid(std::f64::consts::FRAC_PI_2);
         assert!(d.min(std::f64::consts::FRAC_PI_2 - d) < 0.3, "square: {d}");
         let no_turn = HandFitConfig {
             max_turn_rad: 0.0,
             ..cfg
         };
-        assert!(fit_hand(&cube, &Vector2::new(0.5, 0.0), diagonal, z, None, &no_turn).is_none());
+        assert!(fit_hand(
+            &cube,
+            &Vector2::new(0.5, 0.0),
+            diagonal,
+            TCP_Z_M,
+            None,
+            &no_turn
+        )
+        .is_none());
         // A 30 mm cube with a taller box 45 mm away along the jaw: the finger lands on it.
         let pair = map_of(&[
             (0.5, 0.0, 0.015, 0.015, 0.05, 0.0),
             (0.545, 0.0, 0.01, 0.05, 0.08, 0.0),
         ]);
-        assert!(fit_hand(&pair, &Vector2::new(0.5, 0.0), 0.0, z, None, &no_turn).is_none());
+        assert!(fit_hand(&pair, &Vector2::new(0.5, 0.0), 0.0, TCP_Z_M, None, &no_turn).is_none());
         // Turned a quarter, the jaw runs along the neighbour, clear of it.
-        assert!(fit_hand(&pair, &Vector2::new(0.5, 0.0), 0.0, z, None, &cfg).is_some());
+        assert!(fit_hand(&pair, &Vector2::new(0.5, 0.0), 0.0, TCP_Z_M, None, &cfg).is_some());
     }
 
     /// Of two equal turns, the one nearer the preferred direction comes first: from the
@@ -514,7 +534,6 @@ mod tests {
     #[test]
     fn equal_turns_go_to_the_preferred_side() {
         let cfg = HandFitConfig::default();
-        let z = TCP_Z_M;
         let cube = cube_50mm();
         let diagonal = std::f64::consts::FRAC_PI_4;
         for (prefer, expect) in [(0.0, 15f64), (std::f64::consts::FRAC_PI_2, 75.0)] {
@@ -522,7 +541,7 @@ mod tests {
                 &cube,
                 &Vector2::new(0.5, 0.0),
                 diagonal,
-                z,
+                TCP_Z_M,
                 Some(prefer),
                 &cfg,
             )

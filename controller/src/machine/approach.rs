@@ -87,11 +87,6 @@ enum FitOutcome {
     NoFit,
 }
 
-/// The height map covers what the camera sees within this of it horizontally (m).
-const FIT_MAP_REACH_M: f64 = 0.4;
-/// Far up, the hand is tried on this many of the synthesiser's strongest peaks.
-const FIT_CANDIDATES: usize = 10;
-
 /// The grasp's surface point in the base frame and its image jaw axis carried onto the
 /// horizontal plane through it (a tilted camera foreshortens image angles, so the axis is
 /// intersected, not rotated).
@@ -225,7 +220,7 @@ impl Approach {
                 &frame.depth,
                 &intr,
                 &base_T_cam,
-                FIT_MAP_REACH_M,
+                ctx.cfg.approach.hand_fit.map_reach_m,
                 ctx.cfg.approach.hand_fit.cell_m,
                 ctx.cfg.table_height_m,
             )
@@ -242,8 +237,9 @@ impl Approach {
         let grasp = maps.and_then(|maps| {
             match &height_map {
                 Some(map) => {
+                    let candidates = ctx.cfg.approach.hand_fit.candidates;
                     self.tracker
-                        .track_fitting(&maps, &intr, tcp_height_m, FIT_CANDIDATES, |g| {
+                        .track_fitting(&maps, &intr, tcp_height_m, candidates, |g| {
                             hand_fits(g, map, &base_T_cam, &intr, along_normal, &ctx.cfg)
                         })
                 }
