@@ -272,6 +272,11 @@ pub struct ServoConfig {
     pub descent_speed_m_s: f64,
     /// … slowing as the mean feature error nears this (px), waiting above it.
     pub descent_gate_px: f64,
+    /// Above this mean error (px, ≥ `descent_gate_px`) the goal goes back up towards the
+    /// pre-grasp pose, so the fingers leave the object's sides while the hand is off it (`inf`:
+    /// never). Measured on the tuning seeds 7001–7004 at 15 cm/s: knocked 6 → 3 of 32 trials,
+    /// grasped 21 → 25 (both with the gate at 25 px; the gate alone changed nothing).
+    pub retreat_error_px: f64,
     /// Close when the mean feature error stays below this (px) …
     pub close_error_px: f64,
     /// … for this many consecutive frames.
@@ -293,7 +298,8 @@ impl Default for ServoConfig {
             blend_rate_per_s: 6.0,
             pregrasp_height_m: 0.04,
             descent_speed_m_s: 0.1,
-            descent_gate_px: 40.0,
+            descent_gate_px: 25.0,
+            retreat_error_px: 25.0,
             close_error_px: 12.0,
             close_frames: 3,
             lost_features_timeout_s: 1.0,
@@ -649,6 +655,17 @@ impl ControllerConfig {
                 "table_height_m must be a finite number of metres",
             ));
         }
+        if self.servo.retreat_error_px.is_nan()
+            || self.servo.retreat_error_px < self.servo.descent_gate_px
+        {
+            return Err(ConfigError::refused(
+                "servo.retreat_error_px",
+                format!(
+                    "servo.retreat_error_px = {} must be at least servo.descent_gate_px ({})",
+                    self.servo.retreat_error_px, self.servo.descent_gate_px
+                ),
+            ));
+        }
         if self.approach.hand_fit.candidates == 0 {
             return Err(ConfigError::refused(
                 "approach.hand_fit.candidates",
@@ -873,6 +890,10 @@ mod tests {
         assert_eq!(
             refused("[approach.hand_fit]\nmin_seen_fraction = 1.5"),
             "approach.hand_fit.min_seen_fraction"
+        );
+        assert_eq!(
+            refused("[servo]\nretreat_error_px = 10.0"),
+            "servo.retreat_error_px"
         );
         assert_eq!(
             refused("[approach.hand_fit]\ncandidates = 0"),

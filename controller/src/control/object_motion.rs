@@ -5,7 +5,9 @@
 //! features during Servo. Its velocity covariance decides how much of the estimate is fed
 //! forward ([`ObjectMotionFilter::feed_forward_m_s`]).
 
-use nalgebra::{Matrix2, Matrix2x4, Matrix4, Matrix4x2, Vector2, Vector4};
+use nalgebra::{
+    Isometry2, Matrix2, Matrix2x4, Matrix4, Matrix4x2, Translation2, UnitComplex, Vector2, Vector4,
+};
 use serde::{Deserialize, Serialize};
 
 /// Noise model and gating of the filter.
@@ -202,6 +204,37 @@ impl ObjectMotionFilter {
     }
 }
 
+/// The planar rigid motion (a turn, then a shift) that maps the points `from_to.0` onto
+/// `from_to.1` best in least squares: Umeyama's closed form (1991) without scale, which in 2-D is
+/// the turn `atan2(Σ p̃ × q̃, Σ p̃ · q̃)` over the pairs centred on their means, and the shift that
+/// maps one mean onto the other. Why not the mean displacement: a turning object moves each of
+/// its points differently, and the matched features are a different subset every frame.
+/// `None` without a pair; points that coincide give no turn.
+pub fn planar_rigid_fit(pairs: &[(Vector2<f64>, Vector2<f64>)]) -> Option<Isometry2<f64>> {
+    if pairs.is_empty() {
+        return None;
+    }
+    let n = pairs.len() as f64;
+    let (from_mean, to_mean) = pairs
+        .iter()
+        .fold((Vector2::zeros(), Vector2::zeros()), |(a, b), (p, q)| {
+            (a + p / n, b + q / n)
+        });
+    let (cross, dot) = pairs.iter().fold((0.0, 0.0), |(c, d), (p, q)| {
+        let (p, q) = (p - from_mean, q - to_mean);
+        (c + p.perp(&q), d + p.dot(&q))
+    });
+    let turn = if cross == 0.0 && dot == 0.0 {
+        UnitComplex::identity()
+    } else {
+        UnitComplex::new(cross.atan2(dot))
+    };
+    Some(Isometry2::from_parts(
+        Translation2::from(to_mean - turn * from_mean),
+        turn,
+    ))
+}
+
 /// `H`: the position is measured.
 fn measurement_matrix() -> Matrix2x4<f64> {
     Matrix2x4::new(1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0)
@@ -336,6 +369,64 @@ mod tests {
             MeasurementUse::Rejected
         );
         assert!(f.position_at(1.1).unwrap().iter().all(|c| c.is_finite()));
+    }
+
+    /// The closed-form fit against a search: the turn minimising the summed squared residual
+    /// over a fine grid of angles (each with its best shift, the means' difference), refined by
+    /// bisection on the residual's slope; on a turned and shifted noisy point set, with the
+    /// pairs' subset of a turning object.
+    #[test]
+    fn the_planar_rigid_fit_is_the_least_squares_turn_and_shift() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let truth = Isometry2::new(Vector2::new(0.03, -0.02), 0.7);
+        let pairs: Vec<(Vector2<f64>, Vector2<f64>)> = (0..12)
+            .map(|_| {
+                let p = Vector2::new(rng.gen_range(0.4..0.46), rng.gen_range(-0.03..0.03));
+                let noise = Vector2::new(rng.gen_range(-3e-4..3e-4), rng.gen_range(-3e-4..3e-4));
+                (p, (truth * nalgebra::Point2::from(p)).coords + noise)
+            })
+            .collect();
+        let cost = |angle: f64| {
+            let r = UnitComplex::new(angle);
+            let n = pairs.len() as f64;
+            let shift: Vector2<f64> =
+                pairs.iter().map(|(p, q)| q - r * p).sum::<Vector2<f64>>() / n;
+            pairs
+                .iter()
+                .map(|(p, q)| (r * p + shift - q).norm_squared())
+                .sum::<f64>()
+        };
+        let grid_best = (0..3600)
+            .map(|i| -std::f64::consts::PI + i as f64 * std::f64::consts::TAU / 3600.0)
+            .min_by(|a, b| cost(*a).total_cmp(&cost(*b)))
+            .unwrap();
+        let (mut lo, mut hi) = (grid_best - 0.002, grid_best + 0.002);
+        for _ in 0..60 {
+            let mid = 0.5 * (lo + hi);
+            if cost(mid + 1e-9) > cost(mid - 1e-9) {
+                hi = mid;
+            } else {
+                lo = mid;
+            }
+        }
+        let searched = 0.5 * (lo + hi);
+        let fit = planar_rigid_fit(&pairs).unwrap();
+        assert!(
+            (fit.rotation.angle() - searched).abs() < 1e-6,
+            "{fit} vs {searched}"
+        );
+        assert!(
+            (fit.rotation.angle() - 0.7).abs() < 0.01,
+            "{}",
+            fit.rotation.angle()
+        );
+        // A grasp point off the features' centroid: where the fit puts it, not the mean shift.
+        let grasp = nalgebra::Point2::new(0.47, 0.01);
+        assert!((fit * grasp - truth * grasp).norm() < 5e-4);
+        // A lone pair: the shift alone; none: nothing.
+        let one = planar_rigid_fit(&pairs[..1]).unwrap();
+        assert_eq!(one.rotation.angle(), 0.0);
+        assert!(planar_rigid_fit(&[]).is_none());
     }
 
     #[test]

@@ -18,6 +18,10 @@ pub(crate) struct DescentRule {
     pub speed_m_s: f64,
     /// Mean feature error (px) at which the descent stops; below it the speed scales linearly.
     pub gate_px: f64,
+    /// Above this mean error (px, at least `gate_px`) the goal goes back up the approach axis,
+    /// at the descent speed once the error is twice this, to the pre-grasp height at most: the
+    /// fingers leave the object's sides while the hand is off it.
+    pub retreat_px: f64,
     /// Near the grasp the speed is at most this times the height left (the IBVS gain).
     pub gain_per_s: f64,
 }
@@ -93,7 +97,8 @@ impl GoalPath {
     pub fn goals(&mut self, base_points: &[Point3<f64>], now_s: f64) -> &[Point2<f64>] {
         if let Stage::Descending { height_m, last } = self.stage {
             let h = match last {
-                Some((t_s, rate_m_s)) => (height_m - rate_m_s * (now_s - t_s).max(0.0)).max(0.0),
+                Some((t_s, rate_m_s)) => (height_m - rate_m_s * (now_s - t_s).max(0.0))
+                    .clamp(0.0, self.pregrasp_height_m),
                 None => height_m,
             };
             // Between two poses with every point in front, every point stays in front.
@@ -125,12 +130,27 @@ impl GoalPath {
         mean_error_px: Option<f64>,
         rule: &DescentRule,
     ) -> Vector3<f64> {
-        let Stage::Descending { height_m, .. } = self.stage else {
-            return Vector3::zeros();
+        let retreat_px = rule.retreat_px.max(rule.gate_px);
+        let height_m = match self.stage {
+            Stage::Descending { height_m, .. } => height_m,
+            Stage::AtGrasp if mean_error_px.is_some_and(|e| e > retreat_px) => 0.0,
+            _ => return Vector3::zeros(),
         };
-        let share = mean_error_px.map_or(0.0, |e| (1.0 - e / rule.gate_px).clamp(0.0, 1.0));
-        // Slowing into the grasp (h decays at the servo's rate), not stopping dead on it.
+        let share = mean_error_px.map_or(0.0, |e| {
+            if e > retreat_px {
+                -((e - retreat_px) / retreat_px).min(1.0)
+            } else {
+                (1.0 - e / rule.gate_px).max(0.0)
+            }
+        });
+        // Slowing into the grasp (h decays at the servo's rate), not stopping dead on it; going
+        // back up no higher than the pre-grasp pose.
         let rate_m_s = (rule.speed_m_s * share).min(rule.gain_per_s * height_m);
+        let rate_m_s = if height_m >= self.pregrasp_height_m {
+            rate_m_s.max(0.0)
+        } else {
+            rate_m_s
+        };
         self.stage = Stage::Descending {
             height_m,
             last: Some((now_s, rate_m_s)),
@@ -222,6 +242,7 @@ mod tests {
         let rule = DescentRule {
             speed_m_s: 0.1,
             gate_px: 20.0,
+            retreat_px: f64::INFINITY,
             gain_per_s: 8.0,
         };
         // Not descending yet: nothing fed forward.
@@ -275,6 +296,64 @@ mod tests {
             path.descent_velocity(2.0, Some(0.0), &rule),
             Vector3::zeros()
         );
+    }
+
+    /// At the grasp, an error past the retreat threshold sends the goal back up the approach
+    /// axis (full speed at twice the threshold), never above the pre-grasp pose; between the
+    /// gate and the threshold it waits; under the gate it comes down again.
+    #[test]
+    fn a_large_error_at_the_grasp_sends_the_goal_back_up() {
+        let (points, mut path, _) = path(0.04);
+        let (_, base_T_grasp, ee_T_cam) = setup();
+        let rule = DescentRule {
+            speed_m_s: 0.1,
+            gate_px: 20.0,
+            retreat_px: 30.0,
+            gain_per_s: 8.0,
+        };
+        path.start_descent();
+        let mut t = 0.0;
+        while !path.at_grasp() {
+            t += 0.01;
+            path.goals(&points, t);
+            path.descent_velocity(t, Some(0.0), &rule);
+        }
+        // Between the gate and the threshold: the goal stays at the grasp.
+        assert_eq!(
+            path.descent_velocity(t, Some(25.0), &rule),
+            Vector3::zeros()
+        );
+        assert!(path.at_grasp());
+        // 45 px: half past the threshold, up at half speed (the hand's z points down).
+        let v = path.descent_velocity(t, Some(45.0), &rule);
+        assert!((v - Vector3::new(0.0, 0.0, 0.05)).norm() < 1e-12, "{v}");
+        assert!(!path.at_grasp());
+        // 0.1 s later the goal is the view from 5 mm above the grasp.
+        let expected = project_all(
+            &points,
+            &(Translation3::new(0.0, 0.0, 0.005) * base_T_grasp * ee_T_cam),
+        );
+        for (g, e) in path.goals(&points, t + 0.1).iter().zip(&expected) {
+            assert!((g - e).norm() < 1e-9, "{g} vs {e}");
+        }
+        // At twice the threshold and beyond, full speed, up to the pre-grasp pose and no higher.
+        let v = path.descent_velocity(t + 0.1, Some(200.0), &rule);
+        assert!((v.z - 0.1).abs() < 1e-12, "{v}");
+        path.goals(&points, t + 2.0);
+        let expected = project_all(
+            &points,
+            &(Translation3::new(0.0, 0.0, 0.04) * base_T_grasp * ee_T_cam),
+        );
+        for (g, e) in path.goals_px.iter().zip(&expected) {
+            assert!((g - e).norm() < 1e-9, "{g} vs {e}");
+        }
+        assert_eq!(
+            path.descent_velocity(t + 2.0, Some(200.0), &rule),
+            Vector3::zeros()
+        );
+        // Under the gate it comes down again.
+        let v = path.descent_velocity(t + 2.0, Some(10.0), &rule);
+        assert!((v.z + 0.05).abs() < 1e-12, "{v}");
     }
 
     #[test]

@@ -10,9 +10,10 @@ use crate::config::{FeedForward, IbvsDepth};
 use crate::control::ibvs::{
     blend_at_switch, cam_twist_to_base_ee_twist, ibvs_velocity, FeaturePair,
 };
+use crate::control::object_motion::planar_rigid_fit;
 use crate::control::GoalPrediction;
 use hal::Twist;
-use nalgebra::{Isometry3, Point2, Point3};
+use nalgebra::{Isometry3, Point2, Point3, Vector3};
 use perception::tracker::Tracker;
 
 /// The IBVS machinery, kept by Servo and by Close (which keeps servoing while the fingers move).
@@ -163,6 +164,7 @@ impl FeatureServo {
         let rule = DescentRule {
             speed_m_s: c.servo.descent_speed_m_s,
             gate_px: c.servo.descent_gate_px,
+            retreat_px: c.servo.retreat_error_px,
             gain_per_s: c.servo.ibvs_gain_per_s,
         };
         let descent_m_s = self.path.descent_velocity(
@@ -172,9 +174,9 @@ impl FeatureServo {
         );
         let feed_forward = c.controller.feed_forward();
         if feed_forward == FeedForward::Kalman {
-            if let Some(d) = self.object_displacement(&matched, &base_T_cam, input, ctx) {
-                self.track
-                    .see_features(input.now_s, self.handover_grasp_xy + d.xy(), &ctx.cfg);
+            if let Some(motion) = self.object_motion(&matched, &base_T_cam, input, ctx) {
+                let p = motion * Point2::from(self.handover_grasp_xy);
+                self.track.see_features(input.now_s, p.coords, &ctx.cfg);
             }
         }
         match result {
@@ -225,7 +227,7 @@ impl FeatureServo {
                     // smoothly to it.
                     let base_twist = match feed_forward {
                         FeedForward::Kalman => {
-                            Twist::new(self.track.kalman_feed_forward(), nalgebra::Vector3::zeros())
+                            Twist::new(self.track.kalman_feed_forward(), Vector3::zeros())
                         }
                         _ => Twist::ZERO,
                     };
@@ -252,36 +254,69 @@ impl FeatureServo {
         blend_at_switch(command, &jump, now_s - t0, rate_per_s)
     }
 
+    /// Each matched feature's Handover point and its displacement since (base frame): the
+    /// pixel's offset from where a static object would be, lifted to metres on the Handover
+    /// point's depth plane in the current camera (the object moves in the table's plane). None
+    /// with fewer than `servo.min_features` usable features.
+    fn feature_motion(
+        &self,
+        matched: &[(usize, Point2<f64>)],
+        base_T_cam: &Isometry3<f64>,
+        input: &FrameInput<'_>,
+        ctx: &Ctx,
+    ) -> Option<Vec<(Point3<f64>, Vector3<f64>)>> {
+        let intr = input.frame.intrinsics;
+        let cam_T_base = base_T_cam.inverse();
+        let moved: Vec<(Point3<f64>, Vector3<f64>)> = matched
+            .iter()
+            .filter_map(|(i, p)| {
+                let then = self.base_points[*i];
+                let cam_p = cam_T_base * then;
+                (cam_p.z > 0.0).then(|| {
+                    let ray = intr.pixel_ray(p.x, p.y) * cam_p.z;
+                    (then, base_T_cam.rotation * (ray - cam_p.coords))
+                })
+            })
+            .collect();
+        (moved.len() >= ctx.cfg.servo.min_features).then_some(moved)
+    }
+
+    /// The object's planar rigid motion since Handover (base x, y), from the matched features:
+    /// applied to the grasp point there it gives the grasp point now (a turning object's grasp,
+    /// not its features' centroid).
+    fn object_motion(
+        &self,
+        matched: &[(usize, Point2<f64>)],
+        base_T_cam: &Isometry3<f64>,
+        input: &FrameInput<'_>,
+        ctx: &Ctx,
+    ) -> Option<nalgebra::Isometry2<f64>> {
+        let pairs: Vec<_> = self
+            .feature_motion(matched, base_T_cam, input, ctx)?
+            .iter()
+            .map(|(then, moved)| (then.coords.xy(), (then + moved).coords.xy()))
+            .collect();
+        planar_rigid_fit(&pairs)
+    }
+
     /// The object's planar displacement since Handover (base frame): the matched features' mean
-    /// image-plane offset from where a static object would be, lifted to metres on each
-    /// Handover point's depth plane. None with fewer than `servo.min_features` features.
+    /// offset from where a static object would be. None with fewer than `servo.min_features`
+    /// features.
     fn object_displacement(
         &self,
         matched: &[(usize, Point2<f64>)],
         base_T_cam: &Isometry3<f64>,
         input: &FrameInput<'_>,
         ctx: &Ctx,
-    ) -> Option<nalgebra::Vector3<f64>> {
-        let intr = input.frame.intrinsics;
-        let cam_T_base = base_T_cam.inverse();
-        let mut sum = nalgebra::Vector3::zeros();
-        let mut n = 0.0;
-        for (i, p) in matched {
-            let cam_p = cam_T_base * self.base_points[*i];
-            if cam_p.z <= 0.0 {
-                continue;
-            }
-            // The pixel offset back-projected on the point's depth plane, in the camera frame.
-            let ray = intr.pixel_ray(p.x, p.y) * cam_p.z;
-            let d_cam = ray - cam_p.coords;
-            sum += base_T_cam.rotation * d_cam;
-            n += 1.0;
+    ) -> Option<Vector3<f64>> {
+        let moved = self.feature_motion(matched, base_T_cam, input, ctx)?;
+        let mut sum = Vector3::zeros();
+        for (_, d) in &moved {
+            sum += d;
         }
-        (n >= ctx.cfg.servo.min_features as f64).then(|| {
-            let mut displacement = sum / n;
-            displacement.z = 0.0;
-            displacement
-        })
+        let mut displacement = sum / moved.len() as f64;
+        displacement.z = 0.0;
+        Some(displacement)
     }
 
     /// `switching-ff`'s planar object velocity: the smoothed rate of [`Self::object_displacement`]
@@ -292,7 +327,7 @@ impl FeatureServo {
         base_T_cam: &Isometry3<f64>,
         input: &FrameInput<'_>,
         ctx: &Ctx,
-    ) -> nalgebra::Vector3<f64> {
+    ) -> Vector3<f64> {
         if let Some(displacement) = self.object_displacement(matched, base_T_cam, input, ctx) {
             self.track
                 .smoothed
