@@ -35,11 +35,14 @@ pub struct Close {
 
 impl Close {
     pub(crate) fn new(
-        servo: Option<FeatureServo>,
+        mut servo: Option<FeatureServo>,
         entry_twist: Twist,
         width_m: f64,
         started_s: f64,
     ) -> Self {
+        if let Some(servo) = servo.as_mut() {
+            servo.hold_at_grasp();
+        }
         Self {
             servo,
             entry_twist: Some(entry_twist),

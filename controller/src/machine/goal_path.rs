@@ -8,6 +8,8 @@
 //! points projected from the camera `h` above the grasp, `h` falling at the descent speed while
 //! the features keep up (mean error under the gate, scaled down towards it), and the descent
 //! velocity fed forward, IBVS tracking a planned image trajectory (Mezouar & Chaumette, 2002).
+//! Past the retreat threshold `h` rises again (to `h₀` at most): a hand that has fallen behind a
+//! moving object takes its fingers off the object's sides; once the fingers close it stays.
 
 use hal::Intrinsics;
 use nalgebra::{Isometry3, Point2, Point3, Translation3, Vector3};
@@ -38,6 +40,8 @@ enum Stage {
         last: Option<(f64, f64)>,
     },
     AtGrasp,
+    /// At the grasp while the fingers close: the goal no longer goes back up.
+    Closing,
 }
 
 pub(crate) struct GoalPath {
@@ -163,7 +167,13 @@ impl GoalPath {
     }
 
     pub fn at_grasp(&self) -> bool {
-        self.stage == Stage::AtGrasp
+        matches!(self.stage, Stage::AtGrasp | Stage::Closing)
+    }
+
+    /// The fingers are closing: the goal stays at the grasp whatever the error.
+    pub fn hold_at_grasp(&mut self) {
+        self.goals_px = self.grasp_goals_px.clone();
+        self.stage = Stage::Closing;
     }
 
     /// Pre-grasp reached: start down the approach axis.
@@ -303,7 +313,7 @@ mod tests {
     /// gate and the threshold it waits; under the gate it comes down again.
     #[test]
     fn a_large_error_at_the_grasp_sends_the_goal_back_up() {
-        let (points, mut path, _) = path(0.04);
+        let (points, mut path, grasp_goals) = path(0.04);
         let (_, base_T_grasp, ee_T_cam) = setup();
         let rule = DescentRule {
             speed_m_s: 0.1,
@@ -354,6 +364,14 @@ mod tests {
         // Under the gate it comes down again.
         let v = path.descent_velocity(t + 2.0, Some(10.0), &rule);
         assert!((v.z + 0.05).abs() < 1e-12, "{v}");
+        // While the fingers close, the goal stays at the grasp whatever the error.
+        path.hold_at_grasp();
+        assert_eq!(
+            path.descent_velocity(t + 2.1, Some(200.0), &rule),
+            Vector3::zeros()
+        );
+        assert!(path.at_grasp());
+        assert_eq!(path.goals(&points, t + 3.0), grasp_goals.as_slice());
     }
 
     #[test]

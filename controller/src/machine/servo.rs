@@ -120,6 +120,11 @@ impl FeatureServo {
         self.path.start_descent();
     }
 
+    /// The fingers are closing: the goal stays at the grasp.
+    pub fn hold_at_grasp(&mut self) {
+        self.path.hold_at_grasp();
+    }
+
     /// Match, build the IBVS pairs, compute the command. Without enough usable features the
     /// target is zero (the command path decelerates smoothly); `Err` once that lasted too long.
     pub fn step(
