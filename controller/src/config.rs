@@ -275,7 +275,8 @@ pub struct ServoConfig {
     /// Above this mean error (px, ≥ `descent_gate_px`) the goal goes back up towards the
     /// pre-grasp pose, so the fingers leave the object's sides while the hand is off it (`inf`:
     /// never). Measured on the tuning seeds 7001–7004 at 15 cm/s: knocked 6 → 3 of 32 trials,
-    /// grasped 21 → 25 (both with the gate at 25 px; the gate alone changed nothing). On the
+    /// grasped 21 → 25 (both with the gate at 25 px; the gate alone changed nothing on
+    /// 7001–7002). On the
     /// report seeds it cost 15 cm/s grasps (README, issue 22): the retreat is not yet bounded.
     pub retreat_error_px: f64,
     /// Close when the mean feature error stays below this (px) …

@@ -204,12 +204,12 @@ impl ObjectMotionFilter {
     }
 }
 
-/// The planar rigid motion (a turn, then a shift) that maps the points `from_to.0` onto
-/// `from_to.1` best in least squares: Umeyama's closed form (1991) without scale, which in 2-D is
+/// The planar rigid motion (a turn, then a shift) that maps each pair's first point onto its
+/// second best in least squares: Umeyama's closed form (1991) without scale, which in 2-D is
 /// the turn `atan2(Σ p̃ × q̃, Σ p̃ · q̃)` over the pairs centred on their means, and the shift that
 /// maps one mean onto the other. Why not the mean displacement: a turning object moves each of
 /// its points differently, and the matched features are a different subset every frame.
-/// `None` without a pair; points that coincide give no turn.
+/// `None` without a pair; points that coincide give no turn (`atan2(0, 0) = 0`).
 pub fn planar_rigid_fit(pairs: &[(Vector2<f64>, Vector2<f64>)]) -> Option<Isometry2<f64>> {
     if pairs.is_empty() {
         return None;
@@ -224,11 +224,7 @@ pub fn planar_rigid_fit(pairs: &[(Vector2<f64>, Vector2<f64>)]) -> Option<Isomet
         let (p, q) = (p - from_mean, q - to_mean);
         (c + p.perp(&q), d + p.dot(&q))
     });
-    let turn = if cross == 0.0 && dot == 0.0 {
-        UnitComplex::identity()
-    } else {
-        UnitComplex::new(cross.atan2(dot))
-    };
+    let turn = UnitComplex::new(cross.atan2(dot));
     Some(Isometry2::from_parts(
         Translation2::from(to_mean - turn * from_mean),
         turn,

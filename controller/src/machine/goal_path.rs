@@ -20,9 +20,9 @@ pub(crate) struct DescentRule {
     pub speed_m_s: f64,
     /// Mean feature error (px) at which the descent stops; below it the speed scales linearly.
     pub gate_px: f64,
-    /// Above this mean error (px, at least `gate_px`) the goal goes back up the approach axis,
-    /// at the descent speed once the error is twice this, to the pre-grasp height at most: the
-    /// fingers leave the object's sides while the hand is off it.
+    /// Above this mean error (px, at least `gate_px`, as the config checks) the goal goes back
+    /// up the approach axis, at the descent speed once the error is twice this, to the pre-grasp
+    /// height at most: the fingers leave the object's sides while the hand is off it.
     pub retreat_px: f64,
     /// Near the grasp the speed is at most this times the height left (the IBVS gain).
     pub gain_per_s: f64,
@@ -134,15 +134,14 @@ impl GoalPath {
         mean_error_px: Option<f64>,
         rule: &DescentRule,
     ) -> Vector3<f64> {
-        let retreat_px = rule.retreat_px.max(rule.gate_px);
         let height_m = match self.stage {
             Stage::Descending { height_m, .. } => height_m,
-            Stage::AtGrasp if mean_error_px.is_some_and(|e| e > retreat_px) => 0.0,
+            Stage::AtGrasp if mean_error_px.is_some_and(|e| e > rule.retreat_px) => 0.0,
             _ => return Vector3::zeros(),
         };
         let share = mean_error_px.map_or(0.0, |e| {
-            if e > retreat_px {
-                -((e - retreat_px) / retreat_px).min(1.0)
+            if e > rule.retreat_px {
+                -((e - rule.retreat_px) / rule.retreat_px).min(1.0)
             } else {
                 (1.0 - e / rule.gate_px).max(0.0)
             }
