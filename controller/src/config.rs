@@ -668,6 +668,16 @@ impl ControllerConfig {
                 ),
             ));
         }
+        let fit = &self.approach.hand_fit;
+        if !(0.0..=fit.clearance_m).contains(&fit.tight_clearance_m) {
+            return Err(ConfigError::refused(
+                "approach.hand_fit.tight_clearance_m",
+                format!(
+                    "approach.hand_fit.tight_clearance_m = {} must be in [0, approach.hand_fit.clearance_m = {}]",
+                    fit.tight_clearance_m, fit.clearance_m
+                ),
+            ));
+        }
         if self.approach.hand_fit.candidates == 0 {
             return Err(ConfigError::refused(
                 "approach.hand_fit.candidates",
@@ -896,6 +906,14 @@ mod tests {
         assert_eq!(
             refused("[servo]\nretreat_error_px = 10.0"),
             "servo.retreat_error_px"
+        );
+        assert_eq!(
+            refused("[approach.hand_fit]\ntight_clearance_m = 0.005"),
+            "approach.hand_fit.tight_clearance_m"
+        );
+        assert_eq!(
+            refused("[approach.hand_fit]\ntight_clearance_m = -0.001"),
+            "approach.hand_fit.tight_clearance_m"
         );
         assert_eq!(
             refused("[approach.hand_fit]\ncandidates = 0"),

@@ -28,6 +28,11 @@ pub struct HandFitConfig {
     pub enabled: bool,
     /// Room each finger needs between its pad and the object, and around its other sides (m).
     pub clearance_m: f64,
+    /// Where nothing fits with `clearance_m`, the search is repeated with this smaller room (at
+    /// most `clearance_m`): an object barely narrower than the open hand (a 7 cm wallet in the
+    /// 8 cm hand) fits only within a few degrees of across it, where a tight fit still beats the
+    /// synthesiser's unchecked grasp, which may lie along it.
+    pub tight_clearance_m: f64,
     /// Cell of the height map (m).
     pub cell_m: f64,
     /// Largest turn of the jaw away from the synthesiser's direction tried, and the step (rad).
@@ -58,6 +63,7 @@ impl Default for HandFitConfig {
         Self {
             enabled: true,
             clearance_m: 0.004,
+            tight_clearance_m: 0.002,
             cell_m: 0.001,
             max_turn_rad: std::f64::consts::FRAC_PI_2,
             turn_step_rad: 10f64.to_radians(),
@@ -196,8 +202,8 @@ pub struct HandFit {
 
 /// The fit nearest the grasp at `centre_xy_m` with jaw direction `jaw_yaw_rad` and the TCP at
 /// `tcp_z_m`: jaw turns in order of size (of equal ones, the one nearer `prefer_yaw_rad`, e.g.
-/// last frame's fit, first), then sideways shifts, each centred on the object's chord; `None` if
-/// nothing tried fits.
+/// last frame's fit, first), then sideways shifts, each centred on the object's chord; all with
+/// the full clearance first, then with the tight one; `None` if nothing tried fits.
 pub fn fit_hand(
     map: &HeightMap,
     centre_xy_m: &Vector2<f64>,
@@ -236,27 +242,30 @@ pub fn fit_hand(
         3.0 * shift,
         -3.0 * shift,
     ];
-    for turn in turns {
-        let yaw = jaw_yaw_rad + turn;
-        let jaw = Vector2::new(yaw.cos(), yaw.sin());
-        let across = Vector2::new(-jaw.y, jaw.x);
-        for side in sides {
-            let start = centre_xy_m + across * side;
-            let Some((lo, hi)) = chord(map, &start, &jaw, &across, tcp_z_m, cfg) else {
-                continue;
-            };
-            let centre = start + jaw * ((lo + hi) / 2.0);
-            if hi - lo + 2.0 * cfg.clearance_m > HAND_MAX_WIDTH_M {
-                continue;
-            }
-            if hand_clear(map, &centre, &jaw, &across, tcp_z_m, cfg)
-                && faces_hold(map, &centre, &jaw, &across, tcp_z_m, cfg)
-            {
-                return Some(HandFit {
-                    centre_xy_m: centre,
-                    jaw_yaw_rad: yaw,
-                    chord_m: hi - lo,
-                });
+    let tight = (cfg.tight_clearance_m < cfg.clearance_m).then_some(cfg.tight_clearance_m);
+    for clearance_m in std::iter::once(cfg.clearance_m).chain(tight) {
+        for &turn in &turns {
+            let yaw = jaw_yaw_rad + turn;
+            let jaw = Vector2::new(yaw.cos(), yaw.sin());
+            let across = Vector2::new(-jaw.y, jaw.x);
+            for side in sides {
+                let start = centre_xy_m + across * side;
+                let Some((lo, hi)) = chord(map, &start, &jaw, &across, tcp_z_m, cfg) else {
+                    continue;
+                };
+                let centre = start + jaw * ((lo + hi) / 2.0);
+                if hi - lo + 2.0 * clearance_m > HAND_MAX_WIDTH_M {
+                    continue;
+                }
+                if hand_clear(map, &centre, &jaw, &across, tcp_z_m, clearance_m, cfg)
+                    && faces_hold(map, &centre, &jaw, &across, tcp_z_m, cfg)
+                {
+                    return Some(HandFit {
+                        centre_xy_m: centre,
+                        jaw_yaw_rad: yaw,
+                        chord_m: hi - lo,
+                    });
+                }
             }
         }
     }
@@ -291,17 +300,18 @@ fn chord(
     extent
 }
 
-/// Whether the fingers of the fully open hand come down beside the object with clearance, and
-/// the hand body stays above it.
+/// Whether the fingers of the fully open hand come down beside the object with `clearance_m`
+/// around them, and the hand body stays above it.
 fn hand_clear(
     map: &HeightMap,
     centre: &Vector2<f64>,
     jaw: &Vector2<f64>,
     across: &Vector2<f64>,
     tcp_z_m: f64,
+    clearance_m: f64,
     cfg: &HandFitConfig,
 ) -> bool {
-    let c = cfg.clearance_m;
+    let c = clearance_m;
     let half_open = HAND_MAX_WIDTH_M / 2.0;
     let finger_free = samples(
         -FINGER_WIDTH_M / 2.0 - c,
@@ -485,6 +495,31 @@ mod tests {
         // 90 mm square: too wide at every yaw.
         let wide = map_of(&[(0.5, 0.0, 0.045, 0.045, 0.05, 0.0)]);
         assert!(fit_hand(&wide, &Vector2::new(0.5, 0.0), 0.0, TCP_Z_M, None, &cfg).is_none());
+    }
+
+    /// A 74 × 120 mm box (a wallet) leaves under 4 mm beside each finger of the 80 mm hand:
+    /// without the tight clearance nothing fits and the jaw along it would stand; with it the
+    /// jaw is turned across, within the few degrees where the chord still fits.
+    #[test]
+    fn a_box_barely_narrower_than_the_hand_fits_tightly_across() {
+        let map = map_of(&[(0.5, 0.0, 0.037, 0.06, 0.05, 0.0)]);
+        let along = 1.5;
+        let loose = HandFitConfig {
+            tight_clearance_m: HandFitConfig::default().clearance_m,
+            ..HandFitConfig::default()
+        };
+        assert!(fit_hand(&map, &Vector2::new(0.5, 0.0), along, TCP_Z_M, None, &loose).is_none());
+        let cfg = HandFitConfig::default();
+        let fit = fit_hand(&map, &Vector2::new(0.5, 0.0), along, TCP_Z_M, None, &cfg).unwrap();
+        let d = fit.jaw_yaw_rad.rem_euclid(std::f64::consts::PI);
+        let d = d.min(std::f64::consts::PI - d);
+        // The chord with the tight room each side must fit the opening.
+        assert!(
+            fit.chord_m + 2.0 * cfg.tight_clearance_m <= HAND_MAX_WIDTH_M,
+            "{}",
+            fit.chord_m
+        );
+        assert!(d < 0.1, "turned across: {d}");
     }
 
     /// A jaw across a box's diagonal closes on its corners (faces at 45° to the jaw, outside the
