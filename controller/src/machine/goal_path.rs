@@ -53,6 +53,8 @@ pub(crate) struct GoalPath {
     /// f* of the current stage, in the tracker's reference order.
     goals_px: Vec<Point2<f64>>,
     stage: Stage,
+    /// Whether the goal went up on the last step.
+    rising: bool,
 }
 
 impl GoalPath {
@@ -74,6 +76,7 @@ impl GoalPath {
             goals_px: grasp_goals_px.clone(),
             grasp_goals_px,
             stage: Stage::AtGrasp,
+            rising: false,
         };
         if pregrasp_height_m > 0.0 {
             if let Some(goals) = path.goals_at(base_points, pregrasp_height_m) {
@@ -137,7 +140,10 @@ impl GoalPath {
         let height_m = match self.stage {
             Stage::Descending { height_m, .. } => height_m,
             Stage::AtGrasp if mean_error_px.is_some_and(|e| e > rule.retreat_px) => 0.0,
-            _ => return Vector3::zeros(),
+            _ => {
+                self.rising = false;
+                return Vector3::zeros();
+            }
         };
         let share = mean_error_px.map_or(0.0, |e| {
             if e > rule.retreat_px {
@@ -158,7 +164,13 @@ impl GoalPath {
             height_m,
             last: Some((now_s, rate_m_s)),
         };
+        self.rising = rate_m_s < 0.0;
         self.base_T_grasp.rotation * Vector3::new(0.0, 0.0, rate_m_s)
+    }
+
+    /// Whether the goal went back up on the last step.
+    pub fn rising(&self) -> bool {
+        self.rising
     }
 
     pub fn in_pregrasp(&self) -> bool {
@@ -337,6 +349,7 @@ mod tests {
         let v = path.descent_velocity(t, Some(45.0), &rule);
         assert!((v - Vector3::new(0.0, 0.0, 0.05)).norm() < 1e-12, "{v}");
         assert!(!path.at_grasp());
+        assert!(path.rising());
         // 0.1 s later the goal is the view from 5 mm above the grasp.
         let expected = project_all(
             &points,
@@ -363,6 +376,7 @@ mod tests {
         // Under the gate it comes down again.
         let v = path.descent_velocity(t + 2.0, Some(10.0), &rule);
         assert!((v.z + 0.05).abs() < 1e-12, "{v}");
+        assert!(!path.rising());
         // While the fingers close, the goal stays at the grasp whatever the error.
         path.hold_at_grasp();
         assert_eq!(

@@ -177,6 +177,9 @@ impl FeatureServo {
             result.as_ref().ok().map(|s| s.mean_error_px),
             &rule,
         );
+        if self.path.rising() {
+            log.note = Some("the hand fell behind: the goal goes back up");
+        }
         let feed_forward = c.controller.feed_forward();
         if feed_forward == FeedForward::Kalman {
             if let Some(motion) = self.object_motion(&matched, &base_T_cam, input, ctx) {
