@@ -39,6 +39,8 @@ struct TrackedGrasp {
     base_T_grasp: Isometry3<f64>,
     width_m: f64,
     image_uv_px: Point2<f64>,
+    /// When its frame was taken (s).
+    seen_s: f64,
 }
 
 pub struct Approach {
@@ -282,9 +284,14 @@ impl Approach {
         let near = v
             .object_depth_m
             .is_some_and(|d| d <= ctx.cfg.approach.feature_range_m);
+        // The kept grasp moved on with the object's estimated motion first: smoothing a moving
+        // grasp against where it was would leave it behind (at 15 cm/s, a frame's 5 mm and more
+        // as the quality fades near the handover).
         let (base_T_grasp, kept_quality) = match self.tracked {
             Some(prev) => fuse_grasp(
-                &prev.base_T_grasp,
+                &self
+                    .track
+                    .carried_forward(&prev.base_T_grasp, input.now_s - prev.seen_s),
                 self.grasp_quality,
                 &raw_T_grasp,
                 grasp.quality,
@@ -299,6 +306,7 @@ impl Approach {
             base_T_grasp,
             width_m: grasp.width_m,
             image_uv_px: grasp.image_uv_px,
+            seen_s: input.now_s,
         });
         let g = base_T_grasp.translation.vector;
         log.grasp = Some(GraspLog {
@@ -839,6 +847,35 @@ mod tests {
 
     fn at(x: f64) -> Isometry3<f64> {
         Isometry3::translation(x, 0.0, 0.0)
+    }
+
+    /// A grasp on an object moving at 15 cm/s, seen every 33 ms: smoothed against where it
+    /// was, it trails the object by a frame's travel (`v·dt·(1 − w)/w` at weight w = 0.5); moved
+    /// on by the Kalman filter's estimate first, it does not.
+    #[test]
+    fn a_grasp_carried_forward_with_the_object_does_not_trail_it() {
+        let cfg = ControllerConfig::default();
+        let mut track = ObjectTrack::new(&cfg);
+        let dt = 1.0 / 30.0;
+        let at = |t: f64| Isometry3::translation(0.4 + 0.15 * t, 0.05, 0.1);
+        let fuse =
+            |prev: &Isometry3<f64>, t: f64| fuse_grasp(prev, 0.5, &at(t), 0.5, false, 0.5, 0.02).0;
+        let (mut carried, mut trailing) = (at(0.0), at(0.0));
+        track.see_grasp(0.0, carried.translation.vector, &cfg);
+        let mut t = 0.0;
+        for k in 1..=60 {
+            t = k as f64 * dt;
+            carried = fuse(&track.carried_forward(&carried, dt), t);
+            trailing = fuse(&trailing, t);
+            track.see_grasp(t, carried.translation.vector, &cfg);
+        }
+        let behind = |g: &Isometry3<f64>| at(t).translation.x - g.translation.x;
+        assert!(
+            (behind(&trailing) - 0.15 * dt).abs() < 1e-4,
+            "{}",
+            behind(&trailing)
+        );
+        assert!(behind(&carried).abs() < 5e-4, "{}", behind(&carried));
     }
 
     #[test]

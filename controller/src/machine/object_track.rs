@@ -3,7 +3,7 @@
 
 use crate::config::{ControllerConfig, FeedForward};
 use crate::control::object_motion::ObjectMotionFilter;
-use nalgebra::{Point3, Vector2, Vector3};
+use nalgebra::{Isometry3, Point3, Vector2, Vector3};
 
 /// Planar velocity of the object from successive positions (`switching-ff`).
 #[derive(Debug, Clone, Copy, Default)]
@@ -83,6 +83,14 @@ impl ObjectTrack {
     pub fn kalman_feed_forward(&self) -> Vector3<f64> {
         let v = self.filter.feed_forward_m_s();
         Vector3::new(v.x, v.y, 0.0)
+    }
+
+    /// `base_T` moved on by what the Kalman filter feeds forward over `dt_s` (unchanged for the
+    /// controllers without it, before it has a velocity, or for a negative `dt_s`).
+    pub fn carried_forward(&self, base_T: &Isometry3<f64>, dt_s: f64) -> Isometry3<f64> {
+        let mut moved = *base_T;
+        moved.translation.vector += self.kalman_feed_forward() * dt_s.max(0.0);
+        moved
     }
 
     /// Where the grasp point is predicted at `t_s` (base frame), once it has been seen.
