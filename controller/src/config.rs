@@ -100,6 +100,17 @@ impl ControllerKind {
         *self == ControllerKind::Switching
     }
 
+    /// Whether IBVS weights the features against mismatches (`servo.robust_weights`, which
+    /// only `switching` follows).
+    pub fn robust_weights(&self, configured: bool) -> bool {
+        configured && *self == ControllerKind::Switching
+    }
+
+    /// Whether IBVS holds the wrist's tilt (`servo.hold_tilt`, which only `switching` follows).
+    pub fn holds_tilt(&self, configured: bool) -> bool {
+        configured && *self == ControllerKind::Switching
+    }
+
     /// The depth in the interaction matrix: the configured one, or the paper's fixed 5 cm.
     pub fn ibvs_depth(&self, configured: IbvsDepth) -> IbvsDepth {
         match self {
@@ -150,8 +161,9 @@ pub enum CloseRule {
 pub enum IbvsDepth {
     /// The paper's choice: every feature at the same fixed depth.
     Fixed { depth_m: f64 },
-    /// Each feature's 3-D point from Handover, expressed in the current camera frame by the
-    /// arm's odometry (exact for a static object).
+    /// Each feature's 3-D point now, expressed in the current camera frame by the arm's
+    /// odometry: its pixel back-projected onto its Handover point's height (exact for an object
+    /// that moves on the table; `control::object_motion::points_on_their_heights`).
     Odometry,
 }
 
@@ -263,6 +275,22 @@ pub struct ServoConfig {
     pub min_features: usize,
     /// Largest condition number of the stacked Jacobian accepted.
     pub max_condition: f64,
+    /// Weight each feature by how far its error is from the others' (Tukey's biweight, not in
+    /// the paper; `control::feature_weights`), so that a mismatch RANSAC could not remove
+    /// (under 8 matches) neither pulls the twist nor moves the error the descent, the retreat
+    /// and the close go by. `switching` only; the earlier controllers keep the plain law.
+    pub robust_weights: bool,
+    /// The smallest scale of those weights (px): features within about 4.7 times this of the
+    /// median error always keep some weight.
+    pub robust_min_scale_px: f64,
+    /// Servo four of the camera's degrees of freedom on the features (the shifts and the turn
+    /// about the approach axis) and hold the wrist's tilt at the grasp's from the arm's state
+    /// (not in the paper; `control::ibvs::held_tilt_ibvs_velocity`): the object moves on the
+    /// table, so its grasp's tilt does not change after Handover, and a few features on a small
+    /// patch cannot tell a tilt from a shift. `switching` only.
+    pub hold_tilt: bool,
+    /// The held tilt's gain (1/s).
+    pub tilt_gain_per_s: f64,
     /// Rate μ of the exponential blend from the last PBVS command into IBVS (1/s).
     pub blend_rate_per_s: f64,
     /// IBVS first to the pose this far above the grasp along the approach axis (m), then down;
@@ -297,6 +325,10 @@ impl Default for ServoConfig {
             ibvs_max_angular_rad_s: 0.6,
             min_features: 4,
             max_condition: 1e4,
+            robust_weights: true,
+            robust_min_scale_px: 2.0,
+            hold_tilt: true,
+            tilt_gain_per_s: 4.0,
             blend_rate_per_s: 6.0,
             pregrasp_height_m: 0.04,
             descent_speed_m_s: 0.1,
@@ -565,6 +597,8 @@ impl ControllerConfig {
             ("servo.max_condition", self.servo.max_condition),
             ("servo.blend_rate_per_s", self.servo.blend_rate_per_s),
             ("servo.close_error_px", self.servo.close_error_px),
+            ("servo.robust_min_scale_px", self.servo.robust_min_scale_px),
+            ("servo.tilt_gain_per_s", self.servo.tilt_gain_per_s),
             (
                 "open_loop.open_loop_close_m",
                 self.open_loop.open_loop_close_m,
@@ -906,6 +940,14 @@ mod tests {
         assert_eq!(
             refused("[servo]\nretreat_error_px = 10.0"),
             "servo.retreat_error_px"
+        );
+        assert_eq!(
+            refused("[servo]\nrobust_min_scale_px = 0.0"),
+            "servo.robust_min_scale_px"
+        );
+        assert_eq!(
+            refused("[servo]\ntilt_gain_per_s = -1.0"),
+            "servo.tilt_gain_per_s"
         );
         assert_eq!(
             refused("[approach.hand_fit]\ntight_clearance_m = 0.005"),

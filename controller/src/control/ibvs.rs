@@ -3,7 +3,7 @@
 
 use crate::geometry::camera::interaction_matrix;
 use hal::{Intrinsics, Twist};
-use nalgebra::{DMatrix, DVector, Isometry3, Point2, Vector6};
+use nalgebra::{DMatrix, DVector, Isometry3, Point2, UnitQuaternion, Vector3, Vector6};
 use thiserror::Error;
 
 #[derive(Debug, Clone, PartialEq, Error)]
@@ -78,22 +78,139 @@ pub fn ibvs_velocity(
     min_features: usize,
     max_condition: f64,
 ) -> Result<IbvsStep, IbvsError> {
+    let ones = vec![1.0; pairs.len()];
+    weighted_ibvs_velocity(intr, pairs, &ones, gain_per_s, min_features, max_condition)
+}
+
+/// Eq. (7) with a weight `w_i ∈ [0, 1]` on each feature (robust visual servoing, Comport,
+/// Marchand & Chaumette 2006): `ν_c = −λ_i (D J)⁺ D e`, `D = diag(w_1, w_1, w_2, w_2, …)`; the
+/// mean error is the weighted one, `Σ w_i |e_i| / Σ w_i`. All weights 1 is eq. (7); a weight 0
+/// drops the feature, and only features with a positive weight count towards `min_features`.
+pub fn weighted_ibvs_velocity(
+    intr: &Intrinsics,
+    pairs: &[FeaturePair],
+    weights: &[f64],
+    gain_per_s: f64,
+    min_features: usize,
+    max_condition: f64,
+) -> Result<IbvsStep, IbvsError> {
+    let (e, mean_error_px) = weighted_error(pairs, weights, min_features)?;
+    let j = stacked_interaction_matrix(intr, pairs)?;
+    let (x, condition) = weighted_solve(j, -e * gain_per_s, weights, max_condition)?;
+    Ok(IbvsStep {
+        cam_twist: Twist::from_vector(&Vector6::from_column_slice(x.as_slice())),
+        mean_error_px,
+        condition,
+    })
+}
+
+/// Weighted eq. (7) on four of the camera's six degrees of freedom (a partitioned IBVS, after
+/// Corke & Hutchinson 2001; not in the paper): the three translations and the turn about
+/// `axis_cam`, the approach axis (unit, camera frame), are servoed on the features; the turn
+/// about the other two axes is `tilt_cam_rad_s` (camera frame, normal to `axis_cam`), decided
+/// from the arm's state, and its image motion is accounted for:
+/// `(v, ω_a) = (D J_r)⁺ D (−λ_i e − J_ω ω_tilt)`, `J_r = [J_v, J_ω a]`,
+/// `ν_c = (v, ω_a a + ω_tilt)`. With few features on a small patch, the image motion of a tilt
+/// is nearly that of a shift, and the six-DOF law trades one for the other frame to frame.
+#[allow(clippy::too_many_arguments)]
+pub fn held_tilt_ibvs_velocity(
+    intr: &Intrinsics,
+    pairs: &[FeaturePair],
+    weights: &[f64],
+    axis_cam: &Vector3<f64>,
+    tilt_cam_rad_s: &Vector3<f64>,
+    gain_per_s: f64,
+    min_features: usize,
+    max_condition: f64,
+) -> Result<IbvsStep, IbvsError> {
+    let (e, mean_error_px) = weighted_error(pairs, weights, min_features)?;
+    let axis = axis_cam
+        .try_normalize(1e-9)
+        .filter(|a| a.iter().all(|c| c.is_finite()))
+        .ok_or_else(|| IbvsError::NonFinite("approach axis".into()))?;
+    if !tilt_cam_rad_s.iter().all(|c| c.is_finite()) {
+        return Err(IbvsError::NonFinite("tilt rate".into()));
+    }
+    let j = stacked_interaction_matrix(intr, pairs)?;
+    let j_w = j.columns(3, 3);
+    let mut j_r = DMatrix::zeros(j.nrows(), 4);
+    j_r.columns_mut(0, 3).copy_from(&j.columns(0, 3));
+    j_r.column_mut(3).copy_from(&(j_w * axis));
+    let rhs = -e * gain_per_s - j_w * tilt_cam_rad_s;
+    let (x, condition) = weighted_solve(j_r, rhs, weights, max_condition)?;
+    Ok(IbvsStep {
+        cam_twist: Twist::new(Vector3::new(x[0], x[1], x[2]), axis * x[3] + tilt_cam_rad_s),
+        mean_error_px,
+        condition,
+    })
+}
+
+/// The turn (rad/s, base frame) that brings the hand's approach axis `base_R_ee · z` onto the
+/// grasp's `base_R_grasp · z` at `gain_per_s` times the angle between them, about the axis
+/// normal to both: the tilt [`held_tilt_ibvs_velocity`] holds. The object moves on the table,
+/// so the grasp's tilt is the one fixed at Handover. Zero when they are aligned.
+pub fn tilt_rate(
+    base_R_ee: &UnitQuaternion<f64>,
+    base_R_grasp: &UnitQuaternion<f64>,
+    gain_per_s: f64,
+) -> Vector3<f64> {
+    let (now, goal) = (base_R_ee * Vector3::z(), base_R_grasp * Vector3::z());
+    let cross = now.cross(&goal);
+    let angle = cross.norm().atan2(now.dot(&goal));
+    cross
+        .try_normalize(1e-12)
+        .map_or(Vector3::zeros(), |axis| axis * (angle * gain_per_s))
+}
+
+/// The stacked error `e` (eq. (4)) and its weighted mean, after checking the weights and that
+/// at least `min_features` (≥ 3) features have a positive one.
+fn weighted_error(
+    pairs: &[FeaturePair],
+    weights: &[f64],
+    min_features: usize,
+) -> Result<(DVector<f64>, f64), IbvsError> {
+    if weights.len() != pairs.len() || !weights.iter().all(|w| (0.0..=1.0).contains(w)) {
+        return Err(IbvsError::NonFinite(format!(
+            "{} weights in [0, 1] needed for {} features",
+            pairs.len(),
+            pairs.len()
+        )));
+    }
     let need = min_features.max(3);
-    if pairs.len() < need {
-        return Err(IbvsError::TooFewFeatures {
-            got: pairs.len(),
-            need,
-        });
+    let got = weights.iter().filter(|w| **w > 0.0).count();
+    if got < need {
+        return Err(IbvsError::TooFewFeatures { got, need });
     }
     let e = feature_error(pairs)?;
-    let err_sum: f64 = (0..pairs.len()).map(|i| e[2 * i].hypot(e[2 * i + 1])).sum();
-    let j = stacked_interaction_matrix(intr, pairs)?;
+    let (err_sum, w_sum) = (0..pairs.len()).fold((0.0, 0.0), |(s, ws), i| {
+        (
+            s + weights[i] * e[2 * i].hypot(e[2 * i + 1]),
+            ws + weights[i],
+        )
+    });
+    Ok((e, err_sum / w_sum))
+}
+
+/// `x = (D A)⁺ D b` with each feature's weight on its two rows, and the condition number of
+/// `D A`; refused when that exceeds `max_condition`.
+fn weighted_solve(
+    mut a: DMatrix<f64>,
+    mut b: DVector<f64>,
+    weights: &[f64],
+    max_condition: f64,
+) -> Result<(DVector<f64>, f64), IbvsError> {
+    for (i, w) in weights.iter().enumerate() {
+        for r in [2 * i, 2 * i + 1] {
+            b[r] *= w;
+            a.row_mut(r).scale_mut(*w);
+        }
+    }
     // Absurd pixels (far outside any image) overflow the Jacobian; nalgebra's SVD would iterate
     // forever on inf/NaN, and is given an iteration bound for the same reason.
-    if !j.iter().all(|x| x.is_finite()) {
+    if !a.iter().chain(b.iter()).all(|x| x.is_finite()) {
         return Err(IbvsError::NonFinite("image Jacobian overflows".into()));
     }
-    let svd = j
+    let svd = a
         .try_svd(true, true, f64::EPSILON, SVD_MAX_ITERATIONS)
         .ok_or_else(|| IbvsError::NonFinite("image Jacobian SVD did not converge".into()))?;
     let s_max = svd.singular_values.max();
@@ -106,16 +223,10 @@ pub fn ibvs_velocity(
     if !(condition.is_finite() && condition <= max_condition) {
         return Err(IbvsError::IllConditioned { condition });
     }
-    let j_pinv = svd
+    let pinv = svd
         .pseudo_inverse(0.0)
         .map_err(|e| IbvsError::NonFinite(e.to_string()))?;
-    let nu: DVector<f64> = -(j_pinv * e) * gain_per_s;
-    let nu6 = Vector6::from_column_slice(nu.as_slice());
-    Ok(IbvsStep {
-        cam_twist: Twist::from_vector(&nu6),
-        mean_error_px: err_sum / pairs.len() as f64,
-        condition,
-    })
+    Ok((pinv * b, condition))
 }
 
 /// The paper's `ᵉJ_c`: the end-effector twist (base frame, about the TCP) that moves the rigidly
@@ -256,6 +367,80 @@ mod tests {
         }
         let dp = (world_T_cam.translation.vector - world_T_goal.translation.vector).norm();
         assert!(dp < 1e-5, "camera ends {dp} m from the goal");
+    }
+
+    /// The four-DOF law with the tilt held, integrated at the camera rate from a camera
+    /// tilted, shifted and turned off its goal: the tilt decays at its own gain (the image never
+    /// decides it), and the camera still ends on the goal pose.
+    #[test]
+    fn held_tilt_ibvs_reaches_the_goal_with_the_tilt_decided_by_the_arm() {
+        let k = intr();
+        let world_pts = [
+            Point3::new(-0.03, -0.03, 0.0),
+            Point3::new(0.03, -0.03, 0.0),
+            Point3::new(0.03, 0.03, 0.0),
+            Point3::new(-0.04, 0.02, 0.0),
+            Point3::new(0.0, 0.01, 0.01),
+        ];
+        let world_T_goal = Isometry3::translation(0.0, 0.0, -0.10);
+        let mut world_T_cam = Isometry3::from_parts(
+            Translation3::new(0.02, -0.01, -0.16),
+            UnitQuaternion::from_euler_angles(0.05, -0.04, 0.3),
+        );
+        let goal = project_all(&world_pts, &world_T_goal);
+        let tilt0 = tilt_rate(&world_T_cam.rotation, &world_T_goal.rotation, 1.0).norm();
+        let (dt, gain, tilt_gain) = (0.033, 1.0, 2.0);
+        let mut tilts = Vec::new();
+        for _ in 0..400 {
+            let pairs: Vec<FeaturePair> = world_pts
+                .iter()
+                .zip(&goal)
+                .map(|(p, g)| {
+                    let c = world_T_cam.inverse() * p;
+                    FeaturePair {
+                        current_px: k.project(&c).unwrap(),
+                        goal_px: *g,
+                        depth_m: c.z,
+                    }
+                })
+                .collect();
+            // The camera's z is the approach axis here.
+            let tilt_world = tilt_rate(&world_T_cam.rotation, &world_T_goal.rotation, tilt_gain);
+            let tilt_cam = world_T_cam.rotation.inverse() * tilt_world;
+            tilts.push(tilt_world.norm() / tilt_gain);
+            let w = vec![1.0; pairs.len()];
+            let tw =
+                held_tilt_ibvs_velocity(&k, &pairs, &w, &Vector3::z(), &tilt_cam, gain, 3, 1e6)
+                    .unwrap()
+                    .cam_twist;
+            world_T_cam *= Isometry3::new(tw.linear_m_s * dt, tw.angular_rad_s * dt);
+        }
+        // Exponential decay of the tilt at the tilt gain: after 10 steps, e^{−2·0.33}.
+        let expected = tilt0 * (-tilt_gain * 10.0 * dt).exp();
+        assert!(
+            (tilts[10] - expected).abs() < 0.05 * expected,
+            "{} vs {expected}",
+            tilts[10]
+        );
+        let dp = (world_T_cam.translation.vector - world_T_goal.translation.vector).norm();
+        assert!(dp < 1e-5, "camera ends {dp} m from the goal");
+        let dr = (world_T_cam.rotation.inverse() * world_T_goal.rotation).angle();
+        assert!(dr < 1e-5, "camera ends {dr} rad off the goal's orientation");
+    }
+
+    #[test]
+    fn the_tilt_rate_turns_the_axis_onto_the_grasps() {
+        let goal = UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.4);
+        let now = goal * UnitQuaternion::from_euler_angles(0.1, 0.0, 0.0);
+        let w = tilt_rate(&now, &goal, 3.0);
+        assert!((w.norm() - 0.3).abs() < 1e-9, "{w}");
+        // A small step along it brings the axes together.
+        let step = UnitQuaternion::from_scaled_axis(w * 0.01) * now;
+        let angle = |r: &UnitQuaternion<f64>| (r * Vector3::z()).angle(&(goal * Vector3::z()));
+        assert!((angle(&step) - 0.1 * (1.0 - 0.03)).abs() < 1e-6);
+        // A turn about the approach axis alone is no tilt.
+        let turned = goal * UnitQuaternion::from_euler_angles(0.0, 0.0, 0.7);
+        assert_eq!(tilt_rate(&turned, &goal, 3.0), Vector3::zeros());
     }
 
     #[test]

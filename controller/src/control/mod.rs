@@ -2,6 +2,7 @@
 //! to the predicted goal, and the blend that keeps velocity continuous at the switch.
 
 pub mod depth_validity;
+pub mod feature_weights;
 pub mod goal_prediction;
 pub mod hand_fit;
 pub mod ibvs;

@@ -5,6 +5,7 @@
 //! features during Servo. Its velocity covariance decides how much of the estimate is fed
 //! forward ([`ObjectMotionFilter::feed_forward_m_s`]).
 
+use crate::geometry::camera::{back_project, camera_matrix};
 use nalgebra::{
     Isometry2, Matrix2, Matrix2x4, Matrix4, Matrix4x2, Translation2, UnitComplex, Vector2, Vector4,
 };
@@ -231,6 +232,26 @@ pub fn planar_rigid_fit(pairs: &[(Vector2<f64>, Vector2<f64>)]) -> Option<Isomet
     ))
 }
 
+/// Where each feature is now on an object that moves on the table: the ray through its pixel
+/// `pixels_px[k]` in the camera at `base_T_cam`, back-projected (paper eq. (1)) onto the height
+/// of its point at Handover, `base_then[k]` — a planar motion (shifts, turns about the
+/// vertical) keeps every point's height. The point at its Handover depth in the current camera
+/// would be off by the object's travel times the sine of the camera's tilt, a bias that grows
+/// with the travel. None where the ray meets that plane behind the camera or nowhere.
+pub fn points_on_their_heights(
+    intr: &hal::Intrinsics,
+    base_T_cam: &nalgebra::Isometry3<f64>,
+    pixels_px: &[nalgebra::Point2<f64>],
+    base_then: &[nalgebra::Point3<f64>],
+) -> Vec<Option<nalgebra::Point3<f64>>> {
+    let c = camera_matrix(intr, base_T_cam);
+    pixels_px
+        .iter()
+        .zip(base_then)
+        .map(|(px, then)| back_project(&c, px, then.z).ok())
+        .collect()
+}
+
 /// `H`: the position is measured.
 fn measurement_matrix() -> Matrix2x4<f64> {
     Matrix2x4::new(1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0)
@@ -268,6 +289,37 @@ mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
+
+    /// An object shifted and turned on the table, seen by a camera tilted 15° from vertical
+    /// that has moved too: each feature's pixel lands back on the point it moved to.
+    #[test]
+    fn features_of_an_object_moved_on_the_table_are_found_where_they_went() {
+        use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+        let intr = hal::Intrinsics::d415_640x480();
+        let then = [
+            Point3::new(0.44, 0.01, 0.03),
+            Point3::new(0.47, -0.02, 0.05),
+            Point3::new(0.45, 0.03, 0.02),
+        ];
+        let motion = Isometry3::from_parts(
+            Translation3::new(0.08, -0.05, 0.0),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.3),
+        );
+        let about = Point3::new(0.45, 0.0, 0.0);
+        let moved: Vec<Point3<f64>> = then.iter().map(|p| about + motion * (p - about)).collect();
+        let down = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+        let tilt = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 0.26);
+        let base_T_cam = Isometry3::from_parts(Translation3::new(0.55, -0.05, 0.2), down * tilt);
+        let pixels: Vec<_> = moved
+            .iter()
+            .map(|p| intr.project(&(base_T_cam.inverse() * p)).unwrap())
+            .collect();
+        let found = points_on_their_heights(&intr, &base_T_cam, &pixels, &then);
+        for (f, m) in found.iter().zip(&moved) {
+            let d = (f.unwrap() - m).norm();
+            assert!(d < 1e-9, "{d} m off");
+        }
+    }
 
     /// Without process noise and from a diffuse prior, the filter is recursive least squares:
     /// its velocity is the slope of the straight-line fit to the positions, and its position

@@ -7,10 +7,12 @@ use super::{
     AbortReason, Close, Ctx, Decision, FrameInput, FrameLog, Outcome, Phase, Reacquire, Step,
 };
 use crate::config::{FeedForward, IbvsDepth};
+use crate::control::feature_weights::feature_weights;
 use crate::control::ibvs::{
-    blend_at_switch, cam_twist_to_base_ee_twist, ibvs_velocity, FeaturePair,
+    blend_at_switch, cam_twist_to_base_ee_twist, held_tilt_ibvs_velocity, tilt_rate,
+    weighted_ibvs_velocity, FeaturePair,
 };
-use crate::control::object_motion::planar_rigid_fit;
+use crate::control::object_motion::{planar_rigid_fit, points_on_their_heights};
 use crate::control::GoalPrediction;
 use hal::Twist;
 use nalgebra::{Isometry3, Point2, Point3, Vector3};
@@ -30,6 +32,8 @@ pub(crate) struct FeatureServo {
     /// The grasp point's planar position at Handover (base frame): the features' displacement
     /// since is the object's.
     handover_grasp_xy: nalgebra::Vector2<f64>,
+    /// The grasp's orientation: the tilt the wrist holds.
+    base_R_grasp: nalgebra::UnitQuaternion<f64>,
     lost_since_s: Option<f64>,
 }
 
@@ -76,6 +80,7 @@ impl FeatureServo {
             blend: None,
             track,
             handover_grasp_xy: base_T_grasp.translation.vector.xy(),
+            base_R_grasp: base_T_grasp.rotation,
             lost_since_s: None,
         }
     }
@@ -144,28 +149,58 @@ impl FeatureServo {
             Err(_) => Vec::new(),
         };
         let goals_px = self.path.goals(&self.base_points, input.now_s);
+        let pixels: Vec<Point2<f64>> = matched.iter().map(|(_, p)| *p).collect();
+        let then: Vec<Point3<f64>> = matched.iter().map(|(i, _)| self.base_points[*i]).collect();
+        let seen = points_on_their_heights(&intr, &base_T_cam, &pixels, &then);
         let ibvs_depth = ctx.cfg.controller.ibvs_depth(ctx.cfg.servo.ibvs_depth);
         let pairs: Vec<FeaturePair> = matched
             .iter()
-            .map(|(i, p)| FeaturePair {
+            .zip(&seen)
+            .map(|((i, p), now)| FeaturePair {
                 current_px: *p,
                 goal_px: goals_px[*i],
                 depth_m: match ibvs_depth {
                     IbvsDepth::Fixed { depth_m } => depth_m,
-                    IbvsDepth::Odometry => (cam_T_base * self.base_points[*i]).z.max(0.02),
+                    IbvsDepth::Odometry => (cam_T_base * now.unwrap_or(self.base_points[*i]))
+                        .z
+                        .max(0.02),
                 },
             })
             .collect();
         log.n_matches = pairs.len();
         log.features = pairs.iter().map(|p| (p.current_px, p.goal_px)).collect();
         let c = &ctx.cfg;
-        let result = ibvs_velocity(
-            &intr,
-            &pairs,
-            c.servo.ibvs_gain_per_s,
-            c.servo.min_features,
-            c.servo.max_condition,
-        );
+        let weights = if c.controller.robust_weights(c.servo.robust_weights) {
+            feature_weights(&pairs, c.servo.robust_min_scale_px)
+        } else {
+            vec![1.0; pairs.len()]
+        };
+        let result = if c.controller.holds_tilt(c.servo.hold_tilt) {
+            let tilt_base = tilt_rate(
+                &input.base_T_ee.rotation,
+                &self.base_R_grasp,
+                c.servo.tilt_gain_per_s,
+            );
+            held_tilt_ibvs_velocity(
+                &intr,
+                &pairs,
+                &weights,
+                &(ctx.ee_T_cam.rotation.inverse() * Vector3::z()),
+                &(cam_T_base.rotation * tilt_base),
+                c.servo.ibvs_gain_per_s,
+                c.servo.min_features,
+                c.servo.max_condition,
+            )
+        } else {
+            weighted_ibvs_velocity(
+                &intr,
+                &pairs,
+                &weights,
+                c.servo.ibvs_gain_per_s,
+                c.servo.min_features,
+                c.servo.max_condition,
+            )
+        };
         let rule = DescentRule {
             speed_m_s: c.servo.descent_speed_m_s,
             gate_px: c.servo.descent_gate_px,
@@ -182,7 +217,9 @@ impl FeatureServo {
         }
         let feed_forward = c.controller.feed_forward();
         if feed_forward == FeedForward::Kalman {
-            if let Some(motion) = self.object_motion(&matched, &base_T_cam, input, ctx) {
+            // The object's motion from the features IBVS kept (a mismatch would move it).
+            let kept = seen_features(&matched, &seen, |k| weights[k] > 0.0);
+            if let Some(motion) = self.object_motion(&kept, ctx) {
                 let p = motion * Point2::from(self.handover_grasp_xy);
                 self.track.see_features(input.now_s, p.coords, &ctx.cfg);
             }
@@ -212,8 +249,11 @@ impl FeatureServo {
                             .capped(c.servo.ibvs_max_linear_m_s, c.servo.ibvs_max_angular_rad_s);
                         twist.linear_m_s += descent_m_s;
                         if feed_forward == FeedForward::Smoothed {
-                            twist.linear_m_s +=
-                                self.smoothed_velocity(&matched, &base_T_cam, input, ctx);
+                            twist.linear_m_s += self.smoothed_velocity(
+                                &seen_features(&matched, &seen, |_| true),
+                                input,
+                                ctx,
+                            );
                         }
                         twist
                     }
@@ -262,62 +302,44 @@ impl FeatureServo {
         blend_at_switch(command, &jump, now_s - t0, rate_per_s)
     }
 
-    /// Each matched feature's Handover point and its displacement since (base frame): the
-    /// pixel's offset from where a static object would be, lifted to metres on the Handover
-    /// point's depth plane in the current camera (the object moves in the table's plane). None
-    /// with fewer than `servo.min_features` usable features.
+    /// Each seen feature's Handover point and its displacement since (base frame), from
+    /// `seen`: (feature, its point now). None with fewer than `servo.min_features`.
     fn feature_motion(
         &self,
-        matched: &[(usize, Point2<f64>)],
-        base_T_cam: &Isometry3<f64>,
-        input: &FrameInput<'_>,
+        seen: &[(usize, Point3<f64>)],
         ctx: &Ctx,
     ) -> Option<Vec<(Point3<f64>, Vector3<f64>)>> {
-        let intr = input.frame.intrinsics;
-        let cam_T_base = base_T_cam.inverse();
-        let moved: Vec<(Point3<f64>, Vector3<f64>)> = matched
+        let moved: Vec<(Point3<f64>, Vector3<f64>)> = seen
             .iter()
-            .filter_map(|(i, p)| {
-                let then = self.base_points[*i];
-                let cam_p = cam_T_base * then;
-                (cam_p.z > 0.0).then(|| {
-                    let ray = intr.pixel_ray(p.x, p.y) * cam_p.z;
-                    (then, base_T_cam.rotation * (ray - cam_p.coords))
-                })
-            })
+            .map(|(i, now)| (self.base_points[*i], now - self.base_points[*i]))
             .collect();
         (moved.len() >= ctx.cfg.servo.min_features).then_some(moved)
     }
 
-    /// The object's planar rigid motion since Handover (base x, y), from the matched features:
+    /// The object's planar rigid motion since Handover (base x, y), from the seen features:
     /// applied to the grasp point there it gives the grasp point now (a turning object's grasp,
     /// not its features' centroid).
     fn object_motion(
         &self,
-        matched: &[(usize, Point2<f64>)],
-        base_T_cam: &Isometry3<f64>,
-        input: &FrameInput<'_>,
+        seen: &[(usize, Point3<f64>)],
         ctx: &Ctx,
     ) -> Option<nalgebra::Isometry2<f64>> {
         let pairs: Vec<_> = self
-            .feature_motion(matched, base_T_cam, input, ctx)?
+            .feature_motion(seen, ctx)?
             .iter()
             .map(|(then, moved)| (then.coords.xy(), (then + moved).coords.xy()))
             .collect();
         planar_rigid_fit(&pairs)
     }
 
-    /// The object's planar displacement since Handover (base frame): the matched features' mean
-    /// offset from where a static object would be. None with fewer than `servo.min_features`
-    /// features.
+    /// The object's planar displacement since Handover (base frame): the seen features' mean
+    /// displacement. None with fewer than `servo.min_features` features.
     fn object_displacement(
         &self,
-        matched: &[(usize, Point2<f64>)],
-        base_T_cam: &Isometry3<f64>,
-        input: &FrameInput<'_>,
+        seen: &[(usize, Point3<f64>)],
         ctx: &Ctx,
     ) -> Option<Vector3<f64>> {
-        let moved = self.feature_motion(matched, base_T_cam, input, ctx)?;
+        let moved = self.feature_motion(seen, ctx)?;
         let mut sum = Vector3::zeros();
         for (_, d) in &moved {
             sum += d;
@@ -331,18 +353,32 @@ impl FeatureServo {
     /// (its estimate carries the Approach's last grasp position, as in earlier rounds).
     fn smoothed_velocity(
         &mut self,
-        matched: &[(usize, Point2<f64>)],
-        base_T_cam: &Isometry3<f64>,
+        seen: &[(usize, Point3<f64>)],
         input: &FrameInput<'_>,
         ctx: &Ctx,
     ) -> Vector3<f64> {
-        if let Some(displacement) = self.object_displacement(matched, base_T_cam, input, ctx) {
+        if let Some(displacement) = self.object_displacement(seen, ctx) {
             self.track
                 .smoothed
                 .update(input.now_s, displacement, ctx.cfg.ff_smoothing);
         }
         self.track.smoothed.base_velocity_m_s
     }
+}
+
+/// The matched features (index into Θ) with a point now, those at a matched position `k` with
+/// `keep(k)`.
+fn seen_features(
+    matched: &[(usize, Point2<f64>)],
+    seen: &[Option<Point3<f64>>],
+    keep: impl Fn(usize) -> bool,
+) -> Vec<(usize, Point3<f64>)> {
+    matched
+        .iter()
+        .zip(seen)
+        .enumerate()
+        .filter_map(|(k, ((i, _), now))| keep(k).then_some((*i, (*now)?)))
+        .collect()
 }
 
 pub struct Servo {
