@@ -11,7 +11,7 @@ use super::ibvs::FeaturePair;
 
 /// Tukey's constant: 95 % efficiency under Gaussian noise.
 const TUKEY_C: f64 = 4.6851;
-/// The median absolute deviation of a Gaussian is this times its standard deviation⁻¹.
+/// A Gaussian's standard deviation is this times its median absolute deviation.
 const MAD_TO_SIGMA: f64 = 1.4826;
 
 /// Tukey's biweight of each feature's error against the median error: `r_i = |e_i − med(e)|`
