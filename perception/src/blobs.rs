@@ -3,6 +3,7 @@
 //! moments). No descriptors: blobs are corresponded by identity, i.e. by their relative size and
 //! their shape, both invariant to the scale change between the Handover view and later views.
 
+use crate::median;
 use crate::ms_since;
 use std::time::Instant;
 
@@ -323,19 +324,6 @@ pub fn blob_identity_cost(
         * ((blob_size(b, use_plane) / blob_size(a, use_plane)).ln() - log_scale).abs()
         + config.circularity_weight * (sa[0] - sb[0]).abs()
         + config.hu_weight * ((sa[1] - sb[1]).abs() + (sa[2] - sb[2]).abs())
-}
-
-fn median(mut v: Vec<f64>) -> Option<f64> {
-    if v.is_empty() {
-        return None;
-    }
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    Some(if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    })
 }
 
 /// Minimum-total-cost assignment of each row to a distinct column (requires rows ≤ columns and

@@ -8,6 +8,7 @@
 //! Comport, Marchand & Chaumette, IEEE T-RO 2006).
 
 use super::ibvs::FeaturePair;
+use perception::median;
 
 /// Tukey's constant: 95 % efficiency under Gaussian noise.
 const TUKEY_C: f64 = 4.6851;
@@ -55,20 +56,6 @@ pub fn feature_weights(pairs: &[FeaturePair], min_scale_px: f64) -> Vec<f64> {
             }
         })
         .collect()
-}
-
-/// The median (the mean of the middle two of an even count); None when empty.
-fn median(mut v: Vec<f64>) -> Option<f64> {
-    if v.is_empty() {
-        return None;
-    }
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    Some(if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    })
 }
 
 #[cfg(test)]
