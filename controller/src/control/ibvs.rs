@@ -334,6 +334,26 @@ mod tests {
 
     /// Integrating `ν_c` at the camera rate (33 ms steps) moves the camera so that four points
     /// seen from the start reach their image positions at the goal, and the camera ends there.
+    /// Each point seen from `world_T_cam`, paired with its goal pixel, at its true depth.
+    fn seen_from(
+        world_T_cam: &Isometry3<f64>,
+        world_pts: &[Point3<f64>],
+        goal: &[Point2<f64>],
+    ) -> Vec<FeaturePair> {
+        world_pts
+            .iter()
+            .zip(goal)
+            .map(|(p, g)| {
+                let c = world_T_cam.inverse() * p;
+                FeaturePair {
+                    current_px: intr().project(&c).unwrap(),
+                    goal_px: *g,
+                    depth_m: c.z,
+                }
+            })
+            .collect()
+    }
+
     #[test]
     fn ibvs_at_camera_rate_drives_the_camera_to_the_goal_pose() {
         let k = intr();
@@ -350,18 +370,7 @@ mod tests {
         );
         let goal = project_all(&world_pts, &world_T_goal);
         for _ in 0..400 {
-            let pairs: Vec<FeaturePair> = world_pts
-                .iter()
-                .zip(&goal)
-                .map(|(p, g)| {
-                    let c = world_T_cam.inverse() * p;
-                    FeaturePair {
-                        current_px: k.project(&c).unwrap(),
-                        goal_px: *g,
-                        depth_m: c.z,
-                    }
-                })
-                .collect();
+            let pairs = seen_from(&world_T_cam, &world_pts, &goal);
             let tw = ibvs_velocity(&k, &pairs, 1.0, 3, 1e6).unwrap().cam_twist;
             world_T_cam *= Isometry3::new(tw.linear_m_s * 0.033, tw.angular_rad_s * 0.033);
         }
@@ -392,18 +401,7 @@ mod tests {
         let (dt, gain, tilt_gain) = (0.033, 1.0, 2.0);
         let mut tilts = Vec::new();
         for _ in 0..400 {
-            let pairs: Vec<FeaturePair> = world_pts
-                .iter()
-                .zip(&goal)
-                .map(|(p, g)| {
-                    let c = world_T_cam.inverse() * p;
-                    FeaturePair {
-                        current_px: k.project(&c).unwrap(),
-                        goal_px: *g,
-                        depth_m: c.z,
-                    }
-                })
-                .collect();
+            let pairs = seen_from(&world_T_cam, &world_pts, &goal);
             // The camera's z is the approach axis here.
             let tilt_world = tilt_rate(&world_T_cam.rotation, &world_T_goal.rotation, tilt_gain);
             let tilt_cam = world_T_cam.rotation.inverse() * tilt_world;
