@@ -53,8 +53,6 @@ pub(crate) struct GoalPath {
     /// f* of the current stage, in the tracker's reference order.
     goals_px: Vec<Point2<f64>>,
     stage: Stage,
-    /// Whether the goal went up on the last step.
-    rising: bool,
 }
 
 impl GoalPath {
@@ -76,7 +74,6 @@ impl GoalPath {
             goals_px: grasp_goals_px.clone(),
             grasp_goals_px,
             stage: Stage::AtGrasp,
-            rising: false,
         };
         if pregrasp_height_m > 0.0 {
             if let Some(goals) = path.goals_at(base_points, pregrasp_height_m) {
@@ -140,10 +137,7 @@ impl GoalPath {
         let height_m = match self.stage {
             Stage::Descending { height_m, .. } => height_m,
             Stage::AtGrasp if mean_error_px.is_some_and(|e| e > rule.retreat_px) => 0.0,
-            _ => {
-                self.rising = false;
-                return Vector3::zeros();
-            }
+            _ => return Vector3::zeros(),
         };
         let share = mean_error_px.map_or(0.0, |e| {
             if e > rule.retreat_px {
@@ -164,13 +158,12 @@ impl GoalPath {
             height_m,
             last: Some((now_s, rate_m_s)),
         };
-        self.rising = rate_m_s < 0.0;
         self.base_T_grasp.rotation * Vector3::new(0.0, 0.0, rate_m_s)
     }
 
-    /// Whether the goal went back up on the last step.
+    /// Whether the goal went back up on the last step (its rate, kept for the next frame).
     pub fn rising(&self) -> bool {
-        self.rising
+        matches!(self.stage, Stage::Descending { last: Some((_, rate_m_s)), .. } if rate_m_s < 0.0)
     }
 
     pub fn in_pregrasp(&self) -> bool {
