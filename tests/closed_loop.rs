@@ -198,3 +198,37 @@ fn a_wrong_table_height_aborts_before_moving_and_the_right_one_grasps() {
     );
     assert!(right.truth_held);
 }
+
+/// The arm starts low over the object, its first grasp already nearer than depth is valid
+/// (`handover.min_valid_range_m`): nothing was recorded to hand over or reach. The controller
+/// backs off up the approach axis until depth is valid, then approaches and grasps (it used to
+/// abort `no_grasp` on the first frame).
+#[test]
+fn a_start_too_near_for_depth_backs_off_and_grasps() {
+    let mut sim = sim_config("cube", 3, 0.0);
+    sim.start_camera_height_m = 0.28;
+    let (report, ctx) = run_sim_trial(
+        sim,
+        ControllerConfig::default(),
+        ControllerKind::Switching,
+        vsgrasp::trial::Latency::modelled(1.0 / 30.0),
+        SynthesizerArgs::antipodal()
+            .build(&ControllerConfig::default())
+            .unwrap(),
+        None,
+        None,
+    )
+    .unwrap();
+    assert_eq!(report.summary.outcome, Outcome::Grasped, "{report:#?}");
+    let backing: Vec<_> = ctx
+        .log
+        .iter()
+        .take_while(|l| l.note.is_some_and(|n| n.contains("backing off")))
+        .collect();
+    assert!(!backing.is_empty(), "never backed off: {:?}", ctx.log[0]);
+    assert!(
+        backing.iter().all(|l| l.base_twist[2] > 0.0),
+        "backing off climbs: {backing:?}"
+    );
+    assert_eq!(report.truth.limit_violations, 0);
+}

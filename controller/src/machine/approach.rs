@@ -193,7 +193,7 @@ impl Approach {
             let v = self.validity(input, ctx, &tracked.image_uv_px);
             log.object_depth_m = v.object_depth_m;
             if !v.valid {
-                return self.depth_lost(ctx);
+                return self.depth_lost(input, ctx, log);
             }
         }
         let cam_down = base_T_cam.rotation.inverse() * Vector3::new(0.0, 0.0, -1.0);
@@ -266,7 +266,7 @@ impl Approach {
         let v = self.validity(input, ctx, &grasp.image_uv_px);
         log.object_depth_m = v.object_depth_m;
         if !v.valid {
-            return self.depth_lost(ctx);
+            return self.depth_lost(input, ctx, log);
         }
         self.no_grasp_since_s = None;
         self.range_m = grasp.cam_P_s.z;
@@ -537,8 +537,12 @@ impl Approach {
         }
     }
 
-    /// Depth became invalid: hand over to IBVS (or, for the baseline, freeze the grasp).
-    fn depth_lost(self, ctx: &Ctx) -> Step<Self> {
+    /// Depth became invalid: hand over to IBVS (or, for the baseline, freeze the grasp); before
+    /// any grasp was seen with depth, back off ([`Approach::too_near_to_start`]).
+    fn depth_lost(self, input: &FrameInput<'_>, ctx: &Ctx, log: &mut FrameLog) -> Step<Self> {
+        if self.last_valid.is_none() && self.tracked.is_none() {
+            return self.too_near_to_start(input, ctx, log);
+        }
         let baseline = ctx.cfg.controller == ControllerKind::PbvsOpenLoop;
         Step::Go(match (self.last_valid, self.tracked) {
             (Some(valid), _) if !baseline => {
@@ -557,8 +561,33 @@ impl Approach {
                 valid.width_m,
                 "depth-only baseline",
             )),
+            // Checked above; the named abort all the same.
             (None, None) => Phase::Done(Outcome::Aborted(AbortReason::NoGrasp)),
         })
+    }
+
+    /// The first grasp is already nearer than depth is valid (the arm started low over the
+    /// object): nothing was recorded to hand over or to reach. Back off up the approach axis at
+    /// `reacquire.back_off_speed_m_s` until depth at the grasp is valid, within the
+    /// `approach.no_grasp_timeout_s` a missing grasp has, then approach as from any start.
+    fn too_near_to_start(
+        mut self,
+        input: &FrameInput<'_>,
+        ctx: &Ctx,
+        log: &mut FrameLog,
+    ) -> Step<Self> {
+        let since = *self.no_grasp_since_s.get_or_insert(input.now_s);
+        if input.now_s - since >= ctx.cfg.approach.no_grasp_timeout_s {
+            return Step::Go(Phase::Done(Outcome::Aborted(AbortReason::NoGrasp)));
+        }
+        log.note = Some("too near for depth before any grasp was seen: backing off");
+        let approach_axis = input.base_T_ee.rotation * Vector3::z();
+        let twist = Twist::new(
+            -approach_axis * ctx.cfg.reacquire.back_off_speed_m_s,
+            Vector3::zeros(),
+        );
+        self.last_twist = twist;
+        Step::Stay(self, Decision::moving(twist))
     }
 
     /// On the first frame where the table dominates the view, the configured table height
