@@ -974,6 +974,19 @@ mod tests {
             "object_motion.accel_sigma_m_s2"
         );
         assert_eq!(
+            refused("[object_motion]\naccel_decay_s = 0.0"),
+            "object_motion.accel_decay_s"
+        );
+        assert_eq!(
+            refused("[object_motion]\nmax_yaw_feed_forward_rad_s = inf"),
+            "object_motion.max_yaw_feed_forward_rad_s"
+        );
+        // Not a model: serde's error names the field and the models there are.
+        let e = ControllerConfig::from_toml("[object_motion]\nmodel = \"constant_jerk\"")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("constant_acceleration"), "{e}");
+        assert_eq!(
             refused("[reacquire]\nclear_range_m = 0.2"),
             "reacquire.clear_range_m"
         );

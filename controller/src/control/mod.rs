@@ -6,6 +6,7 @@ pub mod feature_weights;
 pub mod goal_prediction;
 pub mod hand_fit;
 pub mod ibvs;
+pub mod kalman_axis;
 pub mod object_motion;
 pub mod pbvs;
 pub mod table_height;

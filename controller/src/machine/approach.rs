@@ -291,7 +291,7 @@ impl Approach {
             Some(prev) => fuse_grasp(
                 &self
                     .track
-                    .carried_forward(&prev.base_T_grasp, input.now_s - prev.seen_s),
+                    .carried_forward(&prev.base_T_grasp, prev.seen_s, input.now_s),
                 self.grasp_quality,
                 &raw_T_grasp,
                 grasp.quality,
@@ -326,14 +326,27 @@ impl Approach {
             &base_P_s,
             &ctx.cfg.approach.pbvs_gains,
         );
-        twist.linear_m_s +=
-            self.track
-                .see_grasp(input.now_s, base_T_grasp.translation.vector, &ctx.cfg);
-        // A grasp on an object cut by the image border is a guess: centre the object first.
-        if let Some(view) = object_view(input, ctx).filter(|o| o.touches_border) {
-            if let Some(t) = acquire_twist(input, ctx, &view) {
+        // A grasp on an object cut by the image border is a guess: centre the object first,
+        // chasing it at its estimated motion, and keep the guess out of the motion estimate
+        // (as more of the object comes into view the guess jumps, which reads as motion: on a
+        // 15 cm/s tuning trial, wallet seed 7003, the constant-acceleration filter's velocity
+        // reached 0.19 m/s on them).
+        let centring = object_view(input, ctx)
+            .filter(|o| o.touches_border)
+            .and_then(|view| centre_over(input, ctx, &view.centroid));
+        match centring {
+            Some(mut t) => {
+                t.linear_m_s += self.track.kalman_feed_forward(input.decided_s);
                 twist = t;
                 log.note = Some("centring a partly visible object");
+            }
+            None => {
+                twist.linear_m_s += self.track.see_grasp(
+                    input.now_s,
+                    base_T_grasp.translation.vector,
+                    &ctx.cfg,
+                    input.decided_s,
+                );
             }
         }
         if v.object_depth_m
@@ -438,7 +451,7 @@ impl Approach {
             }
             None => {
                 if let Some(last) = self.last_fit {
-                    let v = self.track.kalman_feed_forward();
+                    let v = self.track.kalman_feed_forward(now_s);
                     *base_P_s = last.base_P_s + v * (now_s - last.t_s);
                 }
             }
@@ -622,9 +635,11 @@ impl Approach {
             return Step::Go(Phase::Done(Outcome::Aborted(AbortReason::NoGrasp)));
         }
         // Something stands on the table but no grasp fits in view (an object at the edge of
-        // the image): move the camera over it, keeping the height, until one does.
+        // the image): move the camera over it, keeping the height, until one does. (Not
+        // over where the motion filter predicts a lost object: on tuning trials at 15 cm/s
+        // the prediction, unmeasured for a second or more, led the camera away.)
         let twist = object_view(input, ctx)
-            .and_then(|view| acquire_twist(input, ctx, &view))
+            .and_then(|view| centre_over(input, ctx, &view.centroid))
             .unwrap_or(Twist::ZERO);
         self.last_twist = twist;
         Step::Stay(self, Decision::moving(twist))
@@ -677,13 +692,14 @@ fn object_view(input: &FrameInput<'_>, ctx: &Ctx) -> Option<ObjectView> {
     })
 }
 
-/// Lateral camera motion that brings the object's centroid under the optical axis, keeping the
-/// height: a proportional planar translation, capped at the approach speed.
-fn acquire_twist(input: &FrameInput<'_>, ctx: &Ctx, view: &ObjectView) -> Option<Twist> {
+/// Lateral camera motion that brings `base_p` (the object's centroid, or where it is predicted)
+/// under the optical axis, keeping the height: a proportional planar translation at the PBVS
+/// gain, capped at the approach speed.
+fn centre_over(input: &FrameInput<'_>, ctx: &Ctx, base_p: &Vector3<f64>) -> Option<Twist> {
     let gains = &ctx.cfg.approach.pbvs_gains;
     centring_velocity(
         &input.base_T_cam(&ctx.ee_T_cam),
-        &view.centroid,
+        base_p,
         gains.linear_per_s[0],
         gains.max_linear_m_s,
     )
@@ -890,13 +906,13 @@ mod tests {
         let fuse =
             |prev: &Isometry3<f64>, t: f64| fuse_grasp(prev, 0.5, &at(t), 0.5, false, 0.5, 0.02).0;
         let (mut carried, mut trailing) = (at(0.0), at(0.0));
-        track.see_grasp(0.0, carried.translation.vector, &cfg);
+        track.see_grasp(0.0, carried.translation.vector, &cfg, 0.0);
         let mut t = 0.0;
         for k in 1..=60 {
             t = k as f64 * dt;
-            carried = fuse(&track.carried_forward(&carried, dt), t);
+            carried = fuse(&track.carried_forward(&carried, t - dt, t), t);
             trailing = fuse(&trailing, t);
-            track.see_grasp(t, carried.translation.vector, &cfg);
+            track.see_grasp(t, carried.translation.vector, &cfg, t);
         }
         let behind = |g: &Isometry3<f64>| at(t).translation.x - g.translation.x;
         assert!(

@@ -91,7 +91,11 @@ pub struct FrameInput<'a> {
     /// End-effector pose when the frame was exposed.
     pub base_T_ee: Isometry3<f64>,
     pub gripper: GripperState,
+    /// When the frame was exposed (s, run clock).
     pub now_s: f64,
+    /// When this frame's decision is made (s, run clock; `now_s` plus the frame's latency): a
+    /// feed-forward velocity is for then.
+    pub decided_s: f64,
 }
 
 impl FrameInput<'_> {

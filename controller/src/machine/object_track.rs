@@ -2,7 +2,7 @@
 //! estimates and how many re-acquisitions the trial has used.
 
 use crate::config::{ControllerConfig, FeedForward};
-use crate::control::object_motion::ObjectMotionFilter;
+use crate::control::object_motion::{ObjectMotionFilter, YawRateFilter};
 use nalgebra::{Isometry3, Point3, Vector2, Vector3};
 
 /// Planar velocity of the object from successive positions (`switching-ff`).
@@ -34,6 +34,8 @@ pub(crate) struct ObjectTrack {
     pub smoothed: VelocityEstimate,
     /// `switching`'s Kalman filter of the grasp point's planar position.
     pub filter: ObjectMotionFilter,
+    /// `switching`'s Kalman filter of the object's turn about the vertical (Servo).
+    pub yaw: YawRateFilter,
     /// Height of the grasp point in the base frame (m), last seen.
     pub grasp_z_m: Option<f64>,
     /// Re-acquisitions started so far.
@@ -45,18 +47,20 @@ impl ObjectTrack {
         Self {
             smoothed: VelocityEstimate::default(),
             filter: ObjectMotionFilter::new(cfg.object_motion),
+            yaw: YawRateFilter::new(cfg.object_motion),
             grasp_z_m: None,
             reacquisitions: 0,
         }
     }
 
     /// The tracked grasp at `t_s` (Approach): the controller's estimate updated, and what it
-    /// feeds forward (base frame, planar).
+    /// feeds forward at `ff_at_s` (base frame, planar).
     pub fn see_grasp(
         &mut self,
         t_s: f64,
         base_p: Vector3<f64>,
         cfg: &ControllerConfig,
+        ff_at_s: f64,
     ) -> Vector3<f64> {
         self.grasp_z_m = Some(base_p.z);
         match cfg.controller.feed_forward() {
@@ -68,7 +72,7 @@ impl ObjectTrack {
             FeedForward::Kalman => {
                 self.filter
                     .update(t_s, base_p.xy(), cfg.object_motion.grasp_sigma_m);
-                self.kalman_feed_forward()
+                self.kalman_feed_forward(ff_at_s)
             }
         }
     }
@@ -79,17 +83,38 @@ impl ObjectTrack {
             .update(t_s, base_p, cfg.object_motion.features_sigma_m);
     }
 
-    /// The Kalman filter's feed-forward as a base-frame velocity (m/s).
-    pub fn kalman_feed_forward(&self) -> Vector3<f64> {
-        let v = self.filter.feed_forward_m_s();
+    /// The object's turn measured from the matched features at `t_s` (Servo), against the
+    /// filter's reference.
+    pub fn see_turn(&mut self, t_s: f64, yaw_rad: f64, sigma_rad: f64) {
+        self.yaw.update(t_s, yaw_rad, sigma_rad);
+    }
+
+    /// The turn rate about the base z axis to feed forward to the wrist (rad/s; 0 unless
+    /// `object_motion.feed_yaw_forward`).
+    pub fn yaw_feed_forward(&self, cfg: &ControllerConfig) -> f64 {
+        if cfg.object_motion.feed_yaw_forward {
+            self.yaw.feed_forward_rad_s()
+        } else {
+            0.0
+        }
+    }
+
+    /// The Kalman filter's feed-forward at `t_s` as a base-frame velocity (m/s).
+    pub fn kalman_feed_forward(&self, t_s: f64) -> Vector3<f64> {
+        let v = self.filter.feed_forward_m_s(t_s);
         Vector3::new(v.x, v.y, 0.0)
     }
 
-    /// `base_T` moved on by what the Kalman filter feeds forward over `dt_s` (unchanged for the
-    /// controllers without it, before it has a velocity, or for a negative `dt_s`).
-    pub fn carried_forward(&self, base_T: &Isometry3<f64>, dt_s: f64) -> Isometry3<f64> {
+    /// `base_T`, seen at `then_s`, moved on to `now_s` by what the Kalman filter feeds forward
+    /// (unchanged for the controllers without it, before it has a velocity, or backwards).
+    pub fn carried_forward(
+        &self,
+        base_T: &Isometry3<f64>,
+        then_s: f64,
+        now_s: f64,
+    ) -> Isometry3<f64> {
         let mut moved = *base_T;
-        moved.translation.vector += self.kalman_feed_forward() * dt_s.max(0.0);
+        moved.translation.vector += self.kalman_feed_forward(now_s) * (now_s - then_s).max(0.0);
         moved
     }
 

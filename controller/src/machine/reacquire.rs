@@ -57,7 +57,7 @@ impl Reacquire {
             &input.base_T_ee,
             &base_T_cam,
             &base_p,
-            self.track.kalman_feed_forward(),
+            self.track.kalman_feed_forward(input.decided_s),
             c.reacquire.back_off_speed_m_s,
             c.approach.pbvs_gains.linear_per_s[0],
             c.approach.pbvs_gains.max_linear_m_s,

@@ -12,7 +12,9 @@ use crate::control::ibvs::{
     blend_at_switch, cam_twist_to_base_ee_twist, held_tilt_ibvs_velocity, tilt_rate,
     weighted_ibvs_velocity, FeaturePair,
 };
-use crate::control::object_motion::{planar_rigid_fit, points_on_their_heights};
+use crate::control::object_motion::{
+    planar_rigid_fit, planar_turn_sigma_rad, points_on_their_heights,
+};
 use crate::control::GoalPrediction;
 use hal::Twist;
 use nalgebra::{Isometry3, Point2, Point3, Vector3};
@@ -35,6 +37,9 @@ pub(crate) struct FeatureServo {
     /// The grasp's orientation: the tilt the wrist holds.
     base_R_grasp: nalgebra::UnitQuaternion<f64>,
     lost_since_s: Option<f64>,
+    /// The turn filter's angle minus the features' turn since Handover, fixed on the first fit:
+    /// the filter's angle stays continuous across re-acquisitions.
+    turn_ref_rad: Option<f64>,
 }
 
 /// One step of the feature servo: the twist to command and the mean feature error, or no usable features.
@@ -82,6 +87,7 @@ impl FeatureServo {
             handover_grasp_xy: base_T_grasp.translation.vector.xy(),
             base_R_grasp: base_T_grasp.rotation,
             lost_since_s: None,
+            turn_ref_rad: None,
         }
     }
 
@@ -219,9 +225,14 @@ impl FeatureServo {
         if feed_forward == FeedForward::Kalman {
             // The object's motion from the features IBVS kept (a mismatch would move it).
             let kept = seen_features(&matched, &seen, |k| weights[k] > 0.0);
-            if let Some(motion) = self.object_motion(&kept, ctx) {
+            if let Some((motion, turn_sigma_rad)) = self.object_motion(&kept, ctx) {
                 let p = motion * Point2::from(self.handover_grasp_xy);
                 self.track.see_features(input.now_s, p.coords, &ctx.cfg);
+                let turn = motion.rotation.angle();
+                let at = self.track.yaw.yaw_at(input.now_s).unwrap_or(0.0);
+                let reference = *self.turn_ref_rad.get_or_insert(at - turn);
+                self.track
+                    .see_turn(input.now_s, reference + turn, turn_sigma_rad);
             }
         }
         match result {
@@ -235,7 +246,8 @@ impl FeatureServo {
                         // it blends the whole command.
                         let mut command = ee_twist
                             .capped(c.servo.ibvs_max_linear_m_s, c.servo.ibvs_max_angular_rad_s);
-                        command.linear_m_s += self.track.kalman_feed_forward();
+                        command.linear_m_s += self.track.kalman_feed_forward(input.decided_s);
+                        command.angular_rad_s.z += self.track.yaw_feed_forward(c);
                         let mut twist =
                             self.blended(&command, input.now_s, c.servo.blend_rate_per_s);
                         twist.linear_m_s += descent_m_s;
@@ -274,9 +286,10 @@ impl FeatureServo {
                     // (nothing without the Kalman feed-forward): the command path decelerates
                     // smoothly to it.
                     let base_twist = match feed_forward {
-                        FeedForward::Kalman => {
-                            Twist::new(self.track.kalman_feed_forward(), Vector3::zeros())
-                        }
+                        FeedForward::Kalman => Twist::new(
+                            self.track.kalman_feed_forward(input.decided_s),
+                            Vector3::z() * self.track.yaw_feed_forward(c),
+                        ),
                         _ => Twist::ZERO,
                     };
                     Ok(FeatureServoStep {
@@ -318,18 +331,19 @@ impl FeatureServo {
 
     /// The object's planar rigid motion since Handover (base x, y), from the seen features:
     /// applied to the grasp point there it gives the grasp point now (a turning object's grasp,
-    /// not its features' centroid).
+    /// not its features' centroid); with its turn's standard deviation at the features' noise.
     fn object_motion(
         &self,
         seen: &[(usize, Point3<f64>)],
         ctx: &Ctx,
-    ) -> Option<nalgebra::Isometry2<f64>> {
+    ) -> Option<(nalgebra::Isometry2<f64>, f64)> {
         let pairs: Vec<_> = self
             .feature_motion(seen, ctx)?
             .iter()
             .map(|(then, moved)| (then.coords.xy(), (then + moved).coords.xy()))
             .collect();
-        planar_rigid_fit(&pairs)
+        let sigma = planar_turn_sigma_rad(&pairs, ctx.cfg.object_motion.features_sigma_m);
+        Some((planar_rigid_fit(&pairs)?, sigma))
     }
 
     /// The object's planar displacement since Handover (base frame): the seen features' mean

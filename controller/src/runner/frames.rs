@@ -225,6 +225,7 @@ impl<'a, 'o> FrameSide<'a, 'o> {
             base_T_ee: sample.base_T_ee(),
             gripper: self.hand.state(),
             now_s: frame.capture_time_s,
+            decided_s: now_s.max(frame.capture_time_s),
         };
         let logged = self.controller.log().len();
         let started = Instant::now();
