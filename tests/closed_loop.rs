@@ -14,8 +14,16 @@ fn trial(
     seed: u64,
     ee_T_cam: Option<nalgebra::Isometry3<f64>>,
 ) -> (SimTrialReport, Vec<controller::machine::FrameLog>) {
+    trial_in(sim_config(object, seed, 0.0), ee_T_cam)
+}
+
+/// A static `switching` trial with the antipodal synthesiser in the world `sim`.
+fn trial_in(
+    sim: sim_hal::SimConfig,
+    ee_T_cam: Option<nalgebra::Isometry3<f64>>,
+) -> (SimTrialReport, Vec<controller::machine::FrameLog>) {
     let (report, ctx) = run_sim_trial(
-        sim_config(object, seed, 0.0),
+        sim,
         ControllerConfig::default(),
         ControllerKind::Switching,
         vsgrasp::trial::Latency::modelled(1.0 / 30.0),
@@ -207,25 +215,13 @@ fn a_wrong_table_height_aborts_before_moving_and_the_right_one_grasps() {
 fn a_start_too_near_for_depth_backs_off_and_grasps() {
     let mut sim = sim_config("cube", 3, 0.0);
     sim.start_camera_height_m = 0.28;
-    let (report, ctx) = run_sim_trial(
-        sim,
-        ControllerConfig::default(),
-        ControllerKind::Switching,
-        vsgrasp::trial::Latency::modelled(1.0 / 30.0),
-        SynthesizerArgs::antipodal()
-            .build(&ControllerConfig::default())
-            .unwrap(),
-        None,
-        None,
-    )
-    .unwrap();
+    let (report, log) = trial_in(sim, None);
     assert_eq!(report.summary.outcome, Outcome::Grasped, "{report:#?}");
-    let backing: Vec<_> = ctx
-        .log
+    let backing: Vec<_> = log
         .iter()
         .take_while(|l| l.note.is_some_and(|n| n.contains("backing off")))
         .collect();
-    assert!(!backing.is_empty(), "never backed off: {:?}", ctx.log[0]);
+    assert!(!backing.is_empty(), "never backed off: {:?}", log[0]);
     assert!(
         backing.iter().all(|l| l.base_twist[2] > 0.0),
         "backing off climbs: {backing:?}"
