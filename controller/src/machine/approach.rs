@@ -333,7 +333,7 @@ impl Approach {
         // reached 0.19 m/s on them).
         let centring = object_view(input, ctx)
             .filter(|o| o.touches_border)
-            .and_then(|view| centre_over(input, ctx, &view.centroid));
+            .and_then(|view| acquire_twist(input, ctx, &view));
         match centring {
             Some(mut t) => {
                 t.linear_m_s += self.track.kalman_feed_forward(input.decided_s);
@@ -635,11 +635,9 @@ impl Approach {
             return Step::Go(Phase::Done(Outcome::Aborted(AbortReason::NoGrasp)));
         }
         // Something stands on the table but no grasp fits in view (an object at the edge of
-        // the image): move the camera over it, keeping the height, until one does. (Not
-        // over where the motion filter predicts a lost object: on tuning trials at 15 cm/s
-        // the prediction, unmeasured for a second or more, led the camera away.)
+        // the image): move the camera over it, keeping the height, until one does.
         let twist = object_view(input, ctx)
-            .and_then(|view| centre_over(input, ctx, &view.centroid))
+            .and_then(|view| acquire_twist(input, ctx, &view))
             .unwrap_or(Twist::ZERO);
         self.last_twist = twist;
         Step::Stay(self, Decision::moving(twist))
@@ -692,14 +690,13 @@ fn object_view(input: &FrameInput<'_>, ctx: &Ctx) -> Option<ObjectView> {
     })
 }
 
-/// Lateral camera motion that brings `base_p` (the object's centroid, or where it is predicted)
-/// under the optical axis, keeping the height: a proportional planar translation at the PBVS
-/// gain, capped at the approach speed.
-fn centre_over(input: &FrameInput<'_>, ctx: &Ctx, base_p: &Vector3<f64>) -> Option<Twist> {
+/// Lateral camera motion that brings the object's centroid under the optical axis, keeping the
+/// height: a proportional planar translation, capped at the approach speed.
+fn acquire_twist(input: &FrameInput<'_>, ctx: &Ctx, view: &ObjectView) -> Option<Twist> {
     let gains = &ctx.cfg.approach.pbvs_gains;
     centring_velocity(
         &input.base_T_cam(&ctx.ee_T_cam),
-        base_p,
+        &view.centroid,
         gains.linear_per_s[0],
         gains.max_linear_m_s,
     )
