@@ -163,6 +163,17 @@ impl Gate {
         }
     }
 
+    /// [`Gate::apply`] to the axes `predicted` and their measurements `z` (variance `r`).
+    fn measured<const N: usize, const A: usize>(
+        &mut self,
+        predicted: [KalmanAxis<N>; A],
+        z: [f64; A],
+        r: f64,
+    ) -> ([KalmanAxis<N>; A], MeasurementUse) {
+        let nu = std::array::from_fn(|a| predicted[a].innovation(z[a], r).0);
+        self.apply(predicted, nu, z, r)
+    }
+
     /// Each predicted axis with its innovation `nu[a]` (variance `r`): fused when their summed
     /// squared Mahalanobis distance is inside the gate, else left as predicted, or — the
     /// `max_in_row`-th outlier in a row — moved to the measurement `z[a]`.
@@ -188,6 +199,11 @@ impl Gate {
         let fused = std::array::from_fn(|a| predicted[a].corrected(nu[a], s[a], r));
         (fused, MeasurementUse::Fused)
     }
+}
+
+/// The summed variance of the velocity over the axes `a` (m²/s²).
+fn velocity_variance<const N: usize, const A: usize>(a: &[KalmanAxis<N>; A]) -> f64 {
+    a.iter().map(|axis| axis.p[(1, 1)]).sum()
 }
 
 /// The two planar axes under one motion model.
@@ -248,15 +264,13 @@ impl ObjectMotionFilter {
         let (axes, used) = match axes {
             PlanarAxes::Velocity(axes) => {
                 let predicted = axes.map(|a| a.predicted(dt, c.accel_sigma_m_s2));
-                let nu = std::array::from_fn(|k| predicted[k].innovation(z[k], r).0);
-                let (axes, used) = self.gate.apply(predicted, nu, z, r);
+                let (axes, used) = self.gate.measured(predicted, z, r);
                 (PlanarAxes::Velocity(axes), used)
             }
             PlanarAxes::Acceleration(axes) => {
                 let f = singer_transition(dt, c.accel_decay_s);
                 let predicted = axes.map(|a| a.propagated(&f, dt, c.jerk_sigma_m_s3));
-                let nu = std::array::from_fn(|k| predicted[k].innovation(z[k], r).0);
-                let (axes, used) = self.gate.apply(predicted, nu, z, r);
+                let (axes, used) = self.gate.measured(predicted, z, r);
                 (PlanarAxes::Acceleration(axes), used)
             }
         };
@@ -291,8 +305,8 @@ impl ObjectMotionFilter {
     pub fn velocity(&self) -> Option<(Vector2<f64>, f64)> {
         let (t0, axes) = self.state?;
         let trace = match axes {
-            PlanarAxes::Velocity(a) => a[0].p[(1, 1)] + a[1].p[(1, 1)],
-            PlanarAxes::Acceleration(a) => a[0].p[(1, 1)] + a[1].p[(1, 1)],
+            PlanarAxes::Velocity(a) => velocity_variance(&a),
+            PlanarAxes::Acceleration(a) => velocity_variance(&a),
         };
         Some((self.derivative_at(1, t0)?, trace))
     }

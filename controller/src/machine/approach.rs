@@ -552,12 +552,10 @@ impl Approach {
 
     /// Depth became invalid: hand over to IBVS (or, for the baseline, freeze the grasp); before
     /// any grasp was seen with depth, back off ([`Approach::too_near_to_start`]).
-    fn depth_lost(self, input: &FrameInput<'_>, ctx: &Ctx, log: &mut FrameLog) -> Step<Self> {
-        if self.last_valid.is_none() && self.tracked.is_none() {
-            return self.too_near_to_start(input, ctx, log);
-        }
+    fn depth_lost(mut self, input: &FrameInput<'_>, ctx: &Ctx, log: &mut FrameLog) -> Step<Self> {
         let baseline = ctx.cfg.controller == ControllerKind::PbvsOpenLoop;
-        Step::Go(match (self.last_valid, self.tracked) {
+        Step::Go(match (self.last_valid.take(), self.tracked) {
+            (None, None) => return self.too_near_to_start(input, ctx, log),
             (Some(valid), _) if !baseline => {
                 Phase::Handover(Handover::new(valid, self.last_twist, self.track))
             }
@@ -574,8 +572,6 @@ impl Approach {
                 valid.width_m,
                 "depth-only baseline",
             )),
-            // Checked above; the named abort all the same.
-            (None, None) => Phase::Done(Outcome::Aborted(AbortReason::NoGrasp)),
         })
     }
 
