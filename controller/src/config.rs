@@ -199,6 +199,11 @@ pub struct ApproachConfig {
     pub table_height_tolerance_m: f64,
     /// Give up after this long without a grasp in Approach (s).
     pub no_grasp_timeout_s: f64,
+    /// Before any grasp is seen, no grasp in a frame whose centre (the middle half of its width
+    /// and height) has no depth over at least this share, while the rest mostly has: the object
+    /// fills the view nearer than the camera measures, and the camera backs off as for a grasp
+    /// seen too near (`reacquire.back_off_speed_m_s`, within `no_grasp_timeout_s`).
+    pub too_near_no_depth_fraction: f64,
     /// Start extracting Θ with depth once the object is nearer than this (m): only the last
     /// valid frame's Θ is used, so earlier frames need no SIFT.
     pub feature_range_m: f64,
@@ -226,6 +231,7 @@ impl Default for ApproachConfig {
             grasp_depth_below_surface_m: 0.018,
             table_height_tolerance_m: 0.02,
             no_grasp_timeout_s: 2.0,
+            too_near_no_depth_fraction: 0.5,
             feature_range_m: 0.32,
             hand_fit: HandFitConfig::default(),
             grasp_tracker: GraspTrackerConfig::default(),
@@ -724,6 +730,13 @@ impl ControllerConfig {
                 "approach.hand_fit.min_seen_fraction must be in [0, 1]",
             ));
         }
+        let near = self.approach.too_near_no_depth_fraction;
+        if !(near > 0.0 && near <= 1.0) {
+            return Err(ConfigError::refused(
+                "approach.too_near_no_depth_fraction",
+                format!("approach.too_near_no_depth_fraction = {near} must be in (0, 1]"),
+            ));
+        }
         if !(0.0..=1.0).contains(&self.handover.max_invalid_depth_fraction) {
             return Err(ConfigError::refused(
                 "handover.max_invalid_depth_fraction",
@@ -936,6 +949,10 @@ mod tests {
         assert_eq!(
             refused("[approach.hand_fit]\nmin_seen_fraction = 1.5"),
             "approach.hand_fit.min_seen_fraction"
+        );
+        assert_eq!(
+            refused("[approach]\ntoo_near_no_depth_fraction = 0.0"),
+            "approach.too_near_no_depth_fraction"
         );
         assert_eq!(
             refused("[servo]\nretreat_error_px = 10.0"),

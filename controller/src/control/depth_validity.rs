@@ -72,6 +72,32 @@ pub fn depth_validity(
     }
 }
 
+/// Whether something fills the view nearer than the camera measures (the arm started low over
+/// an object: no depth on it, so no grasp either): at least `fraction` of the image's centre
+/// (the middle half of its width and height) has no depth, while at least half of the rest
+/// does. A frame with no depth anywhere (a failed depth stream) is not this: nothing says
+/// which way is away.
+pub fn too_near_in_view(depth: &DepthImage, fraction: f64) -> bool {
+    let (w, h) = (depth.width as usize, depth.height as usize);
+    if depth.data_m.len() != w * h || w < 4 || h < 4 {
+        return false;
+    }
+    let centre =
+        |u: usize, v: usize| (w / 4..w - w / 4).contains(&u) && (h / 4..h - h / 4).contains(&v);
+    // [centre, rest] × [pixels, pixels without depth]; every other pixel is plenty.
+    let mut counts = [[0usize; 2]; 2];
+    for v in (0..h).step_by(2) {
+        for u in (0..w).step_by(2) {
+            let z = depth.data_m[v * w + u];
+            let c = &mut counts[usize::from(!centre(u, v))];
+            c[0] += 1;
+            c[1] += usize::from(!(z.is_finite() && z > 0.0));
+        }
+    }
+    let share = |c: [usize; 2]| c[1] as f64 / c[0].max(1) as f64;
+    share(counts[0]) >= fraction && share(counts[1]) <= 0.5
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -128,5 +154,38 @@ mod tests {
         assert!(
             !depth_validity(&image(|_, _| 0.3), &Point2::new(500.0, 500.0), 5, 0.25, 0.5).valid
         );
+    }
+
+    #[test]
+    fn an_object_filling_the_centre_without_depth_is_too_near_a_dead_stream_is_not() {
+        // A 40 x 30 hole in the middle of a 64 x 48 table: the centre (32 x 24) has no depth.
+        let object = |u: u32, v: u32| (12..52).contains(&u) && (9..39).contains(&v);
+        let near = image(|u, v| if object(u, v) { f32::NAN } else { 0.2 });
+        assert!(too_near_in_view(&near, 0.5));
+        // The same object seen (with depth), a small hole, no depth anywhere, zeros as no depth.
+        assert!(!too_near_in_view(
+            &image(|u, v| if object(u, v) { 0.13 } else { 0.2 }),
+            0.5
+        ));
+        let small = |u: u32, v: u32| (28..36).contains(&u) && (20..28).contains(&v);
+        assert!(!too_near_in_view(
+            &image(|u, v| if small(u, v) { f32::NAN } else { 0.2 }),
+            0.5
+        ));
+        assert!(!too_near_in_view(&image(|_, _| f32::NAN), 0.5));
+        assert!(too_near_in_view(
+            &image(|u, v| if object(u, v) { 0.0 } else { 0.2 }),
+            0.5
+        ));
+        // Half the centre: too near at 0.5, not at 0.6.
+        let half = image(|u, v| {
+            if object(u, v) && u < 32 {
+                f32::NAN
+            } else {
+                0.2
+            }
+        });
+        assert!(too_near_in_view(&half, 0.5) && !too_near_in_view(&half, 0.6));
+        assert!(!too_near_in_view(&DepthImage::new(0, 0), 0.5));
     }
 }

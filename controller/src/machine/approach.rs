@@ -8,7 +8,7 @@ use super::{
     Step,
 };
 use crate::config::{ControllerConfig, ControllerKind};
-use crate::control::depth_validity::{depth_validity, DepthValidity};
+use crate::control::depth_validity::{depth_validity, too_near_in_view, DepthValidity};
 use crate::control::goal_footprint;
 use crate::control::hand_fit::{fit_hand, HeightMap};
 use crate::control::pbvs::{desired_camera_pose, grasp_pose, pbvs_camera_velocity};
@@ -261,6 +261,11 @@ impl Approach {
             Some(g)
         });
         let Some(grasp) = grasp else {
+            let nothing_seen = self.tracked.is_none() && self.last_valid.is_none();
+            let fraction = ctx.cfg.approach.too_near_no_depth_fraction;
+            if nothing_seen && too_near_in_view(&frame.depth, fraction) {
+                return self.too_near_to_start(input, ctx, log);
+            }
             return self.no_grasp(input, ctx);
         };
         let v = self.validity(input, ctx, &grasp.image_uv_px);
@@ -575,8 +580,9 @@ impl Approach {
         })
     }
 
-    /// The first grasp is already nearer than depth is valid (the arm started low over the
-    /// object): nothing was recorded to hand over or to reach. Back off up the approach axis at
+    /// The first grasp is already nearer than depth is valid, or no grasp is seen and the
+    /// object fills the view without depth ([`too_near_in_view`]): the arm started low over the
+    /// object, and nothing was recorded to hand over or to reach. Back off up the approach axis at
     /// `reacquire.back_off_speed_m_s` until depth at the grasp is valid, within the
     /// `approach.no_grasp_timeout_s` a missing grasp has, then approach as from any start.
     fn too_near_to_start(
