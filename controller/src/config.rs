@@ -43,6 +43,9 @@ pub enum FeedForward {
     Kalman,
 }
 
+/// The descent gate of the rounds before the retreat (px), which the earlier controllers keep.
+pub const EARLIER_DESCENT_GATE_PX: f64 = 40.0;
+
 /// The paper's depth in the interaction matrix (§III-B.1: "we fix the depth value Z … at 5 cm").
 pub const PAPER_IBVS_DEPTH_M: f64 = 0.05;
 
@@ -109,6 +112,19 @@ impl ControllerKind {
     /// Whether IBVS holds the wrist's tilt (`servo.hold_tilt`, which only `switching` follows).
     pub fn holds_tilt(&self, configured: bool) -> bool {
         configured && *self == ControllerKind::Switching
+    }
+
+    /// The servo's descent gate and retreat threshold (px): the configured ones
+    /// (`servo.descent_gate_px`, `servo.retreat_error_px`) for `switching`; the earlier rounds'
+    /// 40 px gate and no retreat for the others, which were measured and kept that way (a
+    /// feedback-only servo lags a moving object by about the 25 px retreat threshold, so with
+    /// it the hand went up and down until the trial's timeout: `switching-feedback` at 7.5 cm/s
+    /// on a tuning trial, tea box seed 7003).
+    pub fn descent_thresholds_px(&self, gate_px: f64, retreat_px: f64) -> (f64, f64) {
+        match self {
+            ControllerKind::Switching => (gate_px, retreat_px),
+            _ => (EARLIER_DESCENT_GATE_PX, f64::INFINITY),
+        }
     }
 
     /// The depth in the interaction matrix: the configured one, or the paper's fixed 5 cm.
@@ -304,7 +320,8 @@ pub struct ServoConfig {
     pub pregrasp_height_m: f64,
     /// From there the goal comes down the approach axis at this speed (m/s) …
     pub descent_speed_m_s: f64,
-    /// … slowing as the mean feature error nears this (px), waiting above it.
+    /// … slowing as the mean feature error nears this (px), waiting above it (`switching`
+    /// only, as the retreat: [`ControllerKind::descent_thresholds_px`]).
     pub descent_gate_px: f64,
     /// Above this mean error (px, ≥ `descent_gate_px`) the goal goes back up towards the
     /// pre-grasp pose, so the fingers leave the object's sides while the hand is off it (`inf`:
@@ -312,6 +329,7 @@ pub struct ServoConfig {
     /// grasped 21 → 25 (both with the gate at 25 px; the gate alone changed nothing on
     /// 7001–7002). On the
     /// report seeds it cost 15 cm/s grasps (README, issue 22): the retreat is not yet bounded.
+    /// `switching` only ([`ControllerKind::descent_thresholds_px`]).
     pub retreat_error_px: f64,
     /// Close when the mean feature error stays below this (px) …
     pub close_error_px: f64,

@@ -315,6 +315,40 @@ mod tests {
     /// At the grasp, an error past the retreat threshold sends the goal back up the approach
     /// axis (full speed at twice the threshold), never above the pre-grasp pose; between the
     /// gate and the threshold it waits; under the gate it comes down again.
+    /// Without a retreat (`retreat_px` infinite, the earlier controllers) the goal waits above
+    /// the gate while descending and stays at the grasp whatever the error.
+    #[test]
+    fn without_a_retreat_the_goal_never_goes_back_up() {
+        let (points, mut path, grasp_goals) = path(0.04);
+        let rule = DescentRule {
+            speed_m_s: 0.1,
+            gate_px: 40.0,
+            retreat_px: f64::INFINITY,
+            gain_per_s: 8.0,
+        };
+        path.start_descent();
+        assert_eq!(
+            path.descent_velocity(0.0, Some(500.0), &rule),
+            Vector3::zeros()
+        );
+        assert!(!path.rising());
+        let mut t = 0.0;
+        while !path.at_grasp() {
+            t += 0.01;
+            path.goals(&points, t);
+            let v = path.descent_velocity(t, Some(0.0), &rule);
+            assert!(v.iter().all(|c| c.is_finite()), "{v}");
+        }
+        for error_px in [50.0, 500.0, f64::MAX] {
+            assert_eq!(
+                path.descent_velocity(t, Some(error_px), &rule),
+                Vector3::zeros()
+            );
+            assert!(path.at_grasp() && !path.rising());
+        }
+        assert_eq!(path.goals(&points, t + 1.0), grasp_goals.as_slice());
+    }
+
     #[test]
     fn a_large_error_at_the_grasp_sends_the_goal_back_up() {
         let (points, mut path, grasp_goals) = path(0.04);

@@ -207,10 +207,13 @@ impl FeatureServo {
                 c.servo.max_condition,
             )
         };
+        let (gate_px, retreat_px) = c
+            .controller
+            .descent_thresholds_px(c.servo.descent_gate_px, c.servo.retreat_error_px);
         let rule = DescentRule {
             speed_m_s: c.servo.descent_speed_m_s,
-            gate_px: c.servo.descent_gate_px,
-            retreat_px: c.servo.retreat_error_px,
+            gate_px,
+            retreat_px,
             gain_per_s: c.servo.ibvs_gain_per_s,
         };
         let descent_m_s = self.path.descent_velocity(
