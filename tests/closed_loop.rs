@@ -211,12 +211,10 @@ fn a_wrong_table_height_aborts_before_moving_and_the_right_one_grasps() {
 /// (`handover.min_valid_range_m`): nothing was recorded to hand over or reach. The controller
 /// backs off up the approach axis until depth is valid, then approaches and grasps (it used to
 /// abort `no_grasp` on the first frame).
-#[test]
-fn a_start_too_near_for_depth_backs_off_and_grasps() {
-    let mut sim = sim_config("cube", 3, 0.0);
-    sim.start_camera_height_m = 0.28;
-    let (report, log) = trial_in(sim, None);
-    assert_eq!(report.summary.outcome, Outcome::Grasped, "{report:#?}");
+/// The trial grasped after its first frames backed the camera off (climbing).
+fn assert_backed_off_then_grasped(report: &SimTrialReport, log: &[controller::machine::FrameLog]) {
+    let first: Vec<_> = log.iter().take(3).map(|l| (l.note, l.base_twist)).collect();
+    assert_eq!(report.summary.outcome, Outcome::Grasped, "{first:?}");
     let backing: Vec<_> = log
         .iter()
         .take_while(|l| l.note.is_some_and(|n| n.contains("backing off")))
@@ -230,21 +228,18 @@ fn a_start_too_near_for_depth_backs_off_and_grasps() {
 }
 
 #[test]
+fn a_start_too_near_for_depth_backs_off_and_grasps() {
+    let mut sim = sim_config("cube", 3, 0.0);
+    sim.start_camera_height_m = 0.28;
+    let (report, log) = trial_in(sim, None);
+    assert_backed_off_then_grasped(&report, &log);
+}
+
+#[test]
 fn a_start_so_low_the_object_fills_the_view_backs_off_and_grasps() {
     // The tea box's top 13 cm from the camera: no depth on it at all, so no grasp is seen.
     let mut sim = sim_config("tea_box", 3, 0.0);
     sim.start_camera_height_m = 0.20;
     let (report, log) = trial_in(sim, None);
-    let first: Vec<_> = log.iter().take(3).map(|l| (l.note, l.base_twist)).collect();
-    assert_eq!(report.summary.outcome, Outcome::Grasped, "{first:?}");
-    let backing: Vec<_> = log
-        .iter()
-        .take_while(|l| l.note.is_some_and(|n| n.contains("backing off")))
-        .collect();
-    assert!(!backing.is_empty(), "never backed off: {:?}", log[0]);
-    assert!(
-        backing.iter().all(|l| l.base_twist[2] > 0.0),
-        "backing off climbs: {backing:?}"
-    );
-    assert_eq!(report.truth.limit_violations, 0);
+    assert_backed_off_then_grasped(&report, &log);
 }
