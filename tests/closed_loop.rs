@@ -207,10 +207,6 @@ fn a_wrong_table_height_aborts_before_moving_and_the_right_one_grasps() {
     assert!(right.truth_held);
 }
 
-/// The arm starts low over the object, its first grasp already nearer than depth is valid
-/// (`handover.min_valid_range_m`): nothing was recorded to hand over or reach. The controller
-/// backs off up the approach axis until depth is valid, then approaches and grasps (it used to
-/// abort `no_grasp` on the first frame).
 /// The trial grasped after its first frames backed the camera off (climbing).
 fn assert_backed_off_then_grasped(report: &SimTrialReport, log: &[controller::machine::FrameLog]) {
     let first: Vec<_> = log.iter().take(3).map(|l| (l.note, l.base_twist)).collect();
@@ -227,6 +223,10 @@ fn assert_backed_off_then_grasped(report: &SimTrialReport, log: &[controller::ma
     assert_eq!(report.truth.limit_violations, 0);
 }
 
+/// The arm starts low over the object, its first grasp already nearer than depth is valid
+/// (`handover.min_valid_range_m`): nothing was recorded to hand over or reach. The controller
+/// backs off up the approach axis until depth is valid, then approaches and grasps (it used to
+/// abort `no_grasp` on the first frame).
 #[test]
 fn a_start_too_near_for_depth_backs_off_and_grasps() {
     let mut sim = sim_config("cube", 3, 0.0);

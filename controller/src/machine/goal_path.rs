@@ -312,9 +312,6 @@ mod tests {
         );
     }
 
-    /// At the grasp, an error past the retreat threshold sends the goal back up the approach
-    /// axis (full speed at twice the threshold), never above the pre-grasp pose; between the
-    /// gate and the threshold it waits; under the gate it comes down again.
     /// Without a retreat (`retreat_px` infinite, the earlier controllers) the goal waits above
     /// the gate while descending and stays at the grasp whatever the error.
     #[test]
@@ -349,6 +346,9 @@ mod tests {
         assert_eq!(path.goals(&points, t + 1.0), grasp_goals.as_slice());
     }
 
+    /// At the grasp, an error past the retreat threshold sends the goal back up the approach
+    /// axis (full speed at twice the threshold), never above the pre-grasp pose; between the
+    /// gate and the threshold it waits; under the gate it comes down again.
     #[test]
     fn a_large_error_at_the_grasp_sends_the_goal_back_up() {
         let (points, mut path, grasp_goals) = path(0.04);
