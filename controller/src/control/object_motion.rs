@@ -260,16 +260,12 @@ impl ObjectMotionFilter {
             self.state = Some((t_s, axes));
             return MeasurementUse::Started;
         };
-        let dt = (t_s - t0).max(0.0);
-        let (axes, used) = match axes {
-            PlanarAxes::Velocity(axes) => {
-                let predicted = axes.map(|a| a.predicted(dt, c.accel_sigma_m_s2));
+        let (axes, used) = match predicted(c, &axes, (t_s - t0).max(0.0)) {
+            PlanarAxes::Velocity(predicted) => {
                 let (axes, used) = self.gate.measured(predicted, z, r);
                 (PlanarAxes::Velocity(axes), used)
             }
-            PlanarAxes::Acceleration(axes) => {
-                let f = singer_transition(dt, c.accel_decay_s);
-                let predicted = axes.map(|a| a.propagated(&f, dt, c.jerk_sigma_m_s3));
+            PlanarAxes::Acceleration(predicted) => {
                 let (axes, used) = self.gate.measured(predicted, z, r);
                 (PlanarAxes::Acceleration(axes), used)
             }
@@ -311,15 +307,23 @@ impl ObjectMotionFilter {
         Some((self.derivative_at(1, t0)?, trace))
     }
 
-    /// The velocity to feed forward at `t_s` (when the command takes effect; the model's
-    /// extrapolation, constant for constant velocity): the estimate `v̂` shrunk by its uncertainty,
+    /// The velocity to feed forward at `t_s` (when the command takes effect): the estimate
+    /// predicted to `t_s`, `v̂` with covariance `Σ_v`, shrunk by its uncertainty,
     /// `v̂ · |v̂|² / (|v̂|² + tr Σ_v)` (the gain that minimises the expected squared error of
     /// `k v̂` as an estimate of `v`, with `k` from the estimate itself), capped at
     /// `max_feed_forward_m_s`. A fresh filter (large Σ_v) or a static object (small `v̂`) feeds
-    /// nearly nothing forward; a well-tracked moving object is fed forward in full.
+    /// nearly nothing forward; a well-tracked moving object is fed forward in full; an estimate
+    /// not measured for a while fades as its predicted covariance grows (an object hidden for
+    /// seconds is not chased at the speed it had).
     pub fn feed_forward_m_s(&self, t_s: f64) -> Vector2<f64> {
-        let (Some((_, trace)), Some(v)) = (self.velocity(), self.derivative_at(1, t_s)) else {
+        let Some((t0, axes)) = self.state else {
             return Vector2::zeros();
+        };
+        let (v, trace) = match predicted(&self.cfg, &axes, (t_s - t0).max(0.0)) {
+            PlanarAxes::Velocity(a) => (Vector2::new(a[0].x[1], a[1].x[1]), velocity_variance(&a)),
+            PlanarAxes::Acceleration(a) => {
+                (Vector2::new(a[0].x[1], a[1].x[1]), velocity_variance(&a))
+            }
         };
         let ff = v * confidence(v.norm_squared(), trace);
         let cap = self.cfg.max_feed_forward_m_s;
@@ -327,6 +331,19 @@ impl ObjectMotionFilter {
             ff * (cap / ff.norm())
         } else {
             ff
+        }
+    }
+}
+
+/// The axes `axes` predicted `dt_s` on by their motion model (with its process noise).
+fn predicted(cfg: &ObjectMotionConfig, axes: &PlanarAxes, dt_s: f64) -> PlanarAxes {
+    match axes {
+        PlanarAxes::Velocity(a) => {
+            PlanarAxes::Velocity(a.map(|a| a.predicted(dt_s, cfg.accel_sigma_m_s2)))
+        }
+        PlanarAxes::Acceleration(a) => {
+            let f = singer_transition(dt_s, cfg.accel_decay_s);
+            PlanarAxes::Acceleration(a.map(|a| a.propagated(&f, dt_s, cfg.jerk_sigma_m_s3)))
         }
     }
 }
@@ -903,6 +920,31 @@ mod tests {
             "{scatter} vs {predicted}"
         );
         assert_eq!(planar_turn_sigma_rad(&pairs[..1], sigma), f64::INFINITY);
+    }
+
+    /// Unmeasured, the estimate's predicted covariance grows and its feed-forward fades: a
+    /// frame after the last measurement nearly all of it, seconds after nearly nothing (an
+    /// object lost from view is not chased at its old speed).
+    #[test]
+    fn feed_forward_fades_without_measurements() {
+        for model in [
+            MotionModel::ConstantVelocity,
+            MotionModel::ConstantAcceleration,
+        ] {
+            let cfg = ObjectMotionConfig {
+                model,
+                ..Default::default()
+            };
+            let mut f = ObjectMotionFilter::new(cfg);
+            for i in 0..=45 {
+                let t = i as f64 / 30.0;
+                f.update(t, Vector2::new(0.1 * t, 0.0), 0.001);
+            }
+            let soon = f.feed_forward_m_s(1.5 + 1.0 / 30.0).x;
+            let late = f.feed_forward_m_s(1.5 + 3.0).x;
+            assert!(soon > 0.09, "{model:?}: {soon}");
+            assert!(late.abs() < 0.01, "{model:?}: {late}");
+        }
     }
 
     #[test]
