@@ -3,7 +3,8 @@
 //! across a body wider than the 80 mm opening; with the open hand laid over the height map
 //! first, the controller takes a grasp the hand fits and holds them. Static, tuning seed 1001,
 //! the `d415` world on its own hand-eye calibration, 33 ms latency; success by the simulator's
-//! truth after the lift.
+//! truth after the lift. And the D415's flying pixels left out of the height map: the 70 mm
+//! wallet in the 80 mm hand.
 
 #![allow(non_snake_case)] // `ee_T_cam` style pose names are the project convention.
 
@@ -59,4 +60,50 @@ fn the_hand_check_turns_misses_into_grasps() {
             );
         }
     }
+}
+
+/// The wallet (70 mm across, in the 80 mm hand) moving at 5 cm/s in the `d415` world: its
+/// flying pixels — the veil from its far edge down to the table behind it — read it 75–78 mm
+/// wide on the height map, the open hand fitted nowhere and GG-CNN's own grasp landed a finger
+/// on it (`WiderThanOpening`); with them left out of the map it is held. Tuning seed 7008 on
+/// the calibration of seed 7001 (as `vsgrasp sweep --seed 7001` makes it), 33 ms latency.
+#[test]
+fn the_wallet_fits_the_hand_once_flying_pixels_are_left_out() {
+    let world = parse_world("d415").unwrap();
+    let ee_T_cam = HandEye::resolve(&world, None, 7001).unwrap().ee_T_cam();
+    // 1 m: no pixel is that far from its neighbours, nothing is left out.
+    let specs: Vec<TrialSpec> = [0.004, 1.0]
+        .into_iter()
+        .map(|flying_jump_m| {
+            let mut cfg = ControllerConfig::default();
+            cfg.approach.hand_fit.flying_jump_m = flying_jump_m;
+            TrialSpec {
+                sim: world.trial("wallet", 7008, 0.05),
+                controller: ControllerKind::Switching,
+                cfg,
+                latency: Latency::modelled(1.0 / 30.0),
+                synthesizer: SynthesizerArgs::ggcnn(),
+                controller_ee_T_cam: ee_T_cam,
+            }
+        })
+        .collect();
+    let results = run_batch(&specs, 2, "wallet").unwrap();
+    let verdicts: Vec<_> = results
+        .iter()
+        .map(|r| {
+            let r = r.as_ref().unwrap();
+            assert_eq!(r.report.truth.limit_violations, 0);
+            (r.report.truth_held, r.report.truth_grasp_verdict)
+        })
+        .collect();
+    assert_eq!(
+        verdicts[0],
+        (true, Some(GraspVerdict::Held)),
+        "{verdicts:?}"
+    );
+    assert_eq!(
+        verdicts[1],
+        (false, Some(GraspVerdict::WiderThanOpening)),
+        "{verdicts:?}"
+    );
 }

@@ -666,12 +666,20 @@ impl ControllerConfig {
                 self.approach.hand_fit.turn_step_rad,
             ),
             (
+                "approach.hand_fit.fine_turn_step_rad",
+                self.approach.hand_fit.fine_turn_step_rad,
+            ),
+            (
                 "approach.hand_fit.max_face_slope",
                 self.approach.hand_fit.max_face_slope,
             ),
             (
                 "approach.hand_fit.map_reach_m",
                 self.approach.hand_fit.map_reach_m,
+            ),
+            (
+                "approach.hand_fit.flying_jump_m",
+                self.approach.hand_fit.flying_jump_m,
             ),
         ];
         for (name, v) in positive {

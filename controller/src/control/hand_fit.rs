@@ -13,6 +13,7 @@
 //! are not seen, and what the camera cannot see (the shadow beside a tall object) counts as
 //! table.
 
+use crate::control::flying_pixels::flying_pixel_mask;
 use hal::panda::{
     FINGER_LENGTH_M, FINGER_THICKNESS_M, FINGER_WIDTH_M, HAND_BODY_SIZE_M, HAND_MAX_WIDTH_M,
 };
@@ -38,6 +39,9 @@ pub struct HandFitConfig {
     /// Largest turn of the jaw away from the synthesiser's direction tried, and the step (rad).
     pub max_turn_rad: f64,
     pub turn_step_rad: f64,
+    /// Where no turn a `turn_step_rad` apart fits, the jaw is turned in these finer steps
+    /// within one coarse step of the direction whose chord is narrowest (rad).
+    pub fine_turn_step_rad: f64,
     /// Largest shift of the grasp across the jaw tried (m), in steps of a third of it.
     pub max_side_shift_m: f64,
     /// Steepest face the pads may close on, as a slope against the jaw's normal plane (below the
@@ -49,6 +53,9 @@ pub struct HandFitConfig {
     pub min_seen_fraction: f64,
     /// The height map covers what the camera sees within this of it horizontally (m).
     pub map_reach_m: f64,
+    /// A pixel this much (m) in depth from the surfaces on both sides of it is a flying pixel
+    /// and left out of the map (above the D415's noise and 1 mm steps at half of it).
+    pub flying_jump_m: f64,
     /// Far up, the hand is tried on this many of the synthesiser's strongest peaks (≥ 1).
     pub candidates: usize,
 }
@@ -67,10 +74,12 @@ impl Default for HandFitConfig {
             cell_m: 0.001,
             max_turn_rad: std::f64::consts::FRAC_PI_2,
             turn_step_rad: 10f64.to_radians(),
+            fine_turn_step_rad: 1f64.to_radians(),
             max_side_shift_m: 0.006,
             max_face_slope: 0.3,
             min_seen_fraction: 0.7,
             map_reach_m: 0.4,
+            flying_jump_m: 0.004,
             candidates: 10,
         }
     }
@@ -100,25 +109,27 @@ pub struct HeightMap {
 }
 
 impl HeightMap {
-    /// The grid of `cell_m` cells over what `depth` sees within `reach_m` (horizontally) of the
-    /// camera, filled from every valid pixel lifted to the base frame; cells nothing fell in
-    /// read as `floor_z_m`.
+    /// The grid of `cfg.cell_m` cells over what `depth` sees within `cfg.map_reach_m`
+    /// (horizontally) of the camera, filled from every valid pixel but the flying ones
+    /// ([`flying_pixel_mask`] at `cfg.flying_jump_m`) lifted to the base frame; cells nothing
+    /// fell in read as `floor_z_m`.
     pub fn from_depth(
         depth: &DepthImage,
         intr: &Intrinsics,
         base_T_cam: &Isometry3<f64>,
-        reach_m: f64,
-        cell_m: f64,
+        cfg: &HandFitConfig,
         floor_z_m: f64,
     ) -> Self {
+        let (reach_m, cell_m) = (cfg.map_reach_m, cfg.cell_m);
         let w = depth.width as usize;
         let cam_xy = base_T_cam.translation.vector.xy();
+        let flying = flying_pixel_mask(depth, cfg.flying_jump_m as f32);
         let points = || {
             depth
                 .data_m
                 .iter()
                 .enumerate()
-                .filter(|(_, d)| d.is_finite() && **d > 0.0)
+                .filter(|(i, d)| d.is_finite() && **d > 0.0 && !flying[*i])
                 .map(move |(i, &d)| {
                     let ray = intr.pixel_ray((i % w) as f64, (i / w) as f64);
                     base_T_cam * Point3::from(ray * d as f64)
@@ -203,7 +214,8 @@ pub struct HandFit {
 /// The fit nearest the grasp at `centre_xy_m` with jaw direction `jaw_yaw_rad` and the TCP at
 /// `tcp_z_m`: jaw turns in order of size (of equal ones, the one nearer `prefer_yaw_rad`, e.g.
 /// last frame's fit, first), then sideways shifts, each centred on the object's chord; all with
-/// the full clearance first, then with the tight one; `None` if nothing tried fits.
+/// the full clearance first, then with the tight one; then the same with finer turns about the
+/// narrowest chord; `None` if nothing tried fits.
 pub fn fit_hand(
     map: &HeightMap,
     centre_xy_m: &Vector2<f64>,
@@ -232,6 +244,45 @@ pub fn fit_hand(
         let (ka, kb) = (key(*a), key(*b));
         ka.0.cmp(&kb.0).then(ka.1.total_cmp(&kb.1))
     });
+    let yaws: Vec<f64> = turns.iter().map(|t| jaw_yaw_rad + t).collect();
+    first_fit(map, centre_xy_m, &yaws, tcp_z_m, cfg).or_else(|| {
+        // An object barely narrower than the open hand fits only within a few degrees of
+        // square across it, which the coarse steps can step over: finer turns within a coarse
+        // step of the coarse jaw direction whose chord is narrowest, narrowest chord first.
+        let width = |turn: f64| {
+            let yaw = jaw_yaw_rad + turn;
+            let jaw = Vector2::new(yaw.cos(), yaw.sin());
+            let across = Vector2::new(-jaw.y, jaw.x);
+            chord(map, centre_xy_m, &jaw, &across, tcp_z_m, cfg).map(|(lo, hi)| hi - lo)
+        };
+        let narrowest = turns
+            .iter()
+            .filter_map(|&turn| Some((turn, width(turn)?)))
+            .min_by(|a, b| a.1.total_cmp(&b.1))?
+            .0;
+        let fine = (cfg.turn_step_rad / cfg.fine_turn_step_rad).ceil() as i64;
+        let mut fine_turns: Vec<(f64, f64)> = (1..fine)
+            .flat_map(|k| [k, -k])
+            .map(|k| narrowest + k as f64 * cfg.fine_turn_step_rad)
+            .filter(|turn| turn.abs() <= cfg.max_turn_rad)
+            .filter_map(|turn| Some((turn, width(turn)?)))
+            .collect();
+        // Stable: of equal chords, the turn nearer the narrowest coarse one first.
+        fine_turns.sort_by(|a, b| a.1.total_cmp(&b.1));
+        let fine_yaws: Vec<f64> = fine_turns.iter().map(|(t, _)| jaw_yaw_rad + t).collect();
+        first_fit(map, centre_xy_m, &fine_yaws, tcp_z_m, cfg)
+    })
+}
+
+/// The first of `yaws` (each with sideways shifts) the open hand fits over with the full
+/// clearance, else the first with the tight one.
+fn first_fit(
+    map: &HeightMap,
+    centre_xy_m: &Vector2<f64>,
+    yaws: &[f64],
+    tcp_z_m: f64,
+    cfg: &HandFitConfig,
+) -> Option<HandFit> {
     let shift = cfg.max_side_shift_m / 3.0;
     let sides = [
         0.0,
@@ -244,8 +295,7 @@ pub fn fit_hand(
     ];
     let tight = (cfg.tight_clearance_m < cfg.clearance_m).then_some(cfg.tight_clearance_m);
     for clearance_m in std::iter::once(cfg.clearance_m).chain(tight) {
-        for &turn in &turns {
-            let yaw = jaw_yaw_rad + turn;
+        for &yaw in yaws {
             let jaw = Vector2::new(yaw.cos(), yaw.sin());
             let across = Vector2::new(-jaw.y, jaw.x);
             for side in sides {
@@ -434,7 +484,11 @@ pub(crate) mod test_views {
     /// The height map of [`view`] (1 mm cells, the table at z = 0).
     pub(crate) fn map_of(boxes: &[(f64, f64, f64, f64, f64, f64)]) -> HeightMap {
         let (depth, intr, base_T_cam) = view(boxes);
-        HeightMap::from_depth(&depth, &intr, &base_T_cam, 0.5, 0.001, 0.0)
+        let cfg = HandFitConfig {
+            map_reach_m: 0.5,
+            ..HandFitConfig::default()
+        };
+        HeightMap::from_depth(&depth, &intr, &base_T_cam, &cfg, 0.0)
     }
 }
 
@@ -520,6 +574,35 @@ mod tests {
             fit.chord_m
         );
         assert!(d < 0.1, "turned across: {d}");
+    }
+
+    /// That box fits the hand only within a few degrees of square across it: from a
+    /// synthesiser's jaw 5° off, the coarse 10° turns all miss that window (each lands 5° or
+    /// more off square); the finer turns about the narrowest chord find it, nearly square.
+    #[test]
+    fn a_fit_between_the_coarse_turns_is_found_by_the_fine_ones() {
+        let map = map_of(&[(0.5, 0.0, 0.037, 0.06, 0.05, 0.0)]);
+        let off = 5f64.to_radians();
+        let cfg = HandFitConfig::default();
+        let coarse_only = HandFitConfig {
+            fine_turn_step_rad: cfg.turn_step_rad,
+            ..cfg
+        };
+        let centre = Vector2::new(0.5, 0.0);
+        assert!(fit_hand(&map, &centre, off, TCP_Z_M, None, &coarse_only).is_none());
+        let fit = fit_hand(&map, &centre, off, TCP_Z_M, None, &cfg).unwrap();
+        assert!(
+            fit.jaw_yaw_rad.abs() < 1.5f64.to_radians(),
+            "{}",
+            fit.jaw_yaw_rad
+        );
+        assert!(fit.chord_m + 2.0 * cfg.tight_clearance_m <= HAND_MAX_WIDTH_M);
+        // The fine turns stay within the largest turn allowed.
+        let no_turn = HandFitConfig {
+            max_turn_rad: 0.0,
+            ..cfg
+        };
+        assert!(fit_hand(&map, &centre, off, TCP_Z_M, None, &no_turn).is_none());
     }
 
     /// A jaw across a box's diagonal closes on its corners (faces at 45° to the jaw, outside the

@@ -3,6 +3,7 @@
 
 pub mod depth_validity;
 pub mod feature_weights;
+pub mod flying_pixels;
 pub mod goal_prediction;
 pub mod hand_fit;
 pub mod ibvs;

@@ -222,8 +222,7 @@ impl Approach {
                 &frame.depth,
                 &intr,
                 &base_T_cam,
-                ctx.cfg.approach.hand_fit.map_reach_m,
-                ctx.cfg.approach.hand_fit.cell_m,
+                &ctx.cfg.approach.hand_fit,
                 ctx.cfg.table_height_m,
             )
         });
@@ -345,6 +344,12 @@ impl Approach {
                 twist = t;
                 log.note = Some("centring a partly visible object");
             }
+            // A carried fit is the motion estimate's own prediction: fed back as a measurement
+            // it confirms whatever velocity the estimate holds (on a tuning trial a static
+            // wallet's carried grasp so drifted 20 cm in a second, wallet seed 7008).
+            None if fit == FitOutcome::Carried => {
+                twist.linear_m_s += self.track.feed_forward(&ctx.cfg, input.decided_s);
+            }
             None => {
                 twist.linear_m_s += self.track.see_grasp(
                     input.now_s,
@@ -434,7 +439,15 @@ impl Approach {
             None
         } else {
             let prefer = self.last_fit.map(|f| f.jaw_yaw_rad);
-            fit_hand(map, &centre, yaw, tcp_z_m, prefer, fit_cfg)
+            fit_hand(map, &centre, yaw, tcp_z_m, prefer, fit_cfg).or_else(|| {
+                // Nothing near the synthesiser's grasp (on a long box its peak wanders to the
+                // ends): the hand tried again where the last fit is predicted.
+                let last = self.last_fit?;
+                let at = self.carried_fit(&last, now_s);
+                let at = nalgebra::Vector2::new(at.x, at.y);
+                (map.can_judge(&at, fit_cfg)).then_some(())?;
+                fit_hand(map, &at, last.jaw_yaw_rad, tcp_z_m, prefer, fit_cfg)
+            })
         };
         let outcome = match (fresh, self.last_fit) {
             (Some(fit), _) if fit.jaw_yaw_rad == yaw && fit.centre_xy_m == centre => {
@@ -456,8 +469,7 @@ impl Approach {
             }
             None => {
                 if let Some(last) = self.last_fit {
-                    let v = self.track.kalman_feed_forward(now_s);
-                    *base_P_s = last.base_P_s + v * (now_s - last.t_s);
+                    *base_P_s = self.carried_fit(&last, now_s);
                 }
             }
         }
@@ -465,6 +477,12 @@ impl Approach {
             *base_axis = Vector3::new(last.jaw_yaw_rad.cos(), last.jaw_yaw_rad.sin(), 0.0);
         }
         outcome
+    }
+
+    /// The surface point of the fit `last` moved on to `now_s` at the object's estimated
+    /// velocity (none without the Kalman filter's feed-forward).
+    fn carried_fit(&self, last: &LastFit, now_s: f64) -> nalgebra::Point3<f64> {
+        last.base_P_s + self.track.kalman_feed_forward(now_s) * (now_s - last.t_s)
     }
 
     /// The jaw direction on the table plane: the strongest of the directions proposed lately
@@ -879,14 +897,33 @@ mod tests {
             &hal::DepthImage::new(640, 480),
             &Intrinsics::d415_640x480(),
             &Isometry3::translation(0.5, 0.0, 0.3),
-            0.5,
-            0.001,
+            &cfg.approach.hand_fit,
             0.0,
         );
         let (mut p, mut axis) = (nalgebra::Point3::new(0.5, 0.024, 0.05), Vector3::y());
         let outcome = a.apply_hand_fit(&unseen, &mut p, &mut axis, 0.033, &cfg);
         assert_eq!(outcome, FitOutcome::Carried);
         assert_eq!((p, axis), fitted);
+    }
+
+    /// Where nothing near the synthesiser's grasp fits (its peak has wandered past the box's
+    /// end) the hand is tried again where the last fit is predicted: a fresh fit there (a
+    /// measurement of the object), not the old one carried.
+    #[test]
+    fn the_hand_is_fitted_again_where_the_last_fit_is_predicted() {
+        use crate::control::hand_fit::test_views::map_of;
+        let cfg = ControllerConfig::default();
+        let mut a = Approach::new(&cfg);
+        let map = map_of(&[(0.5, 0.0, 0.02, 0.06, 0.05, 0.0)]);
+        let (mut p, mut axis) = (nalgebra::Point3::new(0.5, 0.004, 0.05), Vector3::y());
+        let outcome = a.apply_hand_fit(&map, &mut p, &mut axis, 0.0, &cfg);
+        assert_eq!(outcome, FitOutcome::Moved);
+        let fitted = (p, axis);
+        let (mut p, mut axis) = (nalgebra::Point3::new(0.5, 0.09, 0.05), Vector3::y());
+        let outcome = a.apply_hand_fit(&map, &mut p, &mut axis, 0.033, &cfg);
+        assert_eq!(outcome, FitOutcome::Moved);
+        assert!((p - fitted.0).norm() < 1e-9, "{p} vs {}", fitted.0);
+        assert!((axis - fitted.1).norm() < 1e-9);
     }
 
     fn at(x: f64) -> Isometry3<f64> {

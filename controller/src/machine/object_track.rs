@@ -77,6 +77,15 @@ impl ObjectTrack {
         }
     }
 
+    /// What is fed forward at `ff_at_s` without a new measurement (base frame, planar).
+    pub fn feed_forward(&self, cfg: &ControllerConfig, ff_at_s: f64) -> Vector3<f64> {
+        match cfg.controller.feed_forward() {
+            FeedForward::Off => Vector3::zeros(),
+            FeedForward::Smoothed => self.smoothed.base_velocity_m_s,
+            FeedForward::Kalman => self.kalman_feed_forward(ff_at_s),
+        }
+    }
+
     /// The grasp point's planar position measured from the matched features at `t_s` (Servo).
     pub fn see_features(&mut self, t_s: f64, base_p: Vector2<f64>, cfg: &ControllerConfig) {
         self.filter
