@@ -53,8 +53,9 @@ pub struct HandFitConfig {
     pub min_seen_fraction: f64,
     /// The height map covers what the camera sees within this of it horizontally (m).
     pub map_reach_m: f64,
-    /// A pixel this much (m) in depth from the surfaces on both sides of it is a flying pixel
-    /// and left out of the map (above the D415's noise and 1 mm steps at half of it).
+    /// A pixel this much (m) in depth from the surfaces beside it (on both sides, or on one with
+    /// no depth on the other) is a flying pixel and left out of the map; a surface is flat to
+    /// half of it (above the D415's noise and 1 mm steps).
     pub flying_jump_m: f64,
     /// Far up, the hand is tried on this many of the synthesiser's strongest peaks (≥ 1).
     pub candidates: usize,
