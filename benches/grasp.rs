@@ -1,5 +1,6 @@
 //! Grasp synthesis timings on one core: pre-processing, inference and post-processing
-//! separately and together, for GG-CNN and for the antipodal synthesiser.
+//! separately and together, for GG-CNN and for the antipodal synthesiser; and the Approach's
+//! hand-check height map with its flying-pixel mask.
 //!
 //! The matrix products are single-threaded (`gemm` with `Parallelism::None`)
 //! and OpenCV is told to use one thread. Run pinned to one core:
@@ -10,10 +11,13 @@
 //! (`cpu/…`, `CLOCK_THREAD_CPUTIME_ID`), which leaves out the time the thread waits for a core
 //! on a machine shared with other builds.
 
+use controller::control::flying_pixels::flying_pixel_mask;
+use controller::control::hand_fit::{HandFitConfig, HeightMap};
 use criterion::measurement::{Measurement, ValueFormatter, WallTime};
 use criterion::{black_box, criterion_group, criterion_main, Criterion, Throughput};
 use ggcnn::{GgCnn, RawOutputs};
 use hal::{DepthImage, Intrinsics};
+use nalgebra::Isometry3;
 use perception::grasp::postprocess::{postprocess, PostprocessConfig};
 use perception::grasp::preprocess::{preprocess, PreprocessConfig};
 use perception::grasp::{AntipodalSynthesizer, GgCnnSynthesizer, GraspSynthesizer};
@@ -151,6 +155,18 @@ fn bench<M: Measurement>(c: &mut Criterion<M>, clock: &str) {
     });
     g.bench_function("synthesize", |b| {
         b.iter(|| syn.synthesize(black_box(&depth), &k).unwrap())
+    });
+    g.finish();
+
+    // The Approach's hand check builds this map on every frame, the flying pixels first.
+    let fit = HandFitConfig::default();
+    let cam_pose = Isometry3::translation(0.5, 0.0, 0.5);
+    let mut g = c.benchmark_group(format!("{clock}/hand_fit"));
+    g.bench_function("flying_pixel_mask", |b| {
+        b.iter(|| flying_pixel_mask(black_box(&depth), fit.flying_jump_m as f32))
+    });
+    g.bench_function("height_map", |b| {
+        b.iter(|| HeightMap::from_depth(black_box(&depth), &k, &cam_pose, &fit, 0.0))
     });
     g.finish();
 }

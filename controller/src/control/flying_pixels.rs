@@ -37,6 +37,14 @@ pub fn flying_pixel_mask(depth: &DepthImage, jump_m: f32) -> Vec<bool> {
             mask[v as usize * w + u as usize] = [(1, 0), (0, 1)].iter().any(|&(du, dv)| {
                 let deeper = |s: f32| s > z + jump_m;
                 let nearer = |s: f32| s < z - jump_m;
+                // Every clause below needs a pixel within two that is off by the jump: most
+                // pixels (on a surface) have none and are done here.
+                let off_near = [-2, -1, 1, 2]
+                    .iter()
+                    .any(|&k| at(u + k * du, v + k * dv).is_some_and(|s| deeper(s) || nearer(s)));
+                if !off_near {
+                    return false;
+                }
                 let a = [1, 2].map(|k| side(u, v, -du, -dv, k));
                 let b = [1, 2].map(|k| side(u, v, du, dv, k));
                 let any = |sides: &[Option<f32>; 2], f: &dyn Fn(f32) -> bool| {
