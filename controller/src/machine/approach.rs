@@ -445,7 +445,9 @@ impl Approach {
                 let last = self.last_fit?;
                 let at = self.carried_fit(&last, now_s);
                 let at = nalgebra::Vector2::new(at.x, at.y);
-                (map.can_judge(&at, fit_cfg)).then_some(())?;
+                if !map.can_judge(&at, fit_cfg) {
+                    return None;
+                }
                 fit_hand(map, &at, last.jaw_yaw_rad, tcp_z_m, prefer, fit_cfg)
             })
         };

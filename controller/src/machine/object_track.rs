@@ -64,17 +64,14 @@ impl ObjectTrack {
     ) -> Vector3<f64> {
         self.grasp_z_m = Some(base_p.z);
         match cfg.controller.feed_forward() {
-            FeedForward::Off => Vector3::zeros(),
-            FeedForward::Smoothed => {
-                self.smoothed.update(t_s, base_p, cfg.ff_smoothing);
-                self.smoothed.base_velocity_m_s
-            }
+            FeedForward::Off => {}
+            FeedForward::Smoothed => self.smoothed.update(t_s, base_p, cfg.ff_smoothing),
             FeedForward::Kalman => {
                 self.filter
                     .update(t_s, base_p.xy(), cfg.object_motion.grasp_sigma_m);
-                self.kalman_feed_forward(ff_at_s)
             }
         }
+        self.feed_forward(cfg, ff_at_s)
     }
 
     /// What is fed forward at `ff_at_s` without a new measurement (base frame, planar).
