@@ -56,6 +56,12 @@ pub struct ObjectMotionConfig {
     /// … unless this many come in a row: then the object is where they say (a re-detected
     /// grasp), and the position is reset, the velocity kept.
     pub max_rejections_in_row: u32,
+    /// A measurement this long (s) after the last one used starts the filter afresh: after a
+    /// gap the prediction's covariance is all process noise, and the Kalman update reads the
+    /// innovation — mostly the grasp point's own jump to another peak — as motion (on a static
+    /// tuning mesh, 1.5 s unmeasured while a cut-off object was centred, one such update put the
+    /// velocity at the 0.25 m/s cap, `random:18` seed 1001).
+    pub restart_after_s: f64,
     /// Largest feed-forward speed (m/s).
     pub max_feed_forward_m_s: f64,
     /// Whether `switching` feeds the estimated turn rate forward to the wrist's yaw in Servo.
@@ -82,6 +88,7 @@ impl Default for ObjectMotionConfig {
             features_sigma_m: 0.0015,
             gate_chi2: 13.8,
             max_rejections_in_row: 3,
+            restart_after_s: 0.5,
             max_feed_forward_m_s: 0.25,
             feed_yaw_forward: true,
             yaw_accel_sigma_rad_s2: 1.0,
@@ -109,6 +116,7 @@ impl ObjectMotionConfig {
             ("object_motion.grasp_sigma_m", self.grasp_sigma_m),
             ("object_motion.features_sigma_m", self.features_sigma_m),
             ("object_motion.gate_chi2", self.gate_chi2),
+            ("object_motion.restart_after_s", self.restart_after_s),
             (
                 "object_motion.max_feed_forward_m_s",
                 self.max_feed_forward_m_s,
@@ -220,6 +228,8 @@ pub struct ObjectMotionFilter {
     cfg: ObjectMotionConfig,
     state: Option<(f64, PlanarAxes)>,
     gate: Gate,
+    /// When the last measurement was used (fused, started or reset to).
+    used_s: f64,
 }
 
 impl ObjectMotionFilter {
@@ -228,6 +238,7 @@ impl ObjectMotionFilter {
             cfg,
             state: None,
             gate: Gate::new(&cfg),
+            used_s: f64::NEG_INFINITY,
         }
     }
 
@@ -238,11 +249,25 @@ impl ObjectMotionFilter {
 
     /// Fuse a measured position `base_p_m` (x, y) taken at `t_s` with noise `sigma_m` (each
     /// axis); the filter is first predicted to `t_s` (a measurement older than the state only
-    /// updates it, without going back in time).
+    /// updates it, without going back in time). More than `restart_after_s` after the last
+    /// measurement used, it starts afresh from this one.
     pub fn update(&mut self, t_s: f64, base_p_m: Vector2<f64>, sigma_m: f64) -> MeasurementUse {
         if !(t_s.is_finite() && base_p_m.iter().all(|c| c.is_finite())) {
             return MeasurementUse::Rejected;
         }
+        if t_s - self.used_s > self.cfg.restart_after_s {
+            self.state = None;
+            self.gate = Gate::new(&self.cfg);
+        }
+        let used = self.measured(t_s, base_p_m, sigma_m);
+        if used != MeasurementUse::Rejected {
+            self.used_s = self.used_s.max(t_s);
+        }
+        used
+    }
+
+    /// [`ObjectMotionFilter::update`] on the state as it stands.
+    fn measured(&mut self, t_s: f64, base_p_m: Vector2<f64>, sigma_m: f64) -> MeasurementUse {
         let r = sigma_m * sigma_m;
         let z = [base_p_m.x, base_p_m.y];
         let c = &self.cfg;
@@ -945,6 +970,47 @@ mod tests {
             assert!(soon > 0.09, "{model:?}: {soon}");
             assert!(late.abs() < 0.01, "{model:?}: {late}");
         }
+    }
+
+    /// A static grasp point seen for a second, unmeasured for 1.5 s, then seen 5 cm away (the
+    /// synthesiser's peak on another part of the object): the filter starts afresh there and
+    /// feeds nothing forward, where the update over the gap read the jump as a fast motion.
+    /// A moving object unmeasured for less than the restart time keeps its velocity.
+    #[test]
+    fn a_measurement_after_a_long_gap_starts_the_filter_afresh() {
+        let jump = |restart_after_s: f64| {
+            let mut f = ObjectMotionFilter::new(ObjectMotionConfig {
+                restart_after_s,
+                ..Default::default()
+            });
+            for i in 0..=30 {
+                f.update(i as f64 / 30.0, Vector2::zeros(), 0.003);
+            }
+            let used = f.update(2.5, Vector2::new(0.05, 0.0), 0.003);
+            (
+                used,
+                f.feed_forward_m_s(2.5 + 1.0 / 30.0),
+                f.position_at(2.5).unwrap(),
+            )
+        };
+        let (used, ff, p) = jump(0.5);
+        assert_eq!(used, MeasurementUse::Started);
+        assert_eq!(ff, Vector2::zeros());
+        assert_eq!(p, Vector2::new(0.05, 0.0));
+        let (used, ff, _) = jump(f64::INFINITY);
+        assert_eq!(used, MeasurementUse::Fused);
+        assert!(ff.x > 0.02, "{ff}");
+
+        let mut f = ObjectMotionFilter::new(ObjectMotionConfig::default());
+        for i in 0..=45 {
+            let t = i as f64 / 30.0;
+            f.update(t, Vector2::new(0.1 * t, 0.0), 0.001);
+        }
+        assert_eq!(
+            f.update(1.8, Vector2::new(0.18, 0.0), 0.001),
+            MeasurementUse::Fused
+        );
+        assert!(f.feed_forward_m_s(1.8).x > 0.09);
     }
 
     #[test]
