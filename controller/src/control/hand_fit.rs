@@ -204,12 +204,16 @@ impl HeightMap {
 }
 
 /// A vertical grasp the open hand fits over: its centre (base x, y), its jaw direction (the
-/// angle of the jaw axis from base x, rad, modulo π) and the object's chord between the fingers.
+/// angle of the jaw axis from base x, rad, modulo π), the object's chord between the fingers,
+/// and the lowest TCP height at which the hand body clears what the map holds under it by the
+/// clearance (the grasp's height is smoothed over frames, and the descent may dip below it: the
+/// body must not come down on a taller part of the object beside the grasp).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct HandFit {
     pub centre_xy_m: Vector2<f64>,
     pub jaw_yaw_rad: f64,
     pub chord_m: f64,
+    pub min_tcp_z_m: f64,
 }
 
 /// The fit nearest the grasp at `centre_xy_m` with jaw direction `jaw_yaw_rad` and the TCP at
@@ -308,13 +312,17 @@ fn first_fit(
                 if hi - lo + 2.0 * clearance_m > HAND_MAX_WIDTH_M {
                     continue;
                 }
-                if hand_clear(map, &centre, &jaw, &across, tcp_z_m, clearance_m, cfg)
+                let min_tcp_z_m =
+                    body_top_z(map, &centre, &jaw, &across, cfg) - FINGER_LENGTH_M + clearance_m;
+                if min_tcp_z_m <= tcp_z_m
+                    && fingers_clear(map, &centre, &jaw, &across, tcp_z_m, clearance_m, cfg)
                     && faces_hold(map, &centre, &jaw, &across, tcp_z_m, cfg)
                 {
                     return Some(HandFit {
                         centre_xy_m: centre,
                         jaw_yaw_rad: yaw,
                         chord_m: hi - lo,
+                        min_tcp_z_m,
                     });
                 }
             }
@@ -352,8 +360,8 @@ fn chord(
 }
 
 /// Whether the fingers of the fully open hand come down beside the object with `clearance_m`
-/// around them, and the hand body stays above it.
-fn hand_clear(
+/// around them.
+fn fingers_clear(
     map: &HeightMap,
     centre: &Vector2<f64>,
     jaw: &Vector2<f64>,
@@ -364,7 +372,7 @@ fn hand_clear(
 ) -> bool {
     let c = clearance_m;
     let half_open = HAND_MAX_WIDTH_M / 2.0;
-    let finger_free = samples(
+    samples(
         -FINGER_WIDTH_M / 2.0 - c,
         FINGER_WIDTH_M / 2.0 + c,
         cfg.cell_m,
@@ -380,25 +388,25 @@ fn hand_clear(
                 .iter()
                 .all(|&s| map.z_at(&(centre + jaw * s + across * t)) <= tcp_z_m + GRAZE_M)
         })
-    });
-    let body_step = 2.0 * cfg.cell_m;
-    let body_free = finger_free
-        && samples(
-            -HAND_BODY_SIZE_M[0] / 2.0,
-            HAND_BODY_SIZE_M[0] / 2.0,
-            body_step,
-        )
-        .all(|t| {
-            samples(
-                -HAND_BODY_SIZE_M[1] / 2.0,
-                HAND_BODY_SIZE_M[1] / 2.0,
-                body_step,
-            )
-            .all(|s| {
-                map.z_at(&(centre + jaw * s + across * t)) <= tcp_z_m + FINGER_LENGTH_M - GRAZE_M
-            })
-        });
-    finger_free && body_free
+    })
+}
+
+/// The highest surface under the hand body's footprint (m).
+fn body_top_z(
+    map: &HeightMap,
+    centre: &Vector2<f64>,
+    jaw: &Vector2<f64>,
+    across: &Vector2<f64>,
+    cfg: &HandFitConfig,
+) -> f64 {
+    let step = 2.0 * cfg.cell_m;
+    let (half_across, half_along) = (HAND_BODY_SIZE_M[0] / 2.0, HAND_BODY_SIZE_M[1] / 2.0);
+    samples(-half_across, half_across, step)
+        .flat_map(|t| {
+            samples(-half_along, half_along, step)
+                .map(move |s| map.z_at(&(centre + jaw * s + across * t)))
+        })
+        .fold(map.floor_z_m, f64::max)
 }
 
 /// Whether the faces the pads close on reach the pads' overlap above the TCP and lie within
@@ -646,6 +654,45 @@ mod tests {
         assert!(fit_hand(&pair, &Vector2::new(0.5, 0.0), 0.0, TCP_Z_M, None, &no_turn).is_none());
         // Turned a quarter, the jaw runs along the neighbour, clear of it.
         assert!(fit_hand(&pair, &Vector2::new(0.5, 0.0), 0.0, TCP_Z_M, None, &cfg).is_some());
+    }
+
+    /// A 30 mm cube with a taller part 75 mm along the jaw, past the finger but under the hand
+    /// body (204 mm along the jaw): a body 2 mm above that part's top at the TCP is refused
+    /// (both clearances need more), one 6 mm above it fits, and the fit says how low the TCP may
+    /// go with the body still the clearance above it.
+    #[test]
+    fn the_hand_body_keeps_its_clearance_above_a_taller_part() {
+        let cfg = HandFitConfig {
+            max_turn_rad: 0.0,
+            ..HandFitConfig::default()
+        };
+        let with_part = |top_m: f64| {
+            map_of(&[
+                (0.5, 0.0, 0.015, 0.015, 0.05, 0.0),
+                (0.575, 0.0, 0.01, 0.01, top_m, 0.0),
+            ])
+        };
+        let centre = Vector2::new(0.5, 0.0);
+        let body_z = TCP_Z_M + FINGER_LENGTH_M;
+        let near = with_part(body_z - 0.001);
+        assert!(fit_hand(&near, &centre, 0.0, TCP_Z_M, None, &cfg).is_none());
+        let clear = with_part(body_z - 0.006);
+        let fit = fit_hand(&clear, &centre, 0.0, TCP_Z_M, None, &cfg).unwrap();
+        let expect = body_z - 0.006 - FINGER_LENGTH_M + cfg.clearance_m;
+        assert!(
+            (fit.min_tcp_z_m - expect).abs() < 2e-4,
+            "{} vs {expect}",
+            fit.min_tcp_z_m
+        );
+        // Without the part, only the cube (50 mm) is under the body.
+        let alone = with_part(0.0);
+        let fit = fit_hand(&alone, &centre, 0.0, TCP_Z_M, None, &cfg).unwrap();
+        let expect = 0.05 - FINGER_LENGTH_M + cfg.clearance_m;
+        assert!(
+            (fit.min_tcp_z_m - expect).abs() < 2e-4,
+            "{}",
+            fit.min_tcp_z_m
+        );
     }
 
     /// Of two equal turns, the one nearer the preferred direction comes first: from the

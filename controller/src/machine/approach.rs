@@ -41,6 +41,8 @@ struct TrackedGrasp {
     image_uv_px: Point2<f64>,
     /// When its frame was taken (s).
     seen_s: f64,
+    /// Whether the open hand was fitted over it (or it is a fit carried on).
+    fitted: bool,
 }
 
 pub struct Approach {
@@ -69,11 +71,13 @@ pub struct Approach {
     last_fit: Option<LastFit>,
 }
 
-/// A grasp the open hand fitted: its surface point and jaw direction in the base frame.
+/// A grasp the open hand fitted: its surface point and jaw direction in the base frame, and
+/// the lowest TCP height at which the hand body clears the object ([`HandFit::min_tcp_z_m`]).
 #[derive(Debug, Clone, Copy)]
 struct LastFit {
     base_P_s: nalgebra::Point3<f64>,
     jaw_yaw_rad: f64,
+    min_tcp_z_m: f64,
     t_s: f64,
 }
 
@@ -85,6 +89,10 @@ enum FitOutcome {
     Moved,
     /// Not judged or no fit this frame: the last fit, moved with the object's estimated motion.
     Carried,
+    /// Nothing near the synthesiser's grasp fits; a fit found where the last one is predicted.
+    /// Where it lies is the prediction's as much as the object's (on an object larger than
+    /// the hand a fit is found wherever the prediction goes), so it is no measurement.
+    Refitted,
     /// Nothing near it fits and nothing fitted before: the synthesiser's grasp is kept.
     NoFit,
 }
@@ -282,35 +290,54 @@ impl Approach {
         log.note = match fit {
             FitOutcome::Moved => Some("grasp moved to where the open hand fits"),
             FitOutcome::Carried => Some("the last hand fit carried over"),
+            FitOutcome::Refitted => Some("the hand fitted where the last fit is carried"),
             FitOutcome::NoFit => Some("the open hand fits no grasp near the synthesiser's"),
             FitOutcome::Kept | FitOutcome::Off => None,
         };
         let near = v
             .object_depth_m
             .is_some_and(|d| d <= ctx.cfg.approach.feature_range_m);
+        let fitted = matches!(
+            fit,
+            FitOutcome::Kept | FitOutcome::Moved | FitOutcome::Refitted | FitOutcome::Carried
+        );
+        let raw = SeenGrasp {
+            pose: raw_T_grasp,
+            quality: grasp.quality,
+            fitted,
+        };
         // The kept grasp moved on with the object's estimated motion first: smoothing a moving
         // grasp against where it was would leave it behind (at 15 cm/s, a frame's 5 mm and more
         // as the quality fades near the handover).
         let (base_T_grasp, kept_quality) = match self.tracked {
             Some(prev) => fuse_grasp(
-                &self
-                    .track
-                    .carried_forward(&prev.base_T_grasp, prev.seen_s, input.now_s),
-                self.grasp_quality,
-                &raw_T_grasp,
-                grasp.quality,
+                &SeenGrasp {
+                    pose: self
+                        .track
+                        .carried_forward(&prev.base_T_grasp, prev.seen_s, input.now_s),
+                    quality: self.grasp_quality,
+                    fitted: prev.fitted,
+                },
+                &raw,
                 near,
                 ctx.cfg.approach.grasp_smoothing,
                 ctx.cfg.approach.max_grasp_jump_m,
             ),
             None => (raw_T_grasp, grasp.quality),
         };
+        // Smoothed with lower grasps of earlier frames, the grasp is still kept above the
+        // height the hand body clears the object at.
+        let mut base_T_grasp = base_T_grasp;
+        let lowest_z_m = self.lowest_tcp_z_m(&ctx.cfg);
+        let z = &mut base_T_grasp.translation.vector.z;
+        *z = z.max(lowest_z_m);
         self.grasp_quality = kept_quality;
         self.tracked = Some(TrackedGrasp {
             base_T_grasp,
             width_m: grasp.width_m,
             image_uv_px: grasp.image_uv_px,
             seen_s: input.now_s,
+            fitted,
         });
         let g = base_T_grasp.translation.vector;
         log.grasp = Some(GraspLog {
@@ -344,10 +371,12 @@ impl Approach {
                 twist = t;
                 log.note = Some("centring a partly visible object");
             }
-            // A carried fit is the motion estimate's own prediction: fed back as a measurement
-            // it confirms whatever velocity the estimate holds (on a tuning trial a static
-            // wallet's carried grasp so drifted 20 cm in a second, wallet seed 7008).
-            None if fit == FitOutcome::Carried => {
+            // A carried fit (or one found where it is carried) is the motion estimate's own
+            // prediction: fed back as a measurement it confirms whatever velocity the estimate
+            // holds (on tuning trials a static wallet's carried grasp so drifted 20 cm in a
+            // second, wallet seed 7008, and a static mesh's refitted one 15 cm, `random:30`
+            // seed 1001).
+            None if matches!(fit, FitOutcome::Carried | FitOutcome::Refitted) => {
                 twist.linear_m_s += self.track.feed_forward(&ctx.cfg, input.decided_s);
             }
             None => {
@@ -398,7 +427,6 @@ impl Approach {
             ctx.cfg.approach.max_jaw_rate_rad_s,
             input.now_s,
         );
-        let floor = ctx.cfg.shaper.workspace.floor_z_m;
         let depth_below_m = ctx.cfg.approach.grasp_depth_below_surface_m;
         let (mut base_P_s, mut base_axis) = (base_P_s, base_axis);
         let outcome = match height_map {
@@ -412,7 +440,7 @@ impl Approach {
             &base_axis,
             &input.base_T_ee,
             depth_below_m,
-            floor,
+            self.lowest_tcp_z_m(&ctx.cfg),
         )?;
         Some((pose, outcome))
     }
@@ -435,29 +463,31 @@ impl Approach {
         let yaw = base_axis.y.atan2(base_axis.x);
         let unseen = !map.can_judge(&centre, fit_cfg);
         let tcp_z_m = fit_tcp_z_m(base_P_s, cfg);
-        let fresh = if unseen {
-            None
-        } else {
-            let prefer = self.last_fit.map(|f| f.jaw_yaw_rad);
-            fit_hand(map, &centre, yaw, tcp_z_m, prefer, fit_cfg).or_else(|| {
-                // Nothing near the synthesiser's grasp (on a long box its peak wanders to the
-                // ends): the hand tried again where the last fit is predicted.
-                let last = self.last_fit?;
-                let at = self.carried_fit(&last, now_s);
-                let at = nalgebra::Vector2::new(at.x, at.y);
-                if !map.can_judge(&at, fit_cfg) {
-                    return None;
-                }
-                fit_hand(map, &at, last.jaw_yaw_rad, tcp_z_m, prefer, fit_cfg)
-            })
-        };
-        let outcome = match (fresh, self.last_fit) {
-            (Some(fit), _) if fit.jaw_yaw_rad == yaw && fit.centre_xy_m == centre => {
-                FitOutcome::Kept
+        let prefer = self.last_fit.map(|f| f.jaw_yaw_rad);
+        let near = (!unseen)
+            .then(|| fit_hand(map, &centre, yaw, tcp_z_m, prefer, fit_cfg))
+            .flatten();
+        // Nothing near the synthesiser's grasp (on a long box its peak wanders to the ends):
+        // the hand tried again where the last fit is predicted.
+        let refit = || {
+            let last = self.last_fit?;
+            let at = self.carried_fit(&last, now_s);
+            let at = nalgebra::Vector2::new(at.x, at.y);
+            if unseen || !map.can_judge(&at, fit_cfg) {
+                return None;
             }
-            (Some(_), _) => FitOutcome::Moved,
-            (None, Some(_)) => FitOutcome::Carried,
-            (None, None) => FitOutcome::NoFit,
+            fit_hand(map, &at, last.jaw_yaw_rad, tcp_z_m, prefer, fit_cfg)
+        };
+        let (fresh, outcome) = match near {
+            Some(fit) if fit.jaw_yaw_rad == yaw && fit.centre_xy_m == centre => {
+                (Some(fit), FitOutcome::Kept)
+            }
+            Some(fit) => (Some(fit), FitOutcome::Moved),
+            None => match refit() {
+                Some(fit) => (Some(fit), FitOutcome::Refitted),
+                None if self.last_fit.is_some() => (None, FitOutcome::Carried),
+                None => (None, FitOutcome::NoFit),
+            },
         };
         match fresh {
             Some(fit) => {
@@ -466,6 +496,7 @@ impl Approach {
                 self.last_fit = Some(LastFit {
                     base_P_s: *base_P_s,
                     jaw_yaw_rad: fit.jaw_yaw_rad,
+                    min_tcp_z_m: fit.min_tcp_z_m,
                     t_s: now_s,
                 });
             }
@@ -479,6 +510,13 @@ impl Approach {
             *base_axis = Vector3::new(last.jaw_yaw_rad.cos(), last.jaw_yaw_rad.sin(), 0.0);
         }
         outcome
+    }
+
+    /// The lowest the TCP may go: the workspace floor, and while a hand fit stands, where the
+    /// hand body clears the object by the clearance.
+    fn lowest_tcp_z_m(&self, cfg: &ControllerConfig) -> f64 {
+        let floor = cfg.shaper.workspace.floor_z_m;
+        self.last_fit.map_or(floor, |f| f.min_tcp_z_m.max(floor))
     }
 
     /// The surface point of the fit `last` moved on to `now_s` at the object's estimated
@@ -755,32 +793,46 @@ fn yaw_of_y(t: &Isometry3<f64>) -> f64 {
     y.y.atan2(y.x)
 }
 
-/// The tracked grasp after a new detection: the kept grasp `prev` (its quality `prev_q`, fading
-/// while no better one comes) fused with the frame's `raw` grasp of quality `q`.
+/// A grasp as the fusion sees it: its pose, quality, and whether the open hand was fitted over
+/// it (or it is a fit carried on).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct SeenGrasp {
+    pub pose: Isometry3<f64>,
+    pub quality: f64,
+    pub fitted: bool,
+}
+
+/// The tracked grasp after a new detection: the kept grasp `prev` (its quality fading while no
+/// better one comes) fused with the frame's `raw` grasp.
 ///
 /// Frame to frame the grasp moves by millimetres (a 15 cm/s object: 5 mm). A jump of more than
 /// `max_jump_m` is, near the handover (`near`), the synthesiser losing part of the object at the
 /// image border as the view narrows; farther away it is a better view if the new grasp is nearly
 /// as good. Either way a grasp twice as good as the kept one is taken: the first lock may have
-/// been a poor one. Small moves are smoothed with a weight scaled by the new grasp's share of the
-/// kept quality, so frames that see less of the object (quality falling) barely drag the grasp.
+/// been a poor one; and so is one the hand fits over a kept one it was not checked to fit (a
+/// tuning mesh's first fit came 5.5 cm from GG-CNN's grasp, which refused as a jump left the
+/// hand body to come down on the object, `random:17` seed 1001). Small moves are smoothed with
+/// a weight scaled by the new grasp's share of the kept quality, so frames that see less of the
+/// object (quality falling) barely drag the grasp.
 pub(crate) fn fuse_grasp(
-    prev: &Isometry3<f64>,
-    prev_q: f64,
-    raw: &Isometry3<f64>,
-    q: f64,
+    prev: &SeenGrasp,
+    raw: &SeenGrasp,
     near: bool,
     smoothing: f64,
     max_jump_m: f64,
 ) -> (Isometry3<f64>, f64) {
-    let jump = (raw.translation.vector - prev.translation.vector).norm();
+    let (prev_q, q) = (prev.quality, raw.quality);
+    let jump = (raw.pose.translation.vector - prev.pose.translation.vector).norm();
+    if raw.fitted && !prev.fitted {
+        return (raw.pose, q);
+    }
     if jump > max_jump_m {
         let much_better = q >= 2.0 * prev_q;
         let better = q >= 0.8 * prev_q;
         return if much_better || (better && !near) {
-            (*raw, q)
+            (raw.pose, q)
         } else {
-            (*prev, 0.9 * prev_q)
+            (prev.pose, 0.9 * prev_q)
         };
     }
     let w = if prev_q > 0.0 {
@@ -788,9 +840,9 @@ pub(crate) fn fuse_grasp(
     } else {
         smoothing
     };
-    let p = prev.translation.vector * (1.0 - w) + raw.translation.vector * w;
+    let p = prev.pose.translation.vector * (1.0 - w) + raw.pose.translation.vector * w;
     (
-        Isometry3::from_parts(p.into(), raw.rotation),
+        Isometry3::from_parts(p.into(), raw.pose.rotation),
         q.max(0.9 * prev_q),
     )
 }
@@ -909,8 +961,8 @@ mod tests {
     }
 
     /// Where nothing near the synthesiser's grasp fits (its peak has wandered past the box's
-    /// end) the hand is tried again where the last fit is predicted: a fresh fit there (a
-    /// measurement of the object), not the old one carried.
+    /// end) the hand is tried again where the last fit is predicted: a fresh fit there, not the
+    /// old one carried (and, found where the prediction put it, not a measurement).
     #[test]
     fn the_hand_is_fitted_again_where_the_last_fit_is_predicted() {
         use crate::control::hand_fit::test_views::map_of;
@@ -923,7 +975,7 @@ mod tests {
         let fitted = (p, axis);
         let (mut p, mut axis) = (nalgebra::Point3::new(0.5, 0.09, 0.05), Vector3::y());
         let outcome = a.apply_hand_fit(&map, &mut p, &mut axis, 0.033, &cfg);
-        assert_eq!(outcome, FitOutcome::Moved);
+        assert_eq!(outcome, FitOutcome::Refitted);
         assert!((p - fitted.0).norm() < 1e-9, "{p} vs {}", fitted.0);
         assert!((axis - fitted.1).norm() < 1e-9);
     }
@@ -941,8 +993,9 @@ mod tests {
         let mut track = ObjectTrack::new(&cfg);
         let dt = 1.0 / 30.0;
         let at = |t: f64| Isometry3::translation(0.4 + 0.15 * t, 0.05, 0.1);
-        let fuse =
-            |prev: &Isometry3<f64>, t: f64| fuse_grasp(prev, 0.5, &at(t), 0.5, false, 0.5, 0.02).0;
+        let fuse = |prev: &Isometry3<f64>, t: f64| {
+            fuse_grasp(&seen(prev, 0.5), &seen(&at(t), 0.5), false, 0.5, 0.02).0
+        };
         let (mut carried, mut trailing) = (at(0.0), at(0.0));
         track.see_grasp(0.0, carried.translation.vector, &cfg, 0.0);
         let mut t = 0.0;
@@ -961,13 +1014,21 @@ mod tests {
         assert!(behind(&carried).abs() < 5e-4, "{}", behind(&carried));
     }
 
+    fn seen(pose: &Isometry3<f64>, quality: f64) -> SeenGrasp {
+        SeenGrasp {
+            pose: *pose,
+            quality,
+            fitted: false,
+        }
+    }
+
     #[test]
     fn grasp_fusion_smooths_small_moves_by_quality() {
         // Equal quality: the configured smoothing.
-        let (g, q) = fuse_grasp(&at(0.0), 0.8, &at(0.01), 0.8, true, 0.5, 0.02);
+        let (g, q) = fuse_grasp(&seen(&at(0.0), 0.8), &seen(&at(0.01), 0.8), true, 0.5, 0.02);
         assert!((g.translation.x - 0.005).abs() < 1e-12 && (q - 0.8).abs() < 1e-12);
         // A quarter of the kept quality: a quarter of the weight, the kept quality fading.
-        let (g, q) = fuse_grasp(&at(0.0), 0.8, &at(0.01), 0.2, true, 0.5, 0.02);
+        let (g, q) = fuse_grasp(&seen(&at(0.0), 0.8), &seen(&at(0.01), 0.2), true, 0.5, 0.02);
         assert!((g.translation.x - 0.00125).abs() < 1e-12, "{g}");
         assert!((q - 0.72).abs() < 1e-12);
     }
@@ -975,18 +1036,48 @@ mod tests {
     #[test]
     fn grasp_fusion_rejects_jumps_near_unless_much_better() {
         // Near the handover a jump to a similar grasp is a truncated view: kept, quality fading.
-        let (g, q) = fuse_grasp(&at(0.0), 0.5, &at(0.05), 0.6, true, 0.5, 0.02);
+        let (g, q) = fuse_grasp(&seen(&at(0.0), 0.5), &seen(&at(0.05), 0.6), true, 0.5, 0.02);
         assert_eq!(g, at(0.0));
         assert!((q - 0.45).abs() < 1e-12);
         // Farther away the same jump is a better view.
-        let (g, _) = fuse_grasp(&at(0.0), 0.5, &at(0.05), 0.6, false, 0.5, 0.02);
+        let (g, _) = fuse_grasp(
+            &seen(&at(0.0), 0.5),
+            &seen(&at(0.05), 0.6),
+            false,
+            0.5,
+            0.02,
+        );
         assert_eq!(g, at(0.05));
         // Far and much worse: kept.
-        let (g, _) = fuse_grasp(&at(0.0), 0.5, &at(0.05), 0.3, false, 0.5, 0.02);
+        let (g, _) = fuse_grasp(
+            &seen(&at(0.0), 0.5),
+            &seen(&at(0.05), 0.3),
+            false,
+            0.5,
+            0.02,
+        );
         assert_eq!(g, at(0.0));
         // A poor first lock does not freeze the grasp: twice as good is taken even near.
-        let (g, q) = fuse_grasp(&at(0.0), 0.03, &at(0.03), 0.25, true, 0.5, 0.02);
+        let (g, q) = fuse_grasp(
+            &seen(&at(0.0), 0.03),
+            &seen(&at(0.03), 0.25),
+            true,
+            0.5,
+            0.02,
+        );
         assert_eq!(g, at(0.03));
         assert_eq!(q, 0.25);
+        // A grasp the hand fits replaces one it was not checked to fit, however far and poor;
+        // once fitted, the rules above hold again.
+        let fitted = |x: f64, quality: f64| SeenGrasp {
+            fitted: true,
+            ..seen(&at(x), quality)
+        };
+        let (g, _) = fuse_grasp(&seen(&at(0.0), 0.5), &fitted(0.055, 0.3), true, 0.5, 0.02);
+        assert_eq!(g, at(0.055));
+        let (g, _) = fuse_grasp(&fitted(0.0, 0.5), &fitted(0.05, 0.6), true, 0.5, 0.02);
+        assert_eq!(g, at(0.0));
+        let (g, _) = fuse_grasp(&fitted(0.0, 0.5), &seen(&at(0.05), 0.6), true, 0.5, 0.02);
+        assert_eq!(g, at(0.0));
     }
 }
