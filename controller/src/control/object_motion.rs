@@ -160,6 +160,8 @@ struct Gate {
     chi2: f64,
     max_in_row: u32,
     rejected_in_row: u32,
+    /// The last rejected measurement (its first `A` entries), while rejections run in a row.
+    last_rejected: [f64; 2],
 }
 
 impl Gate {
@@ -168,6 +170,7 @@ impl Gate {
             chi2: cfg.gate_chi2,
             max_in_row: cfg.max_rejections_in_row.max(1),
             rejected_in_row: 0,
+            last_rejected: [f64::NAN; 2],
         }
     }
 
@@ -184,7 +187,11 @@ impl Gate {
 
     /// Each predicted axis with its innovation `nu[a]` (variance `r`): fused when their summed
     /// squared Mahalanobis distance is inside the gate, else left as predicted, or — the
-    /// `max_in_row`-th outlier in a row — moved to the measurement `z[a]`.
+    /// `max_in_row`-th outlier in a row — moved to the measurement `z[a]`. After outliers, one
+    /// nearer the last of them than the prediction counts as another (the object re-detected
+    /// there), even inside the gate: the prediction's covariance grows while outliers are
+    /// ignored, and fused, such a jump reads as motion (GG-CNN's first grasps on a static
+    /// tuning mesh jumped 3.6 cm in 0.1 s and, fused, gave 0.31 m/s, `random:63` seed 1001).
     fn apply<const N: usize, const A: usize>(
         &mut self,
         predicted: [KalmanAxis<N>; A],
@@ -194,16 +201,24 @@ impl Gate {
     ) -> ([KalmanAxis<N>; A], MeasurementUse) {
         let s: [f64; A] = std::array::from_fn(|a| predicted[a].p[(0, 0)] + r);
         let d2: f64 = (0..A).map(|a| nu[a] * nu[a] / s[a]).sum();
-        if d2 > self.chi2 {
+        let d2_rejected: f64 = (0..A)
+            .map(|a| (z[a] - self.last_rejected[a]).powi(2) / s[a])
+            .sum();
+        // NaN (no rejection in a row) compares false.
+        let persistent = self.rejected_in_row > 0 && d2_rejected < d2;
+        if d2 > self.chi2 || persistent {
+            self.last_rejected[..A].copy_from_slice(&z);
             self.rejected_in_row += 1;
             if self.rejected_in_row < self.max_in_row {
                 return (predicted, MeasurementUse::Rejected);
             }
             self.rejected_in_row = 0;
+            self.last_rejected = [f64::NAN; 2];
             let reset = std::array::from_fn(|a| predicted[a].reset_value(z[a], r));
             return (reset, MeasurementUse::Reset);
         }
         self.rejected_in_row = 0;
+        self.last_rejected = [f64::NAN; 2];
         let fused = std::array::from_fn(|a| predicted[a].corrected(nu[a], s[a], r));
         (fused, MeasurementUse::Fused)
     }
@@ -768,6 +783,23 @@ mod tests {
         );
         let p = f.position_at(1.067).unwrap();
         assert!((p - Vector2::new(0.1, 0.05)).norm() < 1e-12);
+        // A fresh filter, its first grasp 36 mm from the next ones (the synthesiser's first
+        // view): those are outliers, and the third — inside the gate by then, the prediction's
+        // covariance grown — is nearer them than the prediction: the position is reset there,
+        // no velocity read into the jump.
+        let mut g = ObjectMotionFilter::new(ObjectMotionConfig::default());
+        g.update(0.0, Vector2::new(0.408, 0.074), 0.003);
+        for t in [0.033, 0.067] {
+            assert_eq!(
+                g.update(t, Vector2::new(0.4445, 0.073), 0.003),
+                MeasurementUse::Rejected
+            );
+        }
+        assert_eq!(
+            g.update(0.1, Vector2::new(0.4445, 0.073), 0.003),
+            MeasurementUse::Reset
+        );
+        assert_eq!(g.velocity().unwrap().0, Vector2::zeros());
         // Non-finite input never enters.
         assert_eq!(
             f.update(1.1, Vector2::new(f64::NAN, 0.0), 0.003),
