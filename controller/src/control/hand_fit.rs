@@ -312,12 +312,12 @@ fn first_fit(
                 if hi - lo + 2.0 * clearance_m > HAND_MAX_WIDTH_M {
                     continue;
                 }
+                if !fingers_clear(map, &centre, &jaw, &across, tcp_z_m, clearance_m, cfg) {
+                    continue;
+                }
                 let min_tcp_z_m =
                     body_top_z(map, &centre, &jaw, &across, cfg) - FINGER_LENGTH_M + clearance_m;
-                if min_tcp_z_m <= tcp_z_m
-                    && fingers_clear(map, &centre, &jaw, &across, tcp_z_m, clearance_m, cfg)
-                    && faces_hold(map, &centre, &jaw, &across, tcp_z_m, cfg)
-                {
+                if min_tcp_z_m <= tcp_z_m && faces_hold(map, &centre, &jaw, &across, tcp_z_m, cfg) {
                     return Some(HandFit {
                         centre_xy_m: centre,
                         jaw_yaw_rad: yaw,
@@ -657,7 +657,7 @@ mod tests {
     }
 
     /// A 30 mm cube with a taller part 75 mm along the jaw, past the finger but under the hand
-    /// body (204 mm along the jaw): a body 2 mm above that part's top at the TCP is refused
+    /// body (204 mm along the jaw): a body 1 mm above that part's top at the TCP is refused
     /// (both clearances need more), one 6 mm above it fits, and the fit says how low the TCP may
     /// go with the body still the clearance above it.
     #[test]
