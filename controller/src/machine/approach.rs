@@ -822,10 +822,10 @@ pub(crate) fn fuse_grasp(
     max_jump_m: f64,
 ) -> (Isometry3<f64>, f64) {
     let (prev_q, q) = (prev.quality, raw.quality);
-    let jump = (raw.pose.translation.vector - prev.pose.translation.vector).norm();
     if raw.fitted && !prev.fitted {
         return (raw.pose, q);
     }
+    let jump = (raw.pose.translation.vector - prev.pose.translation.vector).norm();
     if jump > max_jump_m {
         let much_better = q >= 2.0 * prev_q;
         let better = q >= 0.8 * prev_q;
