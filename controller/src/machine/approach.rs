@@ -993,9 +993,8 @@ mod tests {
         let mut track = ObjectTrack::new(&cfg);
         let dt = 1.0 / 30.0;
         let at = |t: f64| Isometry3::translation(0.4 + 0.15 * t, 0.05, 0.1);
-        let fuse = |prev: &Isometry3<f64>, t: f64| {
-            fuse_grasp(&seen(prev, 0.5), &seen(&at(t), 0.5), false, 0.5, 0.02).0
-        };
+        let fuse =
+            |prev: &Isometry3<f64>, t: f64| fused(&seen(prev, 0.5), &seen(&at(t), 0.5), false).0;
         let (mut carried, mut trailing) = (at(0.0), at(0.0));
         track.see_grasp(0.0, carried.translation.vector, &cfg, 0.0);
         let mut t = 0.0;
@@ -1014,6 +1013,11 @@ mod tests {
         assert!(behind(&carried).abs() < 5e-4, "{}", behind(&carried));
     }
 
+    /// [`fuse_grasp`] with the default smoothing (0.5) and largest jump (2 cm).
+    fn fused(prev: &SeenGrasp, raw: &SeenGrasp, near: bool) -> (Isometry3<f64>, f64) {
+        fuse_grasp(prev, raw, near, 0.5, 0.02)
+    }
+
     fn seen(pose: &Isometry3<f64>, quality: f64) -> SeenGrasp {
         SeenGrasp {
             pose: *pose,
@@ -1025,10 +1029,10 @@ mod tests {
     #[test]
     fn grasp_fusion_smooths_small_moves_by_quality() {
         // Equal quality: the configured smoothing.
-        let (g, q) = fuse_grasp(&seen(&at(0.0), 0.8), &seen(&at(0.01), 0.8), true, 0.5, 0.02);
+        let (g, q) = fused(&seen(&at(0.0), 0.8), &seen(&at(0.01), 0.8), true);
         assert!((g.translation.x - 0.005).abs() < 1e-12 && (q - 0.8).abs() < 1e-12);
         // A quarter of the kept quality: a quarter of the weight, the kept quality fading.
-        let (g, q) = fuse_grasp(&seen(&at(0.0), 0.8), &seen(&at(0.01), 0.2), true, 0.5, 0.02);
+        let (g, q) = fused(&seen(&at(0.0), 0.8), &seen(&at(0.01), 0.2), true);
         assert!((g.translation.x - 0.00125).abs() < 1e-12, "{g}");
         assert!((q - 0.72).abs() < 1e-12);
     }
@@ -1036,35 +1040,17 @@ mod tests {
     #[test]
     fn grasp_fusion_rejects_jumps_near_unless_much_better() {
         // Near the handover a jump to a similar grasp is a truncated view: kept, quality fading.
-        let (g, q) = fuse_grasp(&seen(&at(0.0), 0.5), &seen(&at(0.05), 0.6), true, 0.5, 0.02);
+        let (g, q) = fused(&seen(&at(0.0), 0.5), &seen(&at(0.05), 0.6), true);
         assert_eq!(g, at(0.0));
         assert!((q - 0.45).abs() < 1e-12);
         // Farther away the same jump is a better view.
-        let (g, _) = fuse_grasp(
-            &seen(&at(0.0), 0.5),
-            &seen(&at(0.05), 0.6),
-            false,
-            0.5,
-            0.02,
-        );
+        let (g, _) = fused(&seen(&at(0.0), 0.5), &seen(&at(0.05), 0.6), false);
         assert_eq!(g, at(0.05));
         // Far and much worse: kept.
-        let (g, _) = fuse_grasp(
-            &seen(&at(0.0), 0.5),
-            &seen(&at(0.05), 0.3),
-            false,
-            0.5,
-            0.02,
-        );
+        let (g, _) = fused(&seen(&at(0.0), 0.5), &seen(&at(0.05), 0.3), false);
         assert_eq!(g, at(0.0));
         // A poor first lock does not freeze the grasp: twice as good is taken even near.
-        let (g, q) = fuse_grasp(
-            &seen(&at(0.0), 0.03),
-            &seen(&at(0.03), 0.25),
-            true,
-            0.5,
-            0.02,
-        );
+        let (g, q) = fused(&seen(&at(0.0), 0.03), &seen(&at(0.03), 0.25), true);
         assert_eq!(g, at(0.03));
         assert_eq!(q, 0.25);
         // A grasp the hand fits replaces one it was not checked to fit, however far and poor;
@@ -1073,11 +1059,11 @@ mod tests {
             fitted: true,
             ..seen(&at(x), quality)
         };
-        let (g, _) = fuse_grasp(&seen(&at(0.0), 0.5), &fitted(0.055, 0.3), true, 0.5, 0.02);
+        let (g, _) = fused(&seen(&at(0.0), 0.5), &fitted(0.055, 0.3), true);
         assert_eq!(g, at(0.055));
-        let (g, _) = fuse_grasp(&fitted(0.0, 0.5), &fitted(0.05, 0.6), true, 0.5, 0.02);
+        let (g, _) = fused(&fitted(0.0, 0.5), &fitted(0.05, 0.6), true);
         assert_eq!(g, at(0.0));
-        let (g, _) = fuse_grasp(&fitted(0.0, 0.5), &seen(&at(0.05), 0.6), true, 0.5, 0.02);
+        let (g, _) = fused(&fitted(0.0, 0.5), &seen(&at(0.05), 0.6), true);
         assert_eq!(g, at(0.0));
     }
 }
