@@ -810,7 +810,7 @@ pub(crate) struct SeenGrasp {
 /// image border as the view narrows; farther away it is a better view if the new grasp is nearly
 /// as good. Either way a grasp twice as good as the kept one is taken: the first lock may have
 /// been a poor one; and so is one the hand fits over a kept one it was not checked to fit (a
-/// tuning mesh's first fit came 5.5 cm from GG-CNN's grasp, which refused as a jump left the
+/// tuning mesh's first fit came 5.5 cm from GG-CNN's grasp; refused as a jump, it left the
 /// hand body to come down on the object, `random:17` seed 1001). Small moves are smoothed with
 /// a weight scaled by the new grasp's share of the kept quality, so frames that see less of the
 /// object (quality falling) barely drag the grasp.
