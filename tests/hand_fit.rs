@@ -3,12 +3,13 @@
 //! across a body wider than the 80 mm opening; with the open hand laid over the height map
 //! first, the controller takes a grasp the hand fits and holds them. Static, tuning seed 1001,
 //! the `d415` world on its own hand-eye calibration, 33 ms latency; success by the simulator's
-//! truth after the lift. And the D415's flying pixels left out of the height map: the 70 mm
-//! wallet in the 80 mm hand.
+//! truth after the lift. The D415's flying pixels left out of the height map: the 70 mm
+//! wallet in the 80 mm hand. And where the hand fits nothing, no closing.
 
 #![allow(non_snake_case)] // `ee_T_cam` style pose names are the project convention.
 
 use controller::config::{ControllerConfig, ControllerKind};
+use controller::machine::{AbortReason, Outcome};
 use sim_hal::GraspVerdict;
 use vsgrasp::batch::{run_batch, TrialSpec};
 use vsgrasp::sim_cli::SynthesizerArgs;
@@ -105,5 +106,52 @@ fn the_wallet_fits_the_hand_once_flying_pixels_are_left_out() {
         verdicts[1],
         (false, Some(GraspVerdict::WiderThanOpening)),
         "{verdicts:?}"
+    );
+}
+
+/// Where the open hand fits no grasp on any approach frame the controller stops at the handover
+/// and does not close: tuning meshes `random:44` (GG-CNN's own grasp then lands a finger on
+/// it, `WiderThanOpening`) and `random:76` (no vertical grasp of the open hand holds it, by the
+/// simulator's search). Static, tuning seed 1001, `d415`, 33 ms.
+#[test]
+fn no_grasp_the_hand_fits_is_refused_before_closing() {
+    const SEED: u64 = 1001;
+    let world = parse_world("d415").unwrap();
+    let ee_T_cam = HandEye::resolve(&world, None, SEED).unwrap().ee_T_cam();
+    let variants = [("random:44", 5), ("random:76", 5), ("random:44", 0)];
+    let specs: Vec<TrialSpec> = variants
+        .into_iter()
+        .map(|(object, refuse_after_frames)| {
+            let mut cfg = ControllerConfig::default();
+            cfg.approach.hand_fit.refuse_after_frames = refuse_after_frames;
+            TrialSpec {
+                sim: world.trial(object, SEED, 0.0),
+                controller: ControllerKind::Switching,
+                cfg,
+                latency: Latency::modelled(1.0 / 30.0),
+                synthesizer: SynthesizerArgs::ggcnn(),
+                controller_ee_T_cam: ee_T_cam,
+            }
+        })
+        .collect();
+    let results = run_batch(&specs, 2, "refusal").unwrap();
+    let ends: Vec<_> = results
+        .iter()
+        .map(|r| {
+            let r = r.as_ref().unwrap();
+            assert_eq!(r.report.truth.limit_violations, 0);
+            (
+                r.report.summary.outcome.clone(),
+                r.report.truth_grasp_verdict,
+            )
+        })
+        .collect();
+    let refused = (Outcome::Aborted(AbortReason::NoGraspFits), None);
+    assert_eq!(ends[0], refused, "{ends:?}");
+    assert_eq!(ends[1], refused, "{ends:?}");
+    assert_eq!(
+        ends[2].1,
+        Some(GraspVerdict::WiderThanOpening),
+        "closed on GG-CNN's grasp: {ends:?}"
     );
 }

@@ -62,6 +62,7 @@ fn at_least(x: f64, min: f64) -> bool {
 fn abort_reason_name(r: &AbortReason) -> String {
     match r {
         AbortReason::NoGrasp => "no_grasp".into(),
+        AbortReason::NoGraspFits => "no_grasp_fits".into(),
         AbortReason::TooFewGoalFeatures => "too_few_goal_features".into(),
         AbortReason::LostFeatures => "lost_features".into(),
         AbortReason::Timeout => "timeout".into(),

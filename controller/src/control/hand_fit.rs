@@ -59,6 +59,10 @@ pub struct HandFitConfig {
     pub flying_jump_m: f64,
     /// Far up, the hand is tried on this many of the synthesiser's strongest peaks (≥ 1).
     pub candidates: usize,
+    /// Where the map judged this many frames and found no fit on any (and none ever fitted),
+    /// the approach ends refused at the handover instead of closing where the open hand cannot
+    /// go (on a finger of it, or knocking the object); 0 never refuses.
+    pub refuse_after_frames: u32,
 }
 
 /// Half the span of the fully open hand, outer face to outer face (m).
@@ -82,6 +86,7 @@ impl Default for HandFitConfig {
             map_reach_m: 0.4,
             flying_jump_m: 0.004,
             candidates: 10,
+            refuse_after_frames: 5,
         }
     }
 }

@@ -69,6 +69,8 @@ pub struct Approach {
     /// is taken, so the fit does not flip between them; it stands in for grasps the map cannot
     /// judge or finds no fit for.
     last_fit: Option<LastFit>,
+    /// Frames the height map judged and found no fit on while none had fitted yet.
+    unfitted_judged_frames: u32,
 }
 
 /// A grasp the open hand fitted: its surface point and jaw direction in the base frame, and
@@ -180,6 +182,7 @@ impl Approach {
             table_checked: false,
             start_image_yaw_rad: None,
             last_fit: None,
+            unfitted_judged_frames: 0,
         }
     }
 
@@ -486,7 +489,10 @@ impl Approach {
             None => match refit() {
                 Some(fit) => (Some(fit), FitOutcome::Refitted),
                 None if self.last_fit.is_some() => (None, FitOutcome::Carried),
-                None => (None, FitOutcome::NoFit),
+                None => {
+                    self.unfitted_judged_frames += u32::from(!unseen);
+                    (None, FitOutcome::NoFit)
+                }
             },
         };
         match fresh {
@@ -510,6 +516,17 @@ impl Approach {
             *base_axis = Vector3::new(last.jaw_yaw_rad.cos(), last.jaw_yaw_rad.sin(), 0.0);
         }
         outcome
+    }
+
+    /// Whether the grasp to be handed over is one the hand never fitted though the map judged
+    /// `hand_fit.refuse_after_frames` frames: the synthesiser's grasp where the open hand
+    /// cannot go.
+    fn refuses_unfitted(&self, ctx: &Ctx) -> bool {
+        let after = ctx.cfg.approach.hand_fit.refuse_after_frames;
+        ctx.cfg.approach.hand_fit.enabled
+            && after > 0
+            && self.last_fit.is_none()
+            && self.unfitted_judged_frames >= after
     }
 
     /// The lowest the TCP may go: the workspace floor, and while a hand fit stands, where the
@@ -614,9 +631,18 @@ impl Approach {
     }
 
     /// Depth became invalid: hand over to IBVS (or, for the baseline, freeze the grasp); before
-    /// any grasp was seen with depth, back off ([`Approach::too_near_to_start`]).
+    /// any grasp was seen with depth, back off ([`Approach::too_near_to_start`]); where the
+    /// open hand fitted no grasp ([`Approach::refuses_unfitted`]), stop, nothing closed.
     fn depth_lost(mut self, input: &FrameInput<'_>, ctx: &Ctx, log: &mut FrameLog) -> Step<Self> {
         let baseline = ctx.cfg.controller == ControllerKind::PbvsOpenLoop;
+        if self.refuses_unfitted(ctx) {
+            tracing::warn!(
+                "the open hand fitted no grasp on {} depth frames: not closing (the object is \
+                 wider than the 80 mm hand at every yaw seen, or too flat to hold)",
+                self.unfitted_judged_frames
+            );
+            return Step::Go(Phase::Done(Outcome::Aborted(AbortReason::NoGraspFits)));
+        }
         Step::Go(match (self.last_valid.take(), self.tracked) {
             (None, None) => return self.too_near_to_start(input, ctx, log),
             (Some(valid), _) if !baseline => {

@@ -59,6 +59,9 @@ pub enum Outcome {
 pub enum AbortReason {
     /// No grasp in the depth image for too long.
     NoGrasp,
+    /// The open hand fits no grasp on what the depth images showed (the object is wider than
+    /// the hand, or too flat): nothing was closed.
+    NoGraspFits,
     /// Too few features predicted at the goal to servo on.
     TooFewGoalFeatures,
     /// Matched features stayed below the minimum (the object left the view, blur, occlusion).
