@@ -95,9 +95,9 @@ impl Default for HandFitConfig {
 const GRAZE_M: f64 = 0.001;
 /// How far up the pads must overlap the object at the contacts (m).
 const PAD_OVERLAP_M: f64 = 0.008;
-/// Offsets across the jaw at which the pads' contact faces are sampled (m): the middle and
-/// either side of the middle 12 mm of the 20 mm finger.
-const FACE_OFFSETS_M: [f64; 3] = [-0.006, 0.0, 0.006];
+/// Offsets across the jaw at which the pads' contact faces are sampled (m): the middle, and
+/// 3 mm apart out to a millimetre inside the 20 mm finger's sides.
+const FACE_OFFSETS_M: [f64; 7] = [0.0, -0.003, 0.003, -0.006, 0.006, -0.009, 0.009];
 
 /// The highest surface point seen in each cell of a horizontal grid in the base frame.
 #[derive(Debug, Clone, PartialEq)]
@@ -450,7 +450,9 @@ fn faces_hold(
             && (l.1 - h.1) <= cfg.max_face_slope * rise + cfg.cell_m
     });
     // Across: each end at the pad's sides against its middle (one map cell of slack).
-    let (mid, sides) = (&rows[1], [&rows[0], &rows[2]]);
+    let Some((mid, sides)) = rows.split_first() else {
+        return false;
+    };
     let square = sides.iter().all(|r| {
         let allowed = cfg.max_face_slope * r.0.abs() + cfg.cell_m;
         (r.1 .0 - mid.1 .0).abs() <= allowed && (r.1 .1 - mid.1 .1).abs() <= allowed

@@ -1002,7 +1002,10 @@ mod tests {
         let (mut p, mut axis) = (nalgebra::Point3::new(0.5, 0.09, 0.05), Vector3::y());
         let outcome = a.apply_hand_fit(&map, &mut p, &mut axis, 0.033, &cfg);
         assert_eq!(outcome, FitOutcome::Refitted);
-        assert!((p - fitted.0).norm() < 1e-9, "{p} vs {}", fitted.0);
+        // The chord is sampled in map cells from where the search starts: the same fit to
+        // within one.
+        let cell_m = cfg.approach.hand_fit.cell_m;
+        assert!((p - fitted.0).norm() <= cell_m, "{p} vs {}", fitted.0);
         assert!((axis - fitted.1).norm() < 1e-9);
     }
 
