@@ -63,49 +63,33 @@ fn the_hand_check_turns_misses_into_grasps() {
     }
 }
 
-/// The wallet (70 mm across, in the 80 mm hand) moving at 5 cm/s in the `d415` world: its
-/// flying pixels — the veil from its far edge down to the table behind it — read it 75–78 mm
-/// wide on the height map, the open hand fitted nowhere and GG-CNN's own grasp landed a finger
-/// on it (`WiderThanOpening`); with them left out of the map it is held. Tuning seed 7008 on
-/// the calibration of seed 7001 (as `vsgrasp sweep --seed 7001` makes it), 33 ms latency.
+/// The wallet (70 mm across, in the 80 mm hand) moving at 5 cm/s in the `d415` world, with the
+/// D415's flying pixels — the veil from its far edge down to the table behind it, which read it
+/// 75–78 mm wide on the height map — left out: held. Before the pads' faces were sampled across
+/// the whole pad the open hand then fitted it nowhere with them in the map (GG-CNN's own grasp
+/// landed a finger on it); since, it is held either way on tuning seeds 7001–7008 (`vsgrasp
+/// sweep --world d415 --speeds 0.05 --objects wallet --trials-per-object 8 --seed 7001`, with
+/// `approach.hand_fit.flying_jump_m = 1.0`: 8/8), so the filter itself is tested in
+/// `control::flying_pixels`. Tuning seed 7008 on the calibration of seed 7001 (as `vsgrasp
+/// sweep --seed 7001` makes it), 33 ms latency.
 #[test]
-fn the_wallet_fits_the_hand_once_flying_pixels_are_left_out() {
+fn the_wallet_fits_the_hand_with_flying_pixels_left_out() {
     let world = parse_world("d415").unwrap();
     let ee_T_cam = HandEye::resolve(&world, None, 7001).unwrap().ee_T_cam();
-    // 1 m: no pixel is that far from its neighbours, nothing is left out.
-    let specs: Vec<TrialSpec> = [0.004, 1.0]
-        .into_iter()
-        .map(|flying_jump_m| {
-            let mut cfg = ControllerConfig::default();
-            cfg.approach.hand_fit.flying_jump_m = flying_jump_m;
-            TrialSpec {
-                sim: world.trial("wallet", 7008, 0.05),
-                controller: ControllerKind::Switching,
-                cfg,
-                latency: Latency::modelled(1.0 / 30.0),
-                synthesizer: SynthesizerArgs::ggcnn(),
-                controller_ee_T_cam: ee_T_cam,
-            }
-        })
-        .collect();
-    let results = run_batch(&specs, 2, "wallet").unwrap();
-    let verdicts: Vec<_> = results
-        .iter()
-        .map(|r| {
-            let r = r.as_ref().unwrap();
-            assert_eq!(r.report.truth.limit_violations, 0);
-            (r.report.truth_held, r.report.truth_grasp_verdict)
-        })
-        .collect();
+    let spec = TrialSpec {
+        sim: world.trial("wallet", 7008, 0.05),
+        controller: ControllerKind::Switching,
+        cfg: ControllerConfig::default(),
+        latency: Latency::modelled(1.0 / 30.0),
+        synthesizer: SynthesizerArgs::ggcnn(),
+        controller_ee_T_cam: ee_T_cam,
+    };
+    let results = run_batch(&[spec], 1, "wallet").unwrap();
+    let r = results[0].as_ref().unwrap();
+    assert_eq!(r.report.truth.limit_violations, 0);
     assert_eq!(
-        verdicts[0],
-        (true, Some(GraspVerdict::Held)),
-        "{verdicts:?}"
-    );
-    assert_eq!(
-        verdicts[1],
-        (false, Some(GraspVerdict::WiderThanOpening)),
-        "{verdicts:?}"
+        (r.report.truth_held, r.report.truth_grasp_verdict),
+        (true, Some(GraspVerdict::Held))
     );
 }
 
