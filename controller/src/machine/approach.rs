@@ -638,7 +638,8 @@ impl Approach {
         if self.refuses_unfitted(ctx) {
             tracing::warn!(
                 "the open hand fitted no grasp on {} depth frames: not closing (the object is \
-                 wider than the 80 mm hand at every yaw seen, or too flat to hold)",
+                 wider than the 80 mm hand at every yaw seen, too flat, or its faces too steep \
+                 for the pads)",
                 self.unfitted_judged_frames
             );
             return Step::Go(Phase::Done(Outcome::Aborted(AbortReason::NoGraspFits)));

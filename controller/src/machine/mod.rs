@@ -60,7 +60,7 @@ pub enum AbortReason {
     /// No grasp in the depth image for too long.
     NoGrasp,
     /// The open hand fits no grasp on what the depth images showed (the object is wider than
-    /// the hand, or too flat): nothing was closed.
+    /// the hand, too flat, or its faces too steep for the pads): nothing was closed.
     NoGraspFits,
     /// Too few features predicted at the goal to servo on.
     TooFewGoalFeatures,
