@@ -520,13 +520,10 @@ impl Approach {
 
     /// Whether the grasp to be handed over is one the hand never fitted though the map judged
     /// `hand_fit.refuse_after_frames` frames: the synthesiser's grasp where the open hand
-    /// cannot go.
+    /// cannot go (with the hand fit off no frame is judged, so never).
     fn refuses_unfitted(&self, ctx: &Ctx) -> bool {
         let after = ctx.cfg.approach.hand_fit.refuse_after_frames;
-        ctx.cfg.approach.hand_fit.enabled
-            && after > 0
-            && self.last_fit.is_none()
-            && self.unfitted_judged_frames >= after
+        after > 0 && self.last_fit.is_none() && self.unfitted_judged_frames >= after
     }
 
     /// The lowest the TCP may go: the workspace floor, and while a hand fit stands, where the
