@@ -702,6 +702,14 @@ impl ControllerConfig {
                 self.approach.hand_fit.clearance_m,
             ),
             (
+                "approach.hand_fit.descent_dip_m",
+                self.approach.hand_fit.descent_dip_m,
+            ),
+            (
+                "approach.hand_fit.max_raise_m",
+                self.approach.hand_fit.max_raise_m,
+            ),
+            (
                 "approach.hand_fit.max_turn_rad",
                 self.approach.hand_fit.max_turn_rad,
             ),
@@ -991,6 +999,10 @@ mod tests {
         assert_eq!(
             refused("[servo]\ntilt_gain_per_s = -1.0"),
             "servo.tilt_gain_per_s"
+        );
+        assert_eq!(
+            refused("[approach.hand_fit]\nmax_raise_m = -0.001"),
+            "approach.hand_fit.max_raise_m"
         );
         assert_eq!(
             refused("[approach.hand_fit]\ntight_clearance_m = 0.005"),

@@ -4,7 +4,9 @@
 //! nothing of the hand. A Franka Hand's fingers are 8 mm thick and open to 80 mm; a finger that
 //! comes down on the object knocks it away, and a jaw laid along an object's long side closes on
 //! nothing. Before a grasp is approached, the hand is laid over the height map: the fingers must
-//! come down beside the object (with clearance), the hand body must clear it, the object's chord
+//! come down beside the object (with clearance, and a few millimetres lower than the goal, where
+//! the servo's descent may dip; the grasp is raised a little where they need it), the hand body
+//! must clear it, the object's chord
 //! between the fingers must be centred, and the faces the pads close on must lie within the
 //! friction cone. Where GG-CNN's grasp fails that, the nearest jaw direction (and a small
 //! sideways shift) that passes is taken; where none does, GG-CNN's grasp is kept as it is.
@@ -34,6 +36,14 @@ pub struct HandFitConfig {
     /// 8 cm hand) fits only within a few degrees of across it, where a tight fit still beats the
     /// synthesiser's unchecked grasp, which may lie along it.
     pub tight_clearance_m: f64,
+    /// How far below its goal the servo's descent may take the hand before it settles (m): the
+    /// fingers and the hand body must clear what lies under them that much lower (on the tuning
+    /// meshes the descent dipped 2–4 mm, and a finger or the body came down on a wider or
+    /// taller part beside the grasp).
+    pub descent_dip_m: f64,
+    /// Where the fingers or the body need the grasp higher than the synthesiser's depth puts
+    /// it, the grasp is raised by up to this (m), the pads' faces checked at the raised height.
+    pub max_raise_m: f64,
     /// Cell of the height map (m).
     pub cell_m: f64,
     /// Largest turn of the jaw away from the synthesiser's direction tried, and the step (rad).
@@ -76,6 +86,8 @@ impl Default for HandFitConfig {
             enabled: true,
             clearance_m: 0.004,
             tight_clearance_m: 0.002,
+            descent_dip_m: 0.004,
+            max_raise_m: 0.01,
             cell_m: 0.001,
             max_turn_rad: std::f64::consts::FRAC_PI_2,
             turn_step_rad: 10f64.to_radians(),
@@ -210,9 +222,10 @@ impl HeightMap {
 
 /// A vertical grasp the open hand fits over: its centre (base x, y), its jaw direction (the
 /// angle of the jaw axis from base x, rad, modulo π), the object's chord between the fingers,
-/// and the lowest TCP height at which the hand body clears what the map holds under it by the
-/// clearance (the grasp's height is smoothed over frames, and the descent may dip below it: the
-/// body must not come down on a taller part of the object beside the grasp).
+/// and the lowest TCP height at which the fingers and the hand body clear what the map holds
+/// under them with [`HandFitConfig::descent_dip_m`] to spare (the grasp's height is smoothed
+/// over frames, and the descent may dip below it: neither may come down on a wider or taller
+/// part beside the grasp); above the synthesiser's height where they need it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct HandFit {
     pub centre_xy_m: Vector2<f64>,
@@ -317,12 +330,18 @@ fn first_fit(
                 if hi - lo + 2.0 * clearance_m > HAND_MAX_WIDTH_M {
                     continue;
                 }
-                if !fingers_clear(map, &centre, &jaw, &across, tcp_z_m, clearance_m, cfg) {
-                    continue;
-                }
-                let min_tcp_z_m =
-                    body_top_z(map, &centre, &jaw, &across, cfg) - FINGER_LENGTH_M + clearance_m;
-                if min_tcp_z_m <= tcp_z_m && faces_hold(map, &centre, &jaw, &across, tcp_z_m, cfg) {
+                // The descent may dip below the goal: the fingers and the body clear what is
+                // under them that much lower, the grasp raised where they need it. What stands
+                // above the synthesiser's height (the chord) stands above the raised one too.
+                let fingers_z_m = finger_room_top_z(map, &centre, &jaw, &across, clearance_m, cfg);
+                let body_z_m = body_top_z(map, &centre, &jaw, &across, cfg);
+                let min_tcp_z_m = (fingers_z_m - GRAZE_M)
+                    .max(body_z_m - FINGER_LENGTH_M + clearance_m)
+                    + cfg.descent_dip_m;
+                let fit_z_m = tcp_z_m.max(min_tcp_z_m);
+                if fit_z_m - tcp_z_m <= cfg.max_raise_m
+                    && faces_hold(map, &centre, &jaw, &across, fit_z_m, cfg)
+                {
                     return Some(HandFit {
                         centre_xy_m: centre,
                         jaw_yaw_rad: yaw,
@@ -364,17 +383,16 @@ fn chord(
     extent
 }
 
-/// Whether the fingers of the fully open hand come down beside the object with `clearance_m`
-/// around them.
-fn fingers_clear(
+/// The highest surface where the fingers of the fully open hand come down beside the object,
+/// `clearance_m` around them (m).
+fn finger_room_top_z(
     map: &HeightMap,
     centre: &Vector2<f64>,
     jaw: &Vector2<f64>,
     across: &Vector2<f64>,
-    tcp_z_m: f64,
     clearance_m: f64,
     cfg: &HandFitConfig,
-) -> bool {
+) -> f64 {
     let c = clearance_m;
     let half_open = HAND_MAX_WIDTH_M / 2.0;
     samples(
@@ -382,18 +400,16 @@ fn fingers_clear(
         FINGER_WIDTH_M / 2.0 + c,
         cfg.cell_m,
     )
-    .all(|t| {
+    .flat_map(|t| {
         samples(
             half_open - c,
             half_open + FINGER_THICKNESS_M + c,
             cfg.cell_m,
         )
-        .all(|s| {
-            [s, -s]
-                .iter()
-                .all(|&s| map.z_at(&(centre + jaw * s + across * t)) <= tcp_z_m + GRAZE_M)
-        })
+        .flat_map(move |s| [s, -s])
+        .map(move |s| map.z_at(&(centre + jaw * s + across * t)))
     })
+    .fold(map.floor_z_m, f64::max)
 }
 
 /// The highest surface under the hand body's footprint (m).
@@ -664,9 +680,11 @@ mod tests {
     }
 
     /// A 30 mm cube with a taller part 75 mm along the jaw, past the finger but under the hand
-    /// body (204 mm along the jaw): a body 1 mm above that part's top at the TCP is refused
-    /// (both clearances need more), one 6 mm above it fits, and the fit says how low the TCP may
-    /// go with the body still the clearance above it.
+    /// body (204 mm along the jaw): the fit says how low the TCP may go with the body the
+    /// clearance above that part after a `descent_dip_m` dip; a part that needs the grasp
+    /// raised by more than `max_raise_m` is refused, and one a little taller than the body
+    /// allows at the synthesiser's height raises the grasp (the cube's faces still under the
+    /// pads).
     #[test]
     fn the_hand_body_keeps_its_clearance_above_a_taller_part() {
         let cfg = HandFitConfig {
@@ -681,24 +699,80 @@ mod tests {
         };
         let centre = Vector2::new(0.5, 0.0);
         let body_z = TCP_Z_M + FINGER_LENGTH_M;
-        let near = with_part(body_z - 0.001);
-        assert!(fit_hand(&near, &centre, 0.0, TCP_Z_M, None, &cfg).is_none());
-        let clear = with_part(body_z - 0.006);
-        let fit = fit_hand(&clear, &centre, 0.0, TCP_Z_M, None, &cfg).unwrap();
-        let expect = body_z - 0.006 - FINGER_LENGTH_M + cfg.clearance_m;
+        let room_m = cfg.clearance_m + cfg.descent_dip_m;
+        let min_tcp_for = |top_m: f64| top_m - FINGER_LENGTH_M + room_m;
+        let too_tall = body_z + cfg.max_raise_m - room_m + 0.002;
+        assert!(fit_hand(&with_part(too_tall), &centre, 0.0, TCP_Z_M, None, &cfg).is_none());
+        for top_m in [body_z - 0.012, body_z - 0.004] {
+            let fit = fit_hand(&with_part(top_m), &centre, 0.0, TCP_Z_M, None, &cfg).unwrap();
+            let expect = min_tcp_for(top_m);
+            assert!(
+                (fit.min_tcp_z_m - expect).abs() < 2e-4,
+                "{top_m}: {} vs {expect}",
+                fit.min_tcp_z_m
+            );
+        }
         assert!(
-            (fit.min_tcp_z_m - expect).abs() < 2e-4,
-            "{} vs {expect}",
-            fit.min_tcp_z_m
+            min_tcp_for(body_z - 0.004) > TCP_Z_M,
+            "the second part raises the grasp"
         );
         // Without the part, only the cube (50 mm) is under the body.
         let alone = with_part(0.0);
         let fit = fit_hand(&alone, &centre, 0.0, TCP_Z_M, None, &cfg).unwrap();
-        let expect = 0.05 - FINGER_LENGTH_M + cfg.clearance_m;
+        let expect = min_tcp_for(0.05);
         assert!(
             (fit.min_tcp_z_m - expect).abs() < 2e-4,
             "{}",
             fit.min_tcp_z_m
+        );
+    }
+
+    /// Raised by the body, the grasp's pads are checked where they will close: where the raise
+    /// leaves less than the pads' overlap of the object above the TCP, nothing fits.
+    #[test]
+    fn a_raised_grasp_still_needs_the_pads_on_the_object() {
+        let cfg = HandFitConfig {
+            max_turn_rad: 0.0,
+            max_raise_m: 0.05,
+            ..HandFitConfig::default()
+        };
+        let centre = Vector2::new(0.5, 0.0);
+        let body_z = TCP_Z_M + FINGER_LENGTH_M;
+        // The part lifts the lowest TCP to 4 mm under the cube's top (50 mm).
+        let top_m = 0.05 - 0.004 + FINGER_LENGTH_M - cfg.clearance_m - cfg.descent_dip_m;
+        assert!(top_m > body_z);
+        let map = map_of(&[
+            (0.5, 0.0, 0.015, 0.015, 0.05, 0.0),
+            (0.575, 0.0, 0.01, 0.01, top_m, 0.0),
+        ]);
+        assert!(fit_hand(&map, &centre, 0.0, TCP_Z_M, None, &cfg).is_none());
+    }
+
+    /// A 30 mm cube on a wider plate that reaches under the fingers: a plate well below the TCP
+    /// leaves the grasp where it is; one less than the descent's dip below it raises the grasp
+    /// so that the dipping fingertips still clear it.
+    #[test]
+    fn the_fingers_clear_a_wider_base_after_the_descent_dips() {
+        let cfg = HandFitConfig {
+            max_turn_rad: 0.0,
+            ..HandFitConfig::default()
+        };
+        let centre = Vector2::new(0.5, 0.0);
+        let on_plate = |plate_m: f64| {
+            map_of(&[
+                (0.5, 0.0, 0.06, 0.03, plate_m, 0.0),
+                (0.5, 0.0, 0.015, 0.015, 0.05, 0.0),
+            ])
+        };
+        let low = fit_hand(&on_plate(TCP_Z_M - 0.01), &centre, 0.0, TCP_Z_M, None, &cfg).unwrap();
+        assert!(low.min_tcp_z_m < TCP_Z_M, "{}", low.min_tcp_z_m);
+        let plate_m = TCP_Z_M - 0.002;
+        let near = fit_hand(&on_plate(plate_m), &centre, 0.0, TCP_Z_M, None, &cfg).unwrap();
+        let expect = plate_m - GRAZE_M + cfg.descent_dip_m;
+        assert!(
+            (near.min_tcp_z_m - expect).abs() < 2e-4 && expect > TCP_Z_M,
+            "{} vs {expect}",
+            near.min_tcp_z_m
         );
     }
 
