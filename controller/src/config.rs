@@ -1001,6 +1001,10 @@ mod tests {
             "servo.tilt_gain_per_s"
         );
         assert_eq!(
+            refused("[approach.hand_fit]\ndescent_dip_m = -0.001"),
+            "approach.hand_fit.descent_dip_m"
+        );
+        assert_eq!(
             refused("[approach.hand_fit]\nmax_raise_m = -0.001"),
             "approach.hand_fit.max_raise_m"
         );

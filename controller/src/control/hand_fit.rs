@@ -6,9 +6,8 @@
 //! nothing. Before a grasp is approached, the hand is laid over the height map: the fingers must
 //! come down beside the object (with clearance, and a few millimetres lower than the goal, where
 //! the servo's descent may dip; the grasp is raised a little where they need it), the hand body
-//! must clear it, the object's chord
-//! between the fingers must be centred, and the faces the pads close on must lie within the
-//! friction cone. Where GG-CNN's grasp fails that, the nearest jaw direction (and a small
+//! must clear it, the object's chord between the fingers must be centred, and the faces the pads
+//! close on must lie within the friction cone. Where GG-CNN's grasp fails that, the nearest jaw direction (and a small
 //! sideways shift) that passes is taken; where none does, GG-CNN's grasp is kept as it is.
 //!
 //! Limits: the map holds the top surface seen from the camera, so overhangs and undercut walls
