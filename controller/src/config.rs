@@ -752,6 +752,15 @@ impl ControllerConfig {
                 ),
             ));
         }
+        if !(fit.preferred_face_slope > 0.0 && fit.preferred_face_slope <= fit.max_face_slope) {
+            return Err(ConfigError::refused(
+                "approach.hand_fit.preferred_face_slope",
+                format!(
+                    "approach.hand_fit.preferred_face_slope = {} must be in (0, approach.hand_fit.max_face_slope = {}]",
+                    fit.preferred_face_slope, fit.max_face_slope
+                ),
+            ));
+        }
         if self.approach.hand_fit.candidates == 0 {
             return Err(ConfigError::refused(
                 "approach.hand_fit.candidates",
@@ -1015,6 +1024,14 @@ mod tests {
         assert_eq!(
             refused("[approach.hand_fit]\ntight_clearance_m = -0.001"),
             "approach.hand_fit.tight_clearance_m"
+        );
+        assert_eq!(
+            refused("[approach.hand_fit]\npreferred_face_slope = 0.4"),
+            "approach.hand_fit.preferred_face_slope"
+        );
+        assert_eq!(
+            refused("[approach.hand_fit]\npreferred_face_slope = 0.0"),
+            "approach.hand_fit.preferred_face_slope"
         );
         assert_eq!(
             refused("[approach.hand_fit]\ncandidates = 0"),

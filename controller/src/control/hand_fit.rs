@@ -7,8 +7,9 @@
 //! come down beside the object (with clearance, and a few millimetres lower than the goal, where
 //! the servo's descent may dip; the grasp is raised a little where they need it), the hand body
 //! must clear it, the object's chord between the fingers must be centred, and the faces the pads
-//! close on must lie within the friction cone. Where GG-CNN's grasp fails that, the nearest jaw direction (and a small
-//! sideways shift) that passes is taken; where none does, GG-CNN's grasp is kept as it is.
+//! close on must lie within the friction cone. Where GG-CNN's grasp fails that, the nearest jaw
+//! direction (and a small sideways shift) that passes is taken, one whose faces are squarer to
+//! the jaw first; where none does, GG-CNN's grasp is kept as it is.
 //!
 //! Limits: the map holds the top surface seen from the camera, so overhangs and undercut walls
 //! are not seen, and what the camera cannot see (the shadow beside a tall object) counts as
@@ -57,6 +58,11 @@ pub struct HandFitConfig {
     /// friction coefficient, 0.4 for the Franka Hand's pads, to leave a margin for the map's
     /// noise).
     pub max_face_slope: f64,
+    /// Faces within this slope (at most `max_face_slope`) are looked for first, over every
+    /// turn, shift and clearance, and only where none is found those within `max_face_slope`:
+    /// the map sees the faces' tops only, and on the tuning meshes a pad met a face below them
+    /// outside the friction cone more often where the seen faces leaned more.
+    pub preferred_face_slope: f64,
     /// Least share of the open hand's square (of half side [`open_reach_m`]) seen in the depth
     /// frame for the map to judge a grasp.
     pub min_seen_fraction: f64,
@@ -93,6 +99,7 @@ impl Default for HandFitConfig {
             fine_turn_step_rad: 1f64.to_radians(),
             max_side_shift_m: 0.006,
             max_face_slope: 0.3,
+            preferred_face_slope: 0.2,
             min_seen_fraction: 0.7,
             map_reach_m: 0.4,
             flying_jump_m: 0.004,
@@ -237,8 +244,28 @@ pub struct HandFit {
 /// `tcp_z_m`: jaw turns in order of size (of equal ones, the one nearer `prefer_yaw_rad`, e.g.
 /// last frame's fit, first), then sideways shifts, each centred on the object's chord; all with
 /// the full clearance first, then with the tight one; then the same with finer turns about the
-/// narrowest chord; `None` if nothing tried fits.
+/// narrowest chord; `None` if nothing tried fits. The whole search is made with faces within
+/// `preferred_face_slope` first, then within `max_face_slope`.
 pub fn fit_hand(
+    map: &HeightMap,
+    centre_xy_m: &Vector2<f64>,
+    jaw_yaw_rad: f64,
+    tcp_z_m: f64,
+    prefer_yaw_rad: Option<f64>,
+    cfg: &HandFitConfig,
+) -> Option<HandFit> {
+    let fit = |cfg: &HandFitConfig| {
+        fit_hand_within(map, centre_xy_m, jaw_yaw_rad, tcp_z_m, prefer_yaw_rad, cfg)
+    };
+    let square = HandFitConfig {
+        max_face_slope: cfg.preferred_face_slope.min(cfg.max_face_slope),
+        ..*cfg
+    };
+    fit(&square).or_else(|| (square.max_face_slope < cfg.max_face_slope).then(|| fit(cfg))?)
+}
+
+/// [`fit_hand`] with faces within `cfg.max_face_slope`.
+fn fit_hand_within(
     map: &HeightMap,
     centre_xy_m: &Vector2<f64>,
     jaw_yaw_rad: f64,
@@ -776,13 +803,14 @@ mod tests {
     }
 
     /// Of two equal turns, the one nearer the preferred direction comes first: from the
-    /// diagonal, 30° either way is the smallest turn that fits (10° steps).
+    /// diagonal, 40° either way is the smallest turn (10° steps) with faces within the
+    /// preferred slope.
     #[test]
     fn equal_turns_go_to_the_preferred_side() {
         let cfg = HandFitConfig::default();
         let cube = cube_50mm();
         let diagonal = std::f64::consts::FRAC_PI_4;
-        for (prefer, expect) in [(0.0, 15f64), (std::f64::consts::FRAC_PI_2, 75.0)] {
+        for (prefer, expect) in [(0.0, 5f64), (std::f64::consts::FRAC_PI_2, 85.0)] {
             let fit = fit_hand(
                 &cube,
                 &Vector2::new(0.5, 0.0),
@@ -795,5 +823,28 @@ mod tests {
             let got = fit.jaw_yaw_rad.to_degrees();
             assert!((got - expect).abs() < 1e-6, "{prefer}: {got}");
         }
+    }
+
+    /// A jaw 17° off square to a 50 mm cube's faces closes on them within the friction cone's
+    /// margin (slope tan 17° = 0.31 against 0.3, with the map's one-cell slack): with the
+    /// preferred slope at the largest the jaw is kept; with the default 0.2 it is turned 10°
+    /// to 7° off square, where the faces are within 0.2.
+    #[test]
+    fn squarer_faces_are_preferred_where_a_turn_finds_them() {
+        let cube = cube_50mm();
+        let cfg = HandFitConfig::default();
+        let one_pass = HandFitConfig {
+            preferred_face_slope: cfg.max_face_slope,
+            ..cfg
+        };
+        let (centre, jaw) = (Vector2::new(0.5, 0.0), 17f64.to_radians());
+        let kept = fit_hand(&cube, &centre, jaw, TCP_Z_M, None, &one_pass).unwrap();
+        assert_eq!(kept.jaw_yaw_rad, jaw);
+        let turned = fit_hand(&cube, &centre, jaw, TCP_Z_M, None, &cfg).unwrap();
+        assert!(
+            (turned.jaw_yaw_rad.to_degrees() - 7.0).abs() < 1e-6,
+            "{}",
+            turned.jaw_yaw_rad.to_degrees()
+        );
     }
 }
