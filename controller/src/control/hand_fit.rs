@@ -61,7 +61,8 @@ pub struct HandFitConfig {
     /// Faces within this slope (at most `max_face_slope`) are looked for first, over every
     /// turn, shift and clearance, and only where none is found those within `max_face_slope`:
     /// the map sees only the faces' tops, so a margin on them is some margin for what the pads
-    /// meet below (tuning meshes, static: 82 → 85 of 100 grasped, docs/meshes.md).
+    /// meet below (tuning meshes, static: 82 → 85 of 100 grasped; the report meshes 79 → 78
+    /// of 99, docs/meshes.md).
     pub preferred_face_slope: f64,
     /// Least share of the open hand's square (of half side [`open_reach_m`]) seen in the depth
     /// frame for the map to judge a grasp.
