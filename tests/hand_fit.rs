@@ -4,7 +4,8 @@
 //! first, the controller takes a grasp the hand fits and holds them. Static, tuning seed 1001,
 //! the `d415` world on its own hand-eye calibration, 33 ms latency; success by the simulator's
 //! truth after the lift. The D415's flying pixels left out of the height map: the 70 mm
-//! wallet in the 80 mm hand. And where the hand fits nothing, no closing.
+//! wallet in the 80 mm hand. Where nothing has fitted, a wider search along a bar; where the
+//! hand fits nothing, no closing.
 
 #![allow(non_snake_case)] // `ee_T_cam` style pose names are the project convention.
 
@@ -16,48 +17,63 @@ use vsgrasp::sim_cli::SynthesizerArgs;
 use vsgrasp::trial::Latency;
 use vsgrasp::world_arg::{parse_world, HandEye};
 
-#[test]
-fn the_hand_check_turns_misses_into_grasps() {
+/// How static trials of `switching` on tuning meshes end (tuning seed 1001, `d415` on its own
+/// calibration, 33 ms), each object with its configuration: the outcome, the simulator's
+/// verdict and whether it held the object after the lift; none may break a limit.
+fn static_ends(
+    variants: Vec<(&str, ControllerConfig)>,
+) -> Vec<(Outcome, Option<GraspVerdict>, bool)> {
     const SEED: u64 = 1001;
     let world = parse_world("d415").unwrap();
     let ee_T_cam = HandEye::resolve(&world, None, SEED).unwrap().ee_T_cam();
+    let specs: Vec<TrialSpec> = variants
+        .into_iter()
+        .map(|(object, cfg)| TrialSpec {
+            sim: world.trial(object, SEED, 0.0),
+            controller: ControllerKind::Switching,
+            cfg,
+            latency: Latency::modelled(1.0 / 30.0),
+            synthesizer: SynthesizerArgs::ggcnn(),
+            controller_ee_T_cam: ee_T_cam,
+        })
+        .collect();
+    run_batch(&specs, 2, "static meshes")
+        .unwrap()
+        .iter()
+        .map(|r| {
+            let r = r.as_ref().unwrap();
+            assert_eq!(r.report.truth.limit_violations, 0);
+            (
+                r.report.summary.outcome.clone(),
+                r.report.truth_grasp_verdict,
+                r.report.truth_held,
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn the_hand_check_turns_misses_into_grasps() {
     let objects = ["random:5", "random:38"];
-    let mut specs = Vec::new();
+    let mut variants = Vec::new();
     for enabled in [true, false] {
         for object in objects {
             let mut cfg = ControllerConfig::default();
             cfg.approach.hand_fit.enabled = enabled;
-            specs.push(TrialSpec {
-                sim: world.trial(object, SEED, 0.0),
-                controller: ControllerKind::Switching,
-                cfg,
-                latency: Latency::modelled(1.0 / 30.0),
-                synthesizer: SynthesizerArgs::ggcnn(),
-                controller_ee_T_cam: ee_T_cam,
-            });
+            variants.push((object, cfg));
         }
     }
-    let results = run_batch(&specs, 2, "hand fit").unwrap();
-    for (k, r) in results.iter().enumerate() {
-        let r = r.as_ref().unwrap();
-        let enabled = k < objects.len();
-        println!(
-            "{} hand fit {enabled}: held {} verdict {:?}",
-            r.report.object, r.report.truth_held, r.report.truth_grasp_verdict
-        );
-        assert_eq!(r.report.truth.limit_violations, 0);
+    let ends = static_ends(variants);
+    for (k, (_, verdict, held)) in ends.iter().enumerate() {
+        let (object, enabled) = (objects[k % objects.len()], k < objects.len());
+        println!("{object} hand fit {enabled}: held {held} verdict {verdict:?}");
         if enabled {
-            assert!(
-                r.report.truth_held,
-                "{} not held with the hand fit",
-                r.report.object
-            );
+            assert!(held, "{object} not held with the hand fit");
         } else {
             assert_eq!(
-                r.report.truth_grasp_verdict,
+                *verdict,
                 Some(GraspVerdict::WiderThanOpening),
-                "{}: GG-CNN's own grasp",
-                r.report.object
+                "{object}: GG-CNN's own grasp"
             );
         }
     }
@@ -96,46 +112,46 @@ fn the_wallet_fits_the_hand_with_flying_pixels_left_out() {
 /// Where the open hand fits no grasp on any approach frame the controller stops at the handover
 /// and does not close: tuning meshes `random:44` (GG-CNN's own grasp then lands a finger on
 /// it, `WiderThanOpening`) and `random:76` (no vertical grasp of the open hand holds it, by the
-/// simulator's search). Static, tuning seed 1001, `d415`, 33 ms.
+/// simulator's search).
 #[test]
 fn no_grasp_the_hand_fits_is_refused_before_closing() {
-    const SEED: u64 = 1001;
-    let world = parse_world("d415").unwrap();
-    let ee_T_cam = HandEye::resolve(&world, None, SEED).unwrap().ee_T_cam();
-    let variants = [("random:44", 5), ("random:76", 5), ("random:44", 0)];
-    let specs: Vec<TrialSpec> = variants
-        .into_iter()
-        .map(|(object, refuse_after_frames)| {
-            let mut cfg = ControllerConfig::default();
-            cfg.approach.hand_fit.refuse_after_frames = refuse_after_frames;
-            TrialSpec {
-                sim: world.trial(object, SEED, 0.0),
-                controller: ControllerKind::Switching,
-                cfg,
-                latency: Latency::modelled(1.0 / 30.0),
-                synthesizer: SynthesizerArgs::ggcnn(),
-                controller_ee_T_cam: ee_T_cam,
-            }
-        })
-        .collect();
-    let results = run_batch(&specs, 2, "refusal").unwrap();
-    let ends: Vec<_> = results
-        .iter()
-        .map(|r| {
-            let r = r.as_ref().unwrap();
-            assert_eq!(r.report.truth.limit_violations, 0);
-            (
-                r.report.summary.outcome.clone(),
-                r.report.truth_grasp_verdict,
-            )
-        })
-        .collect();
-    let refused = (Outcome::Aborted(AbortReason::NoGraspFits), None);
+    let with_refusal = |refuse_after_frames| {
+        let mut cfg = ControllerConfig::default();
+        cfg.approach.hand_fit.refuse_after_frames = refuse_after_frames;
+        cfg
+    };
+    let ends = static_ends(vec![
+        ("random:44", with_refusal(5)),
+        ("random:76", with_refusal(5)),
+        ("random:44", with_refusal(0)),
+    ]);
+    let refused = (Outcome::Aborted(AbortReason::NoGraspFits), None, false);
     assert_eq!(ends[0], refused, "{ends:?}");
     assert_eq!(ends[1], refused, "{ends:?}");
     assert_eq!(
         ends[2].1,
         Some(GraspVerdict::WiderThanOpening),
         "closed on GG-CNN's grasp: {ends:?}"
+    );
+}
+
+/// A bar (tuning mesh `random:21`) on which GG-CNN's peaks sit by its end, where the 20 mm
+/// pads find no face within the usual 6 mm shifts: with the wider search made while nothing
+/// has fitted (`unfitted_side_shift_m`) the hand fits further along it and holds it; without
+/// (the wide shift no wider than the usual one) every frame finds nothing and the approach
+/// refuses.
+#[test]
+fn an_unfitted_grasp_is_looked_for_further_along_a_bar() {
+    let mut narrow = ControllerConfig::default();
+    narrow.approach.hand_fit.unfitted_side_shift_m = narrow.approach.hand_fit.max_side_shift_m;
+    let ends = static_ends(vec![
+        ("random:21", ControllerConfig::default()),
+        ("random:21", narrow),
+    ]);
+    assert!(ends[0].2, "{ends:?}");
+    assert_eq!(
+        ends[1],
+        (Outcome::Aborted(AbortReason::NoGraspFits), None, false),
+        "{ends:?}"
     );
 }

@@ -761,6 +761,17 @@ impl ControllerConfig {
                 ),
             ));
         }
+        if !(fit.unfitted_side_shift_m.is_finite()
+            && fit.unfitted_side_shift_m >= fit.max_side_shift_m)
+        {
+            return Err(ConfigError::refused(
+                "approach.hand_fit.unfitted_side_shift_m",
+                format!(
+                    "approach.hand_fit.unfitted_side_shift_m = {} must be at least approach.hand_fit.max_side_shift_m = {} (m)",
+                    fit.unfitted_side_shift_m, fit.max_side_shift_m
+                ),
+            ));
+        }
         if self.approach.hand_fit.candidates == 0 {
             return Err(ConfigError::refused(
                 "approach.hand_fit.candidates",
@@ -1032,6 +1043,14 @@ mod tests {
         assert_eq!(
             refused("[approach.hand_fit]\npreferred_face_slope = 0.0"),
             "approach.hand_fit.preferred_face_slope"
+        );
+        assert_eq!(
+            refused("[approach.hand_fit]\nunfitted_side_shift_m = 0.005"),
+            "approach.hand_fit.unfitted_side_shift_m"
+        );
+        assert_eq!(
+            refused("[approach.hand_fit]\nunfitted_side_shift_m = nan"),
+            "approach.hand_fit.unfitted_side_shift_m"
         );
         assert_eq!(
             refused("[approach.hand_fit]\ncandidates = 0"),

@@ -54,6 +54,12 @@ pub struct HandFitConfig {
     pub fine_turn_step_rad: f64,
     /// Largest shift of the grasp across the jaw tried (m), in steps of a third of it.
     pub max_side_shift_m: f64,
+    /// Until the hand has fitted on some frame, where nothing fits near the synthesiser's
+    /// grasp the search is made once more with shifts across the jaw up to this (m, at least
+    /// `max_side_shift_m`, in steps of a third of it) before the frame counts towards a
+    /// refusal: on a long bar GG-CNN's peak can sit by an end, where the 20 mm pads find no
+    /// face, with a fit a couple of centimetres along it ([`searches`]).
+    pub unfitted_side_shift_m: f64,
     /// Steepest face the pads may close on, as a slope against the jaw's normal plane (below the
     /// friction coefficient, 0.4 for the Franka Hand's pads, to leave a margin for the map's
     /// noise).
@@ -99,6 +105,7 @@ impl Default for HandFitConfig {
             turn_step_rad: 10f64.to_radians(),
             fine_turn_step_rad: 1f64.to_radians(),
             max_side_shift_m: 0.006,
+            unfitted_side_shift_m: 0.03,
             max_face_slope: 0.3,
             preferred_face_slope: 0.2,
             min_seen_fraction: 0.7,
@@ -263,6 +270,17 @@ pub fn fit_hand(
         ..*cfg
     };
     fit(&square).or_else(|| (square.max_face_slope < cfg.max_face_slope).then(|| fit(cfg))?)
+}
+
+/// The settings [`fit_hand`] is tried with, in order: `cfg`, and where nothing has fitted yet
+/// (`unfitted`), `cfg` with shifts across the jaw up to `unfitted_side_shift_m`.
+pub fn searches(cfg: &HandFitConfig, unfitted: bool) -> impl Iterator<Item = HandFitConfig> {
+    let wide = HandFitConfig {
+        max_side_shift_m: cfg.unfitted_side_shift_m,
+        ..*cfg
+    };
+    let wider = unfitted && wide.max_side_shift_m > cfg.max_side_shift_m;
+    std::iter::once(*cfg).chain(wider.then_some(wide))
 }
 
 /// [`fit_hand`] with faces within `cfg.max_face_slope`.

@@ -10,7 +10,7 @@ use super::{
 use crate::config::{ControllerConfig, ControllerKind};
 use crate::control::depth_validity::{depth_validity, too_near_in_view, DepthValidity};
 use crate::control::goal_footprint;
-use crate::control::hand_fit::{fit_hand, HeightMap};
+use crate::control::hand_fit::{fit_hand, searches, HeightMap};
 use crate::control::pbvs::{desired_camera_pose, grasp_pose, pbvs_camera_velocity};
 use crate::control::table_height::estimate_table_height_m;
 use crate::control::vertical_depth::{depth_along_normal, point_from_normal_depth};
@@ -126,10 +126,12 @@ fn fit_tcp_z_m(base_P_s: &nalgebra::Point3<f64>, cfg: &ControllerConfig) -> f64 
 }
 
 /// Whether the open hand fits over the synthesiser's grasp `g` (as it stands, or turned or
-/// shifted a little, [`fit_hand`]); `cam_down` given when `g` came from depth along the normal.
+/// shifted a little, [`fit_hand`]; shifted further while nothing has fitted, `unfitted`,
+/// [`searches`]); `cam_down` given when `g` came from depth along the normal.
 fn hand_fits(
     g: &Grasp,
     map: &HeightMap,
+    unfitted: bool,
     base_T_cam: &Isometry3<f64>,
     intr: &Intrinsics,
     cam_down: Option<&Vector3<f64>>,
@@ -150,7 +152,8 @@ fn hand_fits(
     let tcp_z_m = fit_tcp_z_m(&base_P_s, cfg);
     // What the map cannot judge, it does not refuse.
     !map.can_judge(&centre, fit_cfg)
-        || fit_hand(map, &centre, axis.y.atan2(axis.x), tcp_z_m, None, fit_cfg).is_some()
+        || searches(fit_cfg, unfitted)
+            .any(|c| fit_hand(map, &centre, axis.y.atan2(axis.x), tcp_z_m, None, &c).is_some())
 }
 
 impl Approach {
@@ -250,9 +253,10 @@ impl Approach {
             match &height_map {
                 Some(map) => {
                     let candidates = ctx.cfg.approach.hand_fit.candidates;
+                    let unfitted = self.last_fit.is_none();
                     self.tracker
                         .track_fitting(&maps, &intr, tcp_height_m, candidates, |g| {
-                            hand_fits(g, map, &base_T_cam, &intr, along_normal, &ctx.cfg)
+                            hand_fits(g, map, unfitted, &base_T_cam, &intr, along_normal, &ctx.cfg)
                         })
                 }
                 None => self.tracker.track(&maps, &intr, tcp_height_m),
@@ -468,7 +472,10 @@ impl Approach {
         let tcp_z_m = fit_tcp_z_m(base_P_s, cfg);
         let prefer = self.last_fit.map(|f| f.jaw_yaw_rad);
         let near = (!unseen)
-            .then(|| fit_hand(map, &centre, yaw, tcp_z_m, prefer, fit_cfg))
+            .then(|| {
+                searches(fit_cfg, self.last_fit.is_none())
+                    .find_map(|c| fit_hand(map, &centre, yaw, tcp_z_m, prefer, &c))
+            })
             .flatten();
         // Nothing near the synthesiser's grasp (on a long box its peak wanders to the ends):
         // the hand tried again where the last fit is predicted.
@@ -1005,6 +1012,37 @@ mod tests {
         let cell_m = cfg.approach.hand_fit.cell_m;
         assert!((p - fitted.0).norm() <= cell_m, "{p} vs {}", fitted.0);
         assert!((axis - fitted.1).norm() < 1e-9);
+    }
+
+    /// The synthesiser's grasp across a 40 × 120 mm box 2 mm past its end, before any fit:
+    /// the usual 6 mm shifts find no face for the pads there, the wider ones move the grasp
+    /// onto the box, and without them the frame counts towards a refusal. Once a fit stands,
+    /// a grasp there is refitted where the fit is, not searched for widely.
+    #[test]
+    fn an_unfitted_grasp_past_a_bars_end_is_shifted_onto_it() {
+        use crate::control::hand_fit::test_views::map_of;
+        let cfg = ControllerConfig::default();
+        let map = map_of(&[(0.5, 0.0, 0.02, 0.06, 0.05, 0.0)]);
+        let past_end = || (nalgebra::Point3::new(0.5, 0.062, 0.05), Vector3::x());
+        let mut a = Approach::new(&cfg);
+        let (mut p, mut axis) = past_end();
+        let outcome = a.apply_hand_fit(&map, &mut p, &mut axis, 0.0, &cfg);
+        assert_eq!(outcome, FitOutcome::Moved);
+        assert_eq!(a.unfitted_judged_frames, 0);
+        // The pads' 20 mm (sampled a millimetre inside their sides) on the box.
+        assert!(p.y <= 0.06 - 0.009 && p.y >= 0.03, "{p}");
+        assert!((p.x - 0.5).abs() < 0.002, "{p}");
+        let mut narrow = cfg.clone();
+        narrow.approach.hand_fit.unfitted_side_shift_m = cfg.approach.hand_fit.max_side_shift_m;
+        let mut b = Approach::new(&narrow);
+        let (mut q, mut axis) = past_end();
+        let outcome = b.apply_hand_fit(&map, &mut q, &mut axis, 0.0, &narrow);
+        assert_eq!(outcome, FitOutcome::NoFit);
+        assert_eq!(b.unfitted_judged_frames, 1);
+        let (mut q, mut axis) = past_end();
+        let outcome = a.apply_hand_fit(&map, &mut q, &mut axis, 0.033, &cfg);
+        assert_eq!(outcome, FitOutcome::Refitted);
+        assert!((q - p).norm() <= cfg.approach.hand_fit.cell_m, "{q} vs {p}");
     }
 
     fn at(x: f64) -> Isometry3<f64> {
