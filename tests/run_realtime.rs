@@ -247,7 +247,9 @@ fn run(
 }
 
 /// No joint was commanded beyond the shaper's share of the stream limits (judged against what
-/// the robot applied, its echo), so the robot could not have raised a discontinuity reflex.
+/// the robot applied: its echo where it extrapolated, else our last command, whose acceleration
+/// franka-sim on a loaded host may echo stale), so the robot could not have raised a
+/// discontinuity reflex.
 fn assert_within_the_shapers_share(report: &RunReport) {
     let share = ShaperConfig::default().joint_limit_fraction;
     let p = &report.joint_peaks;

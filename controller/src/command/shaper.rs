@@ -229,6 +229,40 @@ const JOINT_TRACKING_S: f64 = 0.005;
 /// substitute: the robot extrapolated a lost packet.
 const ECHO_TOLERANCE_RAD_S: f64 = 1e-6;
 
+/// The joint velocity and acceleration the robot applied last cycle, which it differences the
+/// next command against, given its echo and what was sent (`sent_dq`, `sent_ddq`).
+///
+/// An echo whose velocity differs from the one sent is a substitute: after a lost packet the
+/// robot extrapolated (velocity += frozen acceleration · 1 ms), so the next command must be
+/// one rate-limited step from the echo, velocity *and* acceleration. An echo of the velocity
+/// sent means the command was applied, so its acceleration is the one sent: a robot reports
+/// the same, and franka-sim on a loaded host, applying a late command without recording it,
+/// echoes it beside a stale acceleration that its own check does not use. A non-finite echo is
+/// ignored.
+pub fn applied_motion(
+    echo: Option<&hal::CommandEcho>,
+    sent_dq: &[f64; DOF],
+    sent_ddq: &[f64; DOF],
+) -> ([f64; DOF], [f64; DOF]) {
+    let Some(echo) = echo else {
+        return (*sent_dq, *sent_ddq);
+    };
+    let differs = sent_dq
+        .iter()
+        .zip(echo.dq_rad_s.iter())
+        .any(|(ours, applied)| (ours - applied).abs() > ECHO_TOLERANCE_RAD_S);
+    let finite = echo
+        .dq_rad_s
+        .iter()
+        .chain(echo.ddq_rad_s2.iter())
+        .all(|v| v.is_finite());
+    if differs && finite {
+        (echo.dq_rad_s, echo.ddq_rad_s2)
+    } else {
+        (*sent_dq, *sent_ddq)
+    }
+}
+
 /// What the last tick did, for logs and tests.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ShaperStatus {
@@ -415,25 +449,9 @@ impl CommandShaper {
         limited
     }
 
-    /// Continue from what the robot applied rather than from what was sent, when the two
-    /// differ: after a lost packet the robot extrapolated (velocity += frozen acceleration ·
-    /// 1 ms) and differences the next command against that, so it must be one rate-limited
-    /// step from the extrapolation.
+    /// Continue from what the robot applied ([`applied_motion`]).
     fn anchor_on_echo(&mut self, echo: &hal::CommandEcho) {
-        let differs = self
-            .dq
-            .iter()
-            .zip(echo.dq_rad_s.iter())
-            .any(|(ours, applied)| (ours - applied).abs() > ECHO_TOLERANCE_RAD_S);
-        let finite = echo
-            .dq_rad_s
-            .iter()
-            .chain(echo.ddq_rad_s2.iter())
-            .all(|v| v.is_finite());
-        if differs && finite {
-            self.dq = echo.dq_rad_s;
-            self.ddq = echo.ddq_rad_s2;
-        }
+        (self.dq, self.ddq) = applied_motion(Some(echo), &self.dq, &self.ddq);
     }
 
     /// Per-joint acceleration and jerk limits on the joint command: the acceleration may move
@@ -771,6 +789,43 @@ mod tests {
         assert!(
             unanchored > 1.0,
             "the test must provoke the reflex: {unanchored}"
+        );
+    }
+
+    /// The robot's reference for the next command: its substitute where it extrapolated, the
+    /// command sent where it applied that (whatever acceleration it echoes beside it).
+    #[test]
+    fn the_applied_motion_is_the_echo_only_where_the_robot_substituted_its_own() {
+        let sent_dq = [0.1, -0.2, 0.0, 0.3, 0.0, 0.05, 0.2];
+        let sent_ddq = [1.0, 0.0, -2.0, 0.5, 0.0, 0.0, 3.0];
+        assert_eq!(
+            applied_motion(None, &sent_dq, &sent_ddq),
+            (sent_dq, sent_ddq)
+        );
+        // Read back through float32, next to the stale acceleration a late command carries.
+        let applied = hal::CommandEcho {
+            dq_rad_s: sent_dq.map(|v| v as f32 as f64),
+            ddq_rad_s2: [-1.6; DOF],
+        };
+        assert_eq!(
+            applied_motion(Some(&applied), &sent_dq, &sent_ddq),
+            (sent_dq, sent_ddq)
+        );
+        let extrapolated = hal::CommandEcho {
+            dq_rad_s: std::array::from_fn(|i| sent_dq[i] - 0.001 * sent_ddq[i]),
+            ddq_rad_s2: [0.7; DOF],
+        };
+        assert_eq!(
+            applied_motion(Some(&extrapolated), &sent_dq, &sent_ddq),
+            (extrapolated.dq_rad_s, extrapolated.ddq_rad_s2)
+        );
+        let broken = hal::CommandEcho {
+            ddq_rad_s2: [f64::NAN; DOF],
+            ..extrapolated
+        };
+        assert_eq!(
+            applied_motion(Some(&broken), &sent_dq, &sent_ddq),
+            (sent_dq, sent_ddq)
         );
     }
 

@@ -6,6 +6,7 @@
 //! or blocks (tests/command_path_alloc.rs).
 
 use crate::command::mailbox::Receiver;
+use crate::command::shaper::applied_motion;
 use crate::command::{CommandShaper, StateRing, StateSample};
 use hal::arm::{ArmCommand, ArmState, ControlStep, DOF, FCI_CYCLE_S};
 use hal::panda;
@@ -196,12 +197,11 @@ impl<'a> CommandCycle<'a> {
         *h = TwistHistory { v, a, w, wa };
     }
 
-    /// Differences against what the robot applied last cycle (its echo, or our last command
-    /// where there is none), as the robot judges the stream.
+    /// Differences against what the robot applied last cycle ([`applied_motion`]: its
+    /// substitute for a lost command, else our last command), as the robot judges the stream.
     fn joint_peaks(&mut self, state: &ArmState, dq: &[f64; DOF]) {
-        let (prev, prev_acc) = state.commanded.map_or((self.last_dq, self.last_ddq), |e| {
-            (e.dq_rad_s, e.ddq_rad_s2)
-        });
+        let (prev, prev_acc) =
+            applied_motion(state.commanded.as_ref(), &self.last_dq, &self.last_ddq);
         let table = self.shaper.config().joint_stream_limits;
         let (acc_max, jerk_max) = (table.acceleration_rad_s2(), table.jerk_rad_s3());
         let p = &mut self.stats.joints;
