@@ -325,8 +325,9 @@ fn a_live_run_approaches_and_a_lost_camera_stops_the_arm_smoothly() {
     let (mut arm, mut hand) = connect();
     let world = trial_world(&mut arm, "tea_box", 1);
     let start = arm.read_state().unwrap();
-    // The camera goes dark 1 s into the approach (the grasp takes ~6 s in the simulator).
-    let (report, ctx, _, states, world) = run(&mut arm, &mut hand, world, RunMode::Live, 30.0, 1.0);
+    // The camera goes dark 2 s into the approach (the grasp takes 10–20 s beside franka-sim;
+    // on a loaded host the first frames take up to 0.75 s, and 1 s saw only 4 frames).
+    let (report, ctx, _, states, world) = run(&mut arm, &mut hand, world, RunMode::Live, 30.0, 2.0);
     let end = arm.read_state().unwrap();
     println!("end q {:?} rad, dq {:?} rad/s", end.q_rad, end.dq_rad_s);
     assert_eq!(report.outcome, Outcome::Aborted(AbortReason::CameraLost));
