@@ -34,7 +34,9 @@ fn s(p: &Path) -> String {
     p.to_str().unwrap().to_string()
 }
 
-/// Run `command` whole and in three parts, merge the parts, compare `file` byte for byte.
+/// Run `command` whole and in three parts, merge the parts, compare `file` byte for byte. The
+/// commands below hold two (object, seed) pairs, so the third part is empty, as an array job
+/// with more tasks than pairs leaves it, and still merges.
 fn merged_equals_whole(command: &[&str], file: &str) {
     let dir = scratch(command[0]);
     let base: Vec<String> = command.iter().map(|a| a.to_string()).collect();
@@ -94,7 +96,7 @@ fn experiment2_parts_merge_into_the_whole_table() {
             "--objects",
             "random:42,tea_box",
             "--trials-per-object",
-            "2",
+            "1",
             "--controllers",
             "pbvs-open-loop",
             "--static-controllers",
@@ -114,7 +116,7 @@ fn sweep_parts_merge_into_the_whole_sweep() {
             "--objects",
             "random:42,tea_box",
             "--trials-per-object",
-            "2",
+            "1",
             "--speeds",
             "0,0.05",
             "--controllers",
