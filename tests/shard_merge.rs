@@ -50,6 +50,24 @@ fn merged_equals_whole(command: &[&str], file: &str) {
         ]
         .concat());
     }
+    // The trials each part holds (every row's count added up): the third part has none.
+    let held: Vec<u64> = parts
+        .iter()
+        .map(|p| {
+            let v: serde_json::Value =
+                serde_json::from_slice(&std::fs::read(p.join(file)).unwrap()).unwrap();
+            v["rows"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|r| r["trials"].as_u64().unwrap())
+                .sum()
+        })
+        .collect();
+    assert!(
+        held[0] > 0 && held[1] > 0 && held[2] == 0,
+        "trials per part {held:?}"
+    );
     let merged = dir.join("merged");
     let mut merge = vec!["merge".to_string(), "--out".into(), s(&merged)];
     merge.extend(parts.iter().map(|p| s(p)));
