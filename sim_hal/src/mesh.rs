@@ -33,6 +33,10 @@ pub struct MeshSolid {
     pub collision_surface: TriMesh,
     /// Corners of the visual mesh's bounding box.
     pub aabb_m: [Point3<f64>; 2],
+    /// Per visual triangle, the normal the renderer shades a hit on it with, up to its sign:
+    /// parry's ray-hit normal (`ab × ac` normalised) normalised once more, kept so that a pixel
+    /// does not pay the square root and divisions (the same operations, so the same bits).
+    pub unit_normals: Vec<Vector3<f64>>,
 }
 
 /// A triangle soup: vertices and index triples.
@@ -246,6 +250,10 @@ impl MeshSolid {
         }
         let visual = TriMesh::new(verts, idx).map_err(|e| format!("{name}: visual mesh: {e:?}"))?;
         let aabb = visual.local_aabb();
+        let unit_normals = visual
+            .triangles()
+            .map(|t| (t.b - t.a).cross(&(t.c - t.a)).normalize().normalize())
+            .collect();
         Ok(Self {
             source: src.visual,
             visual,
@@ -253,6 +261,7 @@ impl MeshSolid {
             collision_surface: TriMesh::new(surf_v, surf_i)
                 .map_err(|e| format!("{name}: collision surface: {e:?}"))?,
             aabb_m: [aabb.mins, aabb.maxs],
+            unit_normals,
         })
     }
 

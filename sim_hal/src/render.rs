@@ -235,20 +235,46 @@ fn intersect_shape(
         Shape::Mesh(ref m) => {
             let ray = Ray::new(Point3::from(*o), *d);
             let search = || m.visual.cast_local_ray_and_get_normal(&ray, max_t, false);
-            let hit = match guess {
+            let (hit, tri) = match guess {
                 Guess::Miss => return None,
-                Guess::Triangle(k) => m
-                    .visual
-                    .triangle(k)
-                    .cast_local_ray_and_get_normal(&ray, max_t, false)
-                    .or_else(search),
-                Guess::Unknown => search(),
-            }?;
-            // The face towards the camera (a back face's normal is flipped).
-            let mut n = hit.normal.normalize();
-            if n.dot(d) > 0.0 {
-                n = -n;
-            }
+                Guess::Triangle(k) => {
+                    match m
+                        .visual
+                        .triangle(k)
+                        .cast_local_ray_and_get_normal(&ray, max_t, false)
+                    {
+                        Some(hit) => (hit, Some(k as usize)),
+                        None => (search()?, None),
+                    }
+                }
+                Guess::Unknown => (search()?, None),
+            };
+            // The face towards the camera (a back face's normal is flipped). On the guessed
+            // triangle the normal is ±its unit normal (parry's is ±ab × ac normalised) and
+            // the sign is read off the ray; where the ray grazes it, off parry's normal.
+            let n = match tri {
+                Some(k) => {
+                    let n = m.unit_normals[k];
+                    let flip = match n.dot(d).partial_cmp(&0.0) {
+                        Some(std::cmp::Ordering::Greater) => true,
+                        Some(std::cmp::Ordering::Less) => false,
+                        _ => hit.normal.dot(&n) < 0.0,
+                    };
+                    if flip {
+                        -n
+                    } else {
+                        n
+                    }
+                }
+                None => {
+                    let n = hit.normal.normalize();
+                    if n.dot(d) > 0.0 {
+                        -n
+                    } else {
+                        n
+                    }
+                }
+            };
             let p = o + d * hit.time_of_impact;
             let [lo, hi] = m.aabb_m;
             // Triplanar: the projection along the axis the normal is nearest.

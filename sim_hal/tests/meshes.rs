@@ -57,3 +57,44 @@ fn every_mesh_loads_and_rests_on_the_table() {
         heights[heights.len() - 1]
     );
 }
+
+/// The renderer shades a mesh hit with the triangle's kept unit normal instead of normalising
+/// parry's per pixel; for that to leave every frame as it was, the kept normal must be, bit for
+/// bit, ± parry's ray-hit normal normalised once more, from either side of the triangle.
+#[test]
+fn kept_unit_normals_are_parrys_hit_normals_normalised() {
+    use nalgebra::{Point3, Vector3};
+    use parry3d_f64::query::{Ray, RayCast};
+    let dir = mesh_dir();
+    for name in [
+        "random:0",
+        "random:7",
+        "random:123",
+        "mesh:mug",
+        "toys:prism",
+    ] {
+        let m = MeshSolid::load(name, &dir).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(m.unit_normals.len(), m.visual.indices().len(), "{name}");
+        let mut tested = 0;
+        for (k, n) in m.unit_normals.iter().enumerate() {
+            let tri = m.visual.triangle(k as u32);
+            let centre = Point3::from((tri.a.coords + tri.b.coords + tri.c.coords) / 3.0);
+            // A slanted ray through the centre from each side.
+            let slant = Vector3::new(0.3, -0.2, 0.1);
+            for side in [1.0, -1.0] {
+                let d = -(n * side) + slant * 0.1;
+                let ray = Ray::new(centre - d * 0.01, d);
+                let Some(hit) = tri.cast_local_ray_and_get_normal(&ray, f64::MAX, false) else {
+                    continue; // a sliver the slant misses
+                };
+                let renormalised = hit.normal.normalize();
+                assert!(
+                    renormalised == *n || renormalised == -*n,
+                    "{name} triangle {k}: {renormalised:?} vs ±{n:?}"
+                );
+                tested += 1;
+            }
+        }
+        assert!(tested > m.unit_normals.len(), "{name}: only {tested} hits");
+    }
+}
