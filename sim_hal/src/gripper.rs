@@ -21,7 +21,8 @@
 //!
 //! When all hold, the fingers stop at the distance between the contacts and the object is
 //! rigidly attached to the hand (re-centred between the fingers); otherwise the fingers close on
-//! nothing (width → 0).
+//! nothing (width → 0) and the object, twisted out, comes to rest just clear of the hand
+//! ([`squeeze_out`]), where a later grasp may hold it.
 
 use crate::objects::{Collider, Object, Placed};
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
@@ -64,6 +65,9 @@ pub(crate) struct GripperSim {
     pub stuck: bool,
     /// Set when a grasp attempt ends.
     pub verdict: Option<GraspVerdict>,
+    /// The object slipped out of the last grasp, and the hand has not been commanded since: it
+    /// pushes the object along rather than knocking it.
+    pub after_slip: bool,
 }
 
 pub(crate) const FINGER_PAD_OVERLAP_M: f64 = 0.008;
@@ -366,6 +370,41 @@ pub(crate) fn contact(
         width_m: opening_m - plus.travel_m - minus.travel_m,
         ee_T_obj: world_T_ee.inverse() * world_T_obj,
     }
+}
+
+/// Steps and reach of the search in [`squeeze_out`].
+const SQUEEZE_STEP_M: f64 = 0.002;
+const SQUEEZE_MAX_M: f64 = 0.15;
+
+/// Where an object that slipped out of fingers closing from `width_m` comes to rest: pushed
+/// horizontally across the jaw (the hand's x axis), the shortest way out of the hand, so that no
+/// finger at any width from `width_m` down to closed and not the hand body touches it (the
+/// finger sweep sampled every 2 mm of width). Towards the side the object's origin lies on when
+/// both are as short. Returns the world-frame shift, or `None` when nothing within 15 cm clears
+/// it (a tilted hand, or an object reaching round the hand).
+pub(crate) fn squeeze_out(
+    world_T_ee: &Isometry3<f64>,
+    width_m: f64,
+    placed: &Placed,
+) -> Option<Vector3<f64>> {
+    let across = world_T_ee.rotation * Vector3::x();
+    let across = Vector3::new(across.x, across.y, 0.0).try_normalize(1e-6)?;
+    let towards = (placed.world_T_obj.translation.vector - world_T_ee.translation.vector)
+        .dot(&across)
+        .signum();
+    let widths = (width_m / SQUEEZE_STEP_M).ceil() as usize;
+    let clear = |shift: Vector3<f64>| {
+        // The hand seen from the object moved by `shift`.
+        let obj_T_ee = placed.world_T_obj.inverse() * Translation3::from(-shift) * world_T_ee;
+        (0..=widths).all(|k| {
+            let w = (k as f64 * SQUEEZE_STEP_M).min(width_m);
+            !hand_in_object(&placed.object.collider, &obj_T_ee, w)
+        })
+    };
+    let steps = (SQUEEZE_MAX_M / SQUEEZE_STEP_M).round() as usize;
+    (1..=steps)
+        .flat_map(|k| [towards, -towards].map(|s| across * (s * k as f64 * SQUEEZE_STEP_M)))
+        .find(|&shift| clear(shift))
 }
 
 /// Whether the open hand (fingers `width_m` apart) intersects the object: either finger's

@@ -64,6 +64,57 @@ fn grasp_at(offset_along_x: f64, yaw_extra: f64, height: f64) -> (GraspVerdict, 
 }
 
 #[test]
+fn a_slipped_object_comes_to_rest_clear_of_the_hand_and_can_be_grasped_again() {
+    let mut w = SimWorld::new(config("tea_box", 1)).unwrap();
+    w.set_object_pose(0.45, 0.0, 0.2);
+    let before = w.object_pose();
+    // 7.5 cm along the 14 cm box: the pads hang over its end and it twists out (OffCentre).
+    let yaw = 0.2 + std::f64::consts::FRAC_PI_2;
+    place_hand(&mut w, before * Point3::new(0.075, 0.0, 0.04), yaw);
+    w.grasp(0.065, 0.1, 20.0, 0.01).unwrap();
+    for _ in 0..2000 {
+        w.tick();
+    }
+    assert_eq!(w.grasp_verdict(), Some(GraspVerdict::OffCentre));
+    assert!(!w.object_held());
+    let after = w.object_pose();
+    let shift = after.translation.vector - before.translation.vector;
+    // Pushed across the jaw (along the box's long x axis here), out past the fingers, not turned.
+    let box_x = before.rotation * Vector3::x();
+    assert!(
+        shift.z.abs() < 1e-12 && shift.cross(&box_x).norm() < 1e-9,
+        "{shift:?}"
+    );
+    assert!(
+        shift.dot(&box_x) < -0.005,
+        "pushed towards its centre's side: {shift:?}"
+    );
+    assert!(after.rotation.angle_to(&before.rotation) < 1e-12);
+    assert_eq!(w.stats().objects_squeezed_out, 1);
+    assert_eq!(w.stats().finger_collisions, 0);
+    // It rests there, undisturbed: a centred grasp at the new place holds.
+    for _ in 0..100 {
+        w.tick();
+    }
+    assert_eq!(w.object_pose(), after);
+    // Open well above it, then come down around it.
+    place_hand(&mut w, after * Point3::new(0.0, 0.0, 0.2), yaw);
+    w.move_to(panda::HAND_MAX_WIDTH_M, 0.1).unwrap();
+    for _ in 0..1000 {
+        w.tick();
+    }
+    place_hand(&mut w, after * Point3::new(0.0, 0.0, 0.04), yaw);
+    w.grasp(0.065, 0.1, 20.0, 0.01).unwrap();
+    for _ in 0..2000 {
+        w.tick();
+    }
+    assert_eq!(w.grasp_verdict(), Some(GraspVerdict::Held));
+    assert!(w.object_held());
+    assert_eq!(w.stats().first_grasp_verdict, Some(GraspVerdict::OffCentre));
+    assert_eq!(w.stats().grasp_commands, 2);
+}
+
+#[test]
 fn centred_aligned_grasp_holds_and_the_object_rides_with_the_hand() {
     let mut w = SimWorld::new(config("tea_box", 1)).unwrap();
     w.set_object_pose(0.45, 0.0, 0.2);

@@ -5,7 +5,7 @@ use super::{planar_pose, SimWorld, TICK_S};
 use crate::gripper::{self, Contact, GraspVerdict, Mode};
 use hal::panda;
 use hal::{Gripper, GripperState, HalError};
-use nalgebra::Vector3;
+use nalgebra::{Translation3, Vector3};
 
 impl SimWorld {
     pub(super) fn step_gripper(&mut self) {
@@ -68,15 +68,37 @@ impl SimWorld {
                         self.resting = None;
                     }
                     Contact::Slipped(v) => {
-                        // The object slips out; the fingers carry on closing on nothing.
+                        // The object slips out and comes to rest clear of the hand; the
+                        // fingers carry on closing on nothing. Where nothing clears it, it
+                        // stays knocked: no later grasp holds it.
                         hand.verdict = Some(v);
                         hand.width_m = next;
                         hand.mode = Mode::Moving { target_m: 0.0 };
-                        self.knocked = true;
+                        hand.after_slip = true;
+                        match gripper::squeeze_out(&world_T_ee, next, &self.scene.objects[0]) {
+                            Some(shift) => self.displace_object(shift),
+                            None => self.knocked = true,
+                        }
                     }
                 }
             }
         }
+        if let Some(v) = self.hand.verdict {
+            self.stats.first_grasp_verdict.get_or_insert(v);
+        }
+    }
+
+    /// Move the object by `shift` (world frame, horizontal), on its way if it was moving, and
+    /// count it undisturbed there.
+    pub(super) fn displace_object(&mut self, shift: Vector3<f64>) {
+        let shifted = Translation3::from(shift) * self.scene.objects[0].world_T_obj;
+        match self.resting.as_mut() {
+            Some(rest) => *rest = Translation3::from(shift) * *rest,
+            None => self.motion_offset_m += shift,
+        }
+        self.scene.objects[0].world_T_obj = shifted;
+        self.knocked = false;
+        self.stats.objects_squeezed_out += 1;
     }
 }
 
@@ -94,6 +116,7 @@ impl Gripper for SimWorld {
         check_width(width_m)?;
         self.hand.mode = Mode::Moving { target_m: width_m };
         self.hand.grasp_band = None;
+        self.hand.after_slip = false;
         Ok(())
     }
 
@@ -113,6 +136,7 @@ impl Gripper for SimWorld {
         }
         self.stats.grasp_commands += 1;
         self.hand.mode = Mode::Grasping;
+        self.hand.after_slip = false;
         self.hand.grasp_band = Some((width_m, epsilon_m));
         self.hand.verdict = None;
         Ok(())

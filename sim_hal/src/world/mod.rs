@@ -58,6 +58,10 @@ pub struct TruthStats {
     pub final_joint_speed_rad_s: f64,
     /// Grasp (close) commands the hand received.
     pub grasp_commands: u64,
+    /// How the first grasp attempt ended (the trial's verdict is the last one's).
+    pub first_grasp_verdict: Option<GraspVerdict>,
+    /// Slipped objects pushed out of the hand (see `gripper::squeeze_out`).
+    pub objects_squeezed_out: u64,
 }
 
 /// When and where a finger first hit the object before a grasp.
@@ -85,6 +89,8 @@ pub struct SimWorld {
     motion: PlanarMotion,
     /// Object resting where it was dropped (after a release), instead of following `motion`.
     resting: Option<Isometry3<f64>>,
+    /// Where slips pushed the moving object off its path (world frame, m).
+    motion_offset_m: Vector3<f64>,
     held: Option<Isometry3<f64>>,
     knocked: bool,
     hand: GripperSim,
@@ -184,6 +190,7 @@ impl SimWorld {
             occluder,
             motion,
             resting: None,
+            motion_offset_m: Vector3::zeros(),
             held: None,
             knocked: false,
             hand: GripperSim {
@@ -193,6 +200,7 @@ impl SimWorld {
                 grasp_band: None,
                 stuck: cfg.faults.gripper_stuck,
                 verdict: None,
+                after_slip: false,
             },
             pending_frames: VecDeque::new(),
             next_frame_index: 0,
@@ -318,7 +326,8 @@ impl SimWorld {
         } else if let Some(rest) = self.resting {
             rest
         } else {
-            planar_pose(self.motion.pose(t), self.cfg.table_height_m)
+            Translation3::from(self.motion_offset_m)
+                * planar_pose(self.motion.pose(t), self.cfg.table_height_m)
         };
         self.scene.objects[0].world_T_obj = pose;
     }
@@ -340,10 +349,17 @@ impl SimWorld {
         }
         self.stats.final_joint_speed_rad_s =
             self.arm.dq_true.iter().fold(0.0, |m, v| m.max(v.abs()));
-        if self.held.is_none()
+        let touching = self.held.is_none()
             && !matches!(self.hand.mode, Mode::Grasping)
-            && gripper::finger_inside(&world_T_ee, self.hand.width_m, &self.scene.objects[0])
-        {
+            && gripper::finger_inside(&world_T_ee, self.hand.width_m, &self.scene.objects[0]);
+        // The object that slipped out is pushed along by the hand until the hand's next
+        // command (Close keeps servoing on it while the fingers shut).
+        let pushed = touching && self.hand.after_slip && {
+            let shift =
+                gripper::squeeze_out(&world_T_ee, self.hand.width_m, &self.scene.objects[0]);
+            shift.inspect(|&s| self.displace_object(s)).is_some()
+        };
+        if touching && !pushed {
             self.stats.finger_collisions += 1;
             self.knocked = true;
             if self.stats.first_finger_collision.is_none() {
