@@ -264,6 +264,7 @@ mod hardware {
             synthesizer,
             detector,
             log: Vec::new(),
+            grasps_commanded: 0,
         };
         let states = StateRing::new();
         let report = {

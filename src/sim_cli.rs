@@ -199,6 +199,7 @@ pub fn run_sim_trial(
         synthesizer,
         detector,
         log: Vec::new(),
+        grasps_commanded: 0,
     };
     let summary = run_trial(&mut world, &mut ctx, latency, observer).map_err(|e| e.to_string())?;
     let report = SimTrialReport {

@@ -106,6 +106,7 @@ fn run_corrupted(
             .build(&ControllerConfig::default())
             .unwrap(),
         log: Vec::new(),
+        grasps_commanded: 0,
     };
     let what = format!("{corruption:?} from {from_s} s");
     let settings = RunSettings::live(ctx.cfg.shaper, ctx.cfg.trial_timeout_s);

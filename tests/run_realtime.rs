@@ -208,6 +208,7 @@ fn run(
             .unwrap(),
         cfg,
         log: Vec::new(),
+        grasps_commanded: 0,
     };
     let states = Arc::new(StateRing::new());
     let settings = RunSettings {

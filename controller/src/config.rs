@@ -394,6 +394,10 @@ pub struct CloseConfig {
     /// With `predicted-width`: accepted deviation of the final finger width from the commanded
     /// one (m).
     pub gripper_epsilon_m: f64,
+    /// While the fingers close the servo follows the object; once its mean feature error
+    /// exceeds this (px) the object has left the grasp (it slipped out, or was pushed), and the
+    /// hand holds still rather than drag the closing fingers after it.
+    pub follow_error_px: f64,
 }
 
 impl Default for CloseConfig {
@@ -403,6 +407,7 @@ impl Default for CloseConfig {
             gripper_force_n: 20.0,
             gripper_speed_m_s: 0.1,
             gripper_epsilon_m: 0.03,
+            follow_error_px: 25.0,
         }
     }
 }
@@ -416,7 +421,16 @@ pub struct VerifyConfig {
     pub lift_speed_m_s: f64,
     /// Smallest finger width that counts as holding something (m).
     pub min_held_width_m: f64,
+    /// Grasps tried again after the fingers closed on nothing: the hand rises by
+    /// `regrasp_rise_m` at up to `regrasp_rise_speed_m_s` with the fingers shut, opens, and a new
+    /// Approach detects the grasp afresh. 0: a miss ends the trial.
+    pub regrasps: u32,
+    pub regrasp_rise_m: f64,
+    pub regrasp_rise_speed_m_s: f64,
 }
+
+/// More regrasps than this are refused: each takes seconds of the trial's bound.
+pub const MAX_REGRASPS: u32 = 5;
 
 impl Default for VerifyConfig {
     fn default() -> Self {
@@ -424,6 +438,9 @@ impl Default for VerifyConfig {
             lift_m: 0.05,
             lift_speed_m_s: 0.05,
             min_held_width_m: 0.003,
+            regrasps: 0,
+            regrasp_rise_m: 0.3,
+            regrasp_rise_speed_m_s: 0.15,
         }
     }
 }
@@ -643,8 +660,14 @@ impl ControllerConfig {
             ("close.gripper_force_n", self.close.gripper_force_n),
             ("close.gripper_speed_m_s", self.close.gripper_speed_m_s),
             ("close.gripper_epsilon_m", self.close.gripper_epsilon_m),
+            ("close.follow_error_px", self.close.follow_error_px),
             ("verify.lift_m", self.verify.lift_m),
             ("verify.lift_speed_m_s", self.verify.lift_speed_m_s),
+            ("verify.regrasp_rise_m", self.verify.regrasp_rise_m),
+            (
+                "verify.regrasp_rise_speed_m_s",
+                self.verify.regrasp_rise_speed_m_s,
+            ),
             ("servo.ibvs_max_linear_m_s", self.servo.ibvs_max_linear_m_s),
             (
                 "servo.ibvs_max_angular_rad_s",
@@ -769,6 +792,15 @@ impl ControllerConfig {
                 format!(
                     "approach.hand_fit.unfitted_side_shift_m = {} must be at least approach.hand_fit.max_side_shift_m = {} (m)",
                     fit.unfitted_side_shift_m, fit.max_side_shift_m
+                ),
+            ));
+        }
+        if self.verify.regrasps > MAX_REGRASPS {
+            return Err(ConfigError::refused(
+                "verify.regrasps",
+                format!(
+                    "verify.regrasps = {} must be at most {MAX_REGRASPS}",
+                    self.verify.regrasps
                 ),
             ));
         }

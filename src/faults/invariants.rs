@@ -202,7 +202,9 @@ pub fn check_trial(
     // 5. The gripper.
     let aborted = matches!(s.outcome, Outcome::Aborted(_));
     let before_close = !matches!(s.terminal_state, "close" | "verify");
-    if aborted && before_close && t.grasp_commands > 0 {
+    // After a regrasp the fingers closed once before the attempt that aborted.
+    let regrasped = s.time_in_state_s.contains_key("regrasp");
+    if aborted && before_close && t.grasp_commands > 0 && !regrasped {
         v.push(format!(
             "gripper: aborted in {} but the fingers were commanded to close",
             s.terminal_state

@@ -170,6 +170,15 @@ impl Approach {
         }
     }
 
+    /// After a grasp that closed on nothing: everything detected afresh (the object has likely
+    /// moved), the table check kept.
+    pub(crate) fn after_regrasp(cfg: &ControllerConfig) -> Self {
+        Self {
+            table_checked: true,
+            ..Self::new(cfg)
+        }
+    }
+
     fn with_track(cfg: &ControllerConfig, track: ObjectTrack) -> Self {
         Self {
             tracker: GraspTracker::new(cfg.approach.grasp_tracker),

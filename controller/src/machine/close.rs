@@ -56,6 +56,15 @@ impl Close {
         let twist = match (self.entry_twist.take(), self.servo.as_mut()) {
             (Some(twist), _) => twist,
             (None, Some(servo)) => match servo.step(input, ctx, log) {
+                Ok(step)
+                    if step
+                        .mean_error_px
+                        .is_some_and(|e| e > ctx.cfg.close.follow_error_px) =>
+                {
+                    // The object left the grasp: hold still for the rest of Close.
+                    self.servo = None;
+                    Twist::ZERO
+                }
                 Ok(step) => step.base_twist,
                 // Features lost while closing: hold still and let the fingers finish.
                 Err(_) => Twist::ZERO,
@@ -65,6 +74,7 @@ impl Close {
         let mut decision = Decision::moving(twist);
         if !self.commanded {
             self.commanded = true;
+            ctx.grasps_commanded += 1;
             let c = &ctx.cfg;
             let (width_m, epsilon_m) = grasp_width_and_epsilon(
                 c.close.close_rule,

@@ -1,7 +1,8 @@
 //! The grasp controller as an explicit typed state machine (paper §III):
 //! **Approach** (PBVS on the synthesised grasp) → **Handover** (predict the goal features) →
 //! **Servo** (IBVS) → **Close** → **Verify**, ending in a named [`Outcome`]; with the features
-//! lost, `switching` goes Servo → **Reacquire** → Approach a bounded number of times.
+//! lost, `switching` goes Servo → **Reacquire** → Approach a bounded number of times, and with
+//! `verify.regrasps` set a grasp that closed on nothing goes Verify → **Regrasp** → Approach.
 //!
 //! Each state is a struct owning only its own data; its `step` consumes it with one camera
 //! frame and returns a [`Step`]: stay (with the [`Decision`] for the command path) or go to
@@ -20,6 +21,7 @@ mod jaw_vote;
 mod object_track;
 mod open_loop;
 mod reacquire;
+mod regrasp;
 mod servo;
 mod verify;
 
@@ -28,6 +30,7 @@ pub use close::Close;
 pub use handover::Handover;
 pub use open_loop::OpenLoop;
 pub use reacquire::Reacquire;
+pub use regrasp::Regrasp;
 pub use servo::Servo;
 pub use verify::Verify;
 
@@ -86,6 +89,9 @@ pub struct Ctx {
     pub detector: Box<dyn FeatureDetector>,
     /// Per-frame record of the trial (for reports and figures).
     pub log: Vec<FrameLog>,
+    /// Grasps commanded so far this trial (Close counts them, Verify allows
+    /// `verify.regrasps` more after a miss).
+    pub grasps_commanded: u32,
 }
 
 /// One camera frame as the controller sees it: the images and the arm pose at exposure time.
@@ -145,6 +151,8 @@ impl Decision {
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum GripperCommand {
+    /// Move the fingers to `width_m` (opening them again after a miss).
+    Open { width_m: f64, speed_m_s: f64 },
     Grasp {
         width_m: f64,
         speed_m_s: f64,
@@ -176,6 +184,7 @@ pub enum Phase {
     OpenLoop(OpenLoop),
     Close(Close),
     Verify(Verify),
+    Regrasp(Regrasp),
     Done(Outcome),
 }
 
@@ -189,6 +198,7 @@ impl Phase {
             Phase::OpenLoop(_) => "open_loop",
             Phase::Close(_) => "close",
             Phase::Verify(_) => "verify",
+            Phase::Regrasp(_) => "regrasp",
             Phase::Done(_) => "done",
         }
     }
@@ -242,6 +252,7 @@ impl Phase {
             Phase::OpenLoop(s) => settle(s.step(input, ctx, log), Phase::OpenLoop),
             Phase::Close(s) => settle(s.step(input, ctx, log), Phase::Close),
             Phase::Verify(s) => settle(s.step(input, ctx), Phase::Verify),
+            Phase::Regrasp(s) => settle(s.step(input, ctx), Phase::Regrasp),
             Phase::Done(o) => ControlFlow::Break((Phase::Done(o), Decision::stop())),
         }
     }

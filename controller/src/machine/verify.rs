@@ -1,7 +1,7 @@
 //! Verify: the gripper must report a hold at a non-zero width, then still hold after a short
-//! lift.
+//! lift. Fingers closed on nothing go to Regrasp while `verify.regrasps` allows.
 
-use super::{Ctx, Decision, FrameInput, Outcome, Phase, Step};
+use super::{Ctx, Decision, FrameInput, Outcome, Phase, Regrasp, Step};
 use crate::control::pbvs::pbvs_velocity;
 use hal::panda::pose_error;
 use nalgebra::{Isometry3, Translation3};
@@ -31,9 +31,11 @@ impl Verify {
     pub fn step(mut self, input: &FrameInput<'_>, ctx: &mut Ctx) -> Step<Self> {
         if !self.checked_closed {
             if !Self::holding(input, ctx) {
-                return Step::Go(Phase::Done(Outcome::Missed(
-                    "fingers closed on nothing".into(),
-                )));
+                return Step::Go(if ctx.grasps_commanded <= ctx.cfg.verify.regrasps {
+                    Phase::Regrasp(Regrasp::new(input, ctx))
+                } else {
+                    Phase::Done(Outcome::Missed("fingers closed on nothing".into()))
+                });
             }
             self.checked_closed = true;
             self.base_T_lifted =

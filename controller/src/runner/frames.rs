@@ -284,21 +284,33 @@ impl<'a, 'o> FrameSide<'a, 'o> {
                 issued_s: now_s,
             });
         }
-        if let Some(GripperCommand::Grasp {
-            width_m,
-            speed_m_s,
-            force_n,
-            epsilon_m,
-        }) = d.gripper
-        {
-            if !live {
-                tracing::info!("dry run: would grasp to {width_m:.3} m with {force_n:.0} N");
-            } else if let Err(e) = self.hand.grasp(width_m, speed_m_s, force_n, epsilon_m) {
-                self.abort(
-                    AbortReason::ArmFault("the hand refused the grasp".into()),
-                    Some(e.to_string()),
-                );
+        match d.gripper {
+            Some(GripperCommand::Grasp {
+                width_m,
+                speed_m_s,
+                force_n,
+                epsilon_m,
+            }) => {
+                if !live {
+                    tracing::info!("dry run: would grasp to {width_m:.3} m with {force_n:.0} N");
+                } else if let Err(e) = self.hand.grasp(width_m, speed_m_s, force_n, epsilon_m) {
+                    self.abort(
+                        AbortReason::ArmFault("the hand refused the grasp".into()),
+                        Some(e.to_string()),
+                    );
+                }
             }
+            Some(GripperCommand::Open { width_m, speed_m_s }) => {
+                if !live {
+                    tracing::info!("dry run: would open the hand to {width_m:.3} m");
+                } else if let Err(e) = self.hand.move_to(width_m, speed_m_s) {
+                    self.abort(
+                        AbortReason::ArmFault("the hand refused to open".into()),
+                        Some(e.to_string()),
+                    );
+                }
+            }
+            None => {}
         }
     }
 }
