@@ -82,14 +82,22 @@ impl Resolved {
         }
     }
 
-    /// The report header's lines on the world, the mount and the latency.
+    /// The report header's lines on the world, the mount, the latency and, when on, regrasps.
     pub fn header_lines(&self) -> String {
-        format!(
+        let mut lines = format!(
             "{}\n{}\nlatency: {}",
             self.world.header_line(),
             self.hand_eye.header_line(&self.world),
             self.latency.describe()
-        )
+        );
+        let n = self.cfg.verify.regrasps;
+        if n > 0 {
+            lines += &format!(
+                "\nregrasps: up to {n} a trial after the fingers closed on nothing \
+                 (`verify.regrasps`); a trial's success is its last attempt's"
+            );
+        }
+        lines
     }
 }
 
@@ -231,6 +239,9 @@ pub struct RateRow {
     pub latency_ms: f64,
     pub trials: usize,
     pub grasped: usize,
+    /// Of `grasped`, those held after one grasp (the rest needed a regrasp, `verify.regrasps`).
+    #[serde(default)]
+    pub grasped_first_attempt: usize,
     pub rate: f64,
     /// Per object: [grasped, trials].
     pub per_object: BTreeMap<String, [usize; 2]>,
@@ -268,6 +279,9 @@ impl RateRow {
             if ok {
                 row.grasped += 1;
                 e[0] += 1;
+                if r.truth.grasp_commands <= 1 {
+                    row.grasped_first_attempt += 1;
+                }
             }
             if let Some(c) = failure_cause(r) {
                 row.failed_trials
@@ -372,14 +386,19 @@ pub fn rate_table_md(rows: &[RateRow], objects: &[String]) -> String {
     } else {
         objects
     };
+    // Only where a regrasp held something: the first attempts' share of the rate.
+    let regrasped = rows.iter().any(|r| r.grasped_first_attempt != r.grasped);
     let mut s = String::from(
         "| controller | objects | speed (m/s) | latency (ms) | grasp rate | 95 % CI (Wilson) |",
     );
+    if regrasped {
+        s += " held on the first attempt |";
+    }
     for o in objects {
         s += &format!(" {o} |");
     }
     s += "\n|---|---|---|---|---|---|";
-    s += &"---|".repeat(objects.len());
+    s += &"---|".repeat(objects.len() + usize::from(regrasped));
     s += "\n";
     for r in rows {
         s += &format!(
@@ -397,6 +416,9 @@ pub fn rate_table_md(rows: &[RateRow], objects: &[String]) -> String {
                 100.0 * hi
             ))
         );
+        if regrasped {
+            s += &format!(" {}/{} |", r.grasped_first_attempt, r.trials);
+        }
         for o in objects {
             let [g, n] = r.per_object.get(o).copied().unwrap_or([0, 0]);
             s += &format!(" {g}/{n} |");
@@ -486,7 +508,33 @@ pub fn failure_table_md(rows: &[RateRow]) -> String {
 
 #[cfg(test)]
 mod tests {
-    use super::{objects, wilson_interval_95};
+    use super::{objects, rate_table_md, wilson_interval_95, RateRow};
+
+    #[test]
+    fn the_first_attempts_column_appears_only_where_a_regrasp_held() {
+        let row = |grasped, first| RateRow {
+            controller: "switching".into(),
+            condition: "static".into(),
+            trials: 10,
+            grasped,
+            grasped_first_attempt: first,
+            rate: grasped as f64 / 10.0,
+            ..RateRow::default()
+        };
+        let without = rate_table_md(&[row(8, 8), row(7, 7)], &[]);
+        assert!(!without.contains("first attempt"), "{without}");
+        let with = rate_table_md(&[row(9, 8), row(7, 7)], &[]);
+        let lines: Vec<&str> = with.lines().collect();
+        assert!(
+            lines[0].ends_with("| held on the first attempt |"),
+            "{with}"
+        );
+        assert_eq!(lines[1].matches("---").count(), 7);
+        assert!(
+            lines[2].ends_with("| 8/10 |") && lines[3].ends_with("| 7/10 |"),
+            "{with}"
+        );
+    }
 
     #[test]
     fn object_lists_expand_ranges_and_sets_and_refuse_bad_names() {

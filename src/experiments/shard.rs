@@ -52,6 +52,7 @@ impl Shard {
 pub fn absorb_row(total: &mut RateRow, part: &RateRow, objects: &[String]) {
     total.trials += part.trials;
     total.grasped += part.grasped;
+    total.grasped_first_attempt += part.grasped_first_attempt;
     for (o, [g, n]) in &part.per_object {
         let e = total.per_object.entry(o.clone()).or_default();
         e[0] += g;
@@ -204,6 +205,7 @@ mod tests {
             condition: "moving".into(),
             trials: per.iter().map(|(_, c)| c[1]).sum(),
             grasped: per.iter().map(|(_, c)| c[0]).sum(),
+            grasped_first_attempt: per.iter().map(|(_, c)| c[0]).sum(),
             per_object: per.iter().map(|(o, c)| (o.to_string(), *c)).collect(),
             failures: [("knocked".to_string(), failed.len())]
                 .into_iter()
@@ -220,6 +222,7 @@ mod tests {
         absorb_row(&mut total, &a, &objects);
         absorb_row(&mut total, &b, &objects);
         assert_eq!((total.trials, total.grasped), (3, 1));
+        assert_eq!(total.grasped_first_attempt, 1);
         assert_eq!(total.per_object["cube"], [1, 2]);
         assert_eq!(total.failures["knocked"], 2);
         assert_eq!(
