@@ -9,6 +9,9 @@
 
 #![allow(non_snake_case)] // `ee_T_cam` style pose names are the project convention.
 
+#[path = "common/d415_static.rs"]
+mod d415_static;
+
 use controller::config::{ControllerConfig, ControllerKind};
 use controller::machine::{AbortReason, Outcome};
 use sim_hal::GraspVerdict;
@@ -23,20 +26,7 @@ use vsgrasp::world_arg::{parse_world, HandEye};
 fn static_ends(
     variants: Vec<(&str, ControllerConfig)>,
 ) -> Vec<(Outcome, Option<GraspVerdict>, bool)> {
-    const SEED: u64 = 1001;
-    let world = parse_world("d415").unwrap();
-    let ee_T_cam = HandEye::resolve(&world, None, SEED).unwrap().ee_T_cam();
-    let specs: Vec<TrialSpec> = variants
-        .into_iter()
-        .map(|(object, cfg)| TrialSpec {
-            sim: world.trial(object, SEED, 0.0),
-            controller: ControllerKind::Switching,
-            cfg,
-            latency: Latency::modelled(1.0 / 30.0),
-            synthesizer: SynthesizerArgs::ggcnn(),
-            controller_ee_T_cam: ee_T_cam,
-        })
-        .collect();
+    let specs = d415_static::static_specs(1001, variants);
     run_batch(&specs, 2, "static meshes")
         .unwrap()
         .iter()

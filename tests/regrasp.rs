@@ -7,34 +7,25 @@
 
 #![allow(non_snake_case)] // `ee_T_cam` style pose names are the project convention.
 
-use controller::config::{ControllerConfig, ControllerKind};
+#[path = "common/d415_static.rs"]
+mod d415_static;
+
+use controller::config::ControllerConfig;
 use controller::machine::Outcome;
 use sim_hal::GraspVerdict;
-use vsgrasp::batch::{run_batch, TrialSpec};
-use vsgrasp::sim_cli::SynthesizerArgs;
-use vsgrasp::trial::Latency;
-use vsgrasp::world_arg::{parse_world, HandEye};
+use vsgrasp::batch::run_batch;
 
 #[test]
 fn a_grasp_that_closed_on_nothing_is_tried_again_and_holds() {
-    const SEED: u64 = 1002;
-    let world = parse_world("d415").unwrap();
-    let ee_T_cam = HandEye::resolve(&world, None, SEED).unwrap().ee_T_cam();
-    let specs: Vec<TrialSpec> = [0, 1]
+    let variants = [0, 1]
         .into_iter()
         .map(|regrasps| {
             let mut cfg = ControllerConfig::default();
             cfg.verify.regrasps = regrasps;
-            TrialSpec {
-                sim: world.trial("random:7", SEED, 0.0),
-                controller: ControllerKind::Switching,
-                cfg,
-                latency: Latency::modelled(1.0 / 30.0),
-                synthesizer: SynthesizerArgs::ggcnn(),
-                controller_ee_T_cam: ee_T_cam,
-            }
+            ("random:7", cfg)
         })
         .collect();
+    let specs = d415_static::static_specs(1002, variants);
     let runs = run_batch(&specs, 2, "regrasp").unwrap();
     let [once, twice] = [0, 1].map(|k| &runs[k].as_ref().unwrap().report);
     for r in [once, twice] {
