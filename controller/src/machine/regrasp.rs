@@ -3,8 +3,8 @@
 //! push it), opens them, and a new Approach detects the grasp afresh: the object has likely
 //! moved, so nothing of the last approach is kept but the table check.
 
+use super::verify::straight_move;
 use super::{Approach, Ctx, Decision, FrameInput, GripperCommand, Outcome, Phase, Step};
-use crate::control::pbvs::pbvs_velocity;
 use hal::panda::{pose_error, HAND_MAX_WIDTH_M};
 use nalgebra::{Isometry3, Translation3};
 
@@ -66,15 +66,12 @@ impl Regrasp {
             });
             return Step::Stay(self, decision);
         }
-        let mut twist = pbvs_velocity(
+        let twist = straight_move(
             &input.base_T_ee,
             &self.base_T_risen,
-            &ctx.cfg.approach.pbvs_gains,
+            ctx,
+            v.regrasp_rise_speed_m_s,
         );
-        let speed = twist.linear_m_s.norm();
-        if speed > v.regrasp_rise_speed_m_s {
-            twist.linear_m_s *= v.regrasp_rise_speed_m_s / speed;
-        }
         Step::Stay(self, Decision::moving(twist))
     }
 }

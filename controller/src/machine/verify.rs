@@ -4,6 +4,7 @@
 use super::{Ctx, Decision, FrameInput, Outcome, Phase, Regrasp, Step};
 use crate::control::pbvs::pbvs_velocity;
 use hal::panda::pose_error;
+use hal::Twist;
 use nalgebra::{Isometry3, Translation3};
 
 /// Give up waiting for the lift after this long (s).
@@ -51,15 +52,28 @@ impl Verify {
             };
             return Step::Go(Phase::Done(outcome));
         }
-        let mut twist = pbvs_velocity(
+        let twist = straight_move(
             &input.base_T_ee,
             &self.base_T_lifted,
-            &ctx.cfg.approach.pbvs_gains,
+            ctx,
+            ctx.cfg.verify.lift_speed_m_s,
         );
-        let speed = twist.linear_m_s.norm();
-        if speed > ctx.cfg.verify.lift_speed_m_s {
-            twist.linear_m_s *= ctx.cfg.verify.lift_speed_m_s / speed;
-        }
         Step::Stay(self, Decision::moving(twist))
     }
+}
+
+/// The approach's PBVS law towards `base_T_goal`, its linear speed capped at `max_speed_m_s`
+/// (the lift, a regrasp's rise).
+pub(super) fn straight_move(
+    base_T_ee: &Isometry3<f64>,
+    base_T_goal: &Isometry3<f64>,
+    ctx: &Ctx,
+    max_speed_m_s: f64,
+) -> Twist {
+    let mut twist = pbvs_velocity(base_T_ee, base_T_goal, &ctx.cfg.approach.pbvs_gains);
+    let speed = twist.linear_m_s.norm();
+    if speed > max_speed_m_s {
+        twist.linear_m_s *= max_speed_m_s / speed;
+    }
+    twist
 }
